@@ -1,0 +1,19 @@
+#!/usr/bin/env python3
+"""Build every FMU script components/fmus/<Name>.py into fmus/<Name>.fmu.
+
+    python build_fmus.py [Name ...] [-o DIR] [--no-validate]
+
+The logic lives in cosim/build.py (also behind ``softarm build``); ``build_all`` is re-exported.
+"""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from cosim.build import build_all, main  # noqa: E402
+
+__all__ = ["build_all", "main"]
+
+if __name__ == "__main__":
+    sys.exit(main())

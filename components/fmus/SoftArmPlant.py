@@ -1,0 +1,71 @@
+"""FMU of the soft arm plant: Lagrangian dynamics + Bouc-Wen hysteresis, stepped by ROS2."""
+
+import numpy as np
+
+from softarm.fmi import BlockSlave, StepRejected
+from softarm.integrator import ORDER, IntegrationError
+from softarm.kinematics import inverse_kinematics, tip_position
+from softarm.parameters import INITIAL_TIP, ArmParameters
+from softarm.plant import DEFAULT_MAX_STEP, PlantStateError, SoftArmModel
+
+_DEFAULTS = ArmParameters()
+_Q0 = inverse_kinematics(INITIAL_TIP, _DEFAULTS.L0, _DEFAULTS.r)
+
+
+class SoftArmPlant(BlockSlave):
+    """One-section pneumatic soft arm: M qdd + C qd + D qd + K q + G + H = tau."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        p = _DEFAULTS
+        self.input("tau", np.zeros(3), "N", "actuator force (held over the step)")
+        self.parameter("K", p.K, "N/m", "actuator stiffness")
+        self.parameter("D", p.D, "N.s/m", "actuator damping")
+        self.parameter("m", p.m, "kg", "mass of the section")
+        self.parameter("L0", p.L0, "m", "nominal length")
+        self.parameter("r", p.r, "m", "radius of the actuators around the backbone")
+        self.parameter("Ixx", p.Ixx, "kg.m2",
+                       "slice inertia about x (Izz = 2 Ixx); default m r^2/4 of the defaults")
+        self.parameter("g", p.g, "m/s2", "z component of gravity (gravity acts along -z)")
+        self.parameter("alpha_h", p.alpha_h[0], "N/m", "Bouc-Wen alpha")
+        self.parameter("beta_h", p.beta_h[0], "1/m", "Bouc-Wen beta")
+        self.parameter("gamma_h", p.gamma_h[0], "1/m", "Bouc-Wen gamma")
+        self.boolean_parameter("hysteresis", True, "Bouc-Wen hysteresis force H acts")
+        self.parameter("q0", _Q0, "m", "initial actuator lengths (default: the paper's start)")
+        self.parameter("qd0", np.zeros(3), "m/s", "initial actuator rates")
+        self.parameter("h0", np.zeros(3), "N", "initial hysteresis forces")
+        self.parameter("max_step", DEFAULT_MAX_STEP, "s",
+                       f"largest internal ROS2 step (accuracy; order {ORDER})")
+        self.output("q", _Q0, "m", "actuator length changes", depends_on=["q0[i]"])
+        self.output("qd", np.zeros(3), "m/s", "actuator rates", depends_on=["qd0[i]"])
+        self.output("h", np.zeros(3), "N", "hysteresis forces", depends_on=["h0[i]"])
+        self.output("tip", tip_position(_Q0, p.L0, p.r), "m", "tip position x, y, z",
+                    depends_on=["q0", "L0", "r"])
+        self.model = SoftArmModel(p)
+
+    def _params(self) -> ArmParameters:
+        return ArmParameters(
+            m=self.m, L0=self.L0, r=self.r, Ixx=self.Ixx, g=self.g, K=self.K.copy(),
+            D=self.D.copy(), alpha_h=self.alpha_h, beta_h=self.beta_h, gamma_h=self.gamma_h,
+            hysteresis=self.hysteresis)
+
+    def validate_parameters(self):
+        params = self._params()  # raises ValueError naming the first bad parameter
+        self.model = SoftArmModel(params, max_step=self.max_step)
+        L = self.model.dynamics._arc(self.q0.tolist())[0]
+        if not L > 0:
+            raise ValueError(f"q0 = {self.q0.tolist()} gives arc length L = {L} m, must be > 0")
+
+    def initialize(self):
+        self.q[:], self.qd[:], self.h[:] = self.q0, self.qd0, self.h0
+
+    def compute_outputs(self):
+        self.tip[:] = tip_position(self.q, self.L0, self.r)
+
+    def step(self, t, h):
+        x = np.concatenate([self.q, self.qd, self.h])
+        try:
+            x = self.model.advance(x, self.tau, h)
+        except (PlantStateError, IntegrationError) as exc:
+            raise StepRejected(str(exc)) from None
+        self.q[:], self.qd[:], self.h[:] = x[:3], x[3:6], x[6:]

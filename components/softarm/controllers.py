@@ -1,0 +1,238 @@
+"""The paper's controllers (Sec. III), in actuator space, sharing one base and one model.
+
+Symbols (all 3-vectors or diagonal 3 x 3 gains, SI units):
+    q_d, qd_d, qdd_d   desired actuator lengths (m) and their rates (m/s, m/s^2)
+    q, qd              measured or estimated lengths and rates
+    q_tilde = q - q_d  tracking error (m)
+    M, C, G, K_hat, D_hat   the controller's own model (``ArmDynamics`` of its parameters,
+                       which may differ from the plant's: parametric uncertainty)
+    tau                actuator force (N), saturated to [tau_min, tau_max] (actuators push only)
+
+Laws:
+    kinematic         tau = K_kin (q_d - q)                                       (paper Eq. 10)
+    PD + FL           tau = M (qdd_d - Kd qd_tilde - Kp q_tilde) + C qd + D_hat qd + K_hat q + G
+                      [+ h with hysteresis compensation, Eq. 19]               (paper Eq. 11)
+    passivity         v = qd_d - Lambda q_tilde, a = qdd_d - Lambda qd_tilde, r = qd - v
+                      tau = M a + C(q, qd) v + G + K_hat q + D_hat v - K_G r       (paper Eq. 13)
+    adaptive          the passivity law with theta_hat = [K_hat; D_hat] adapted:
+                      tau = M a + C v + G + Y theta_hat - K_G r,  Y = [diag(q), diag(v)]
+                      theta_hat' = -gamma Y^T r - sigma (theta_hat - theta_leak)   (Eqs. 15-17, 20)
+                      with theta_leak = 0 (the paper's sigma-modification) or theta_0 (leak
+                      toward the initial estimate), MODEL.md.
+
+Passivity is the adaptive law with gamma = sigma = 0, so the law is written once.
+Assumptions: M, C, G of the controller's model are those of the plant's structure
+(constant-curvature Lagrangian); only K and D are uncertain (paper Sec. IV-B).
+Reference: M. W. Spong, S. Hutchinson, M. Vidyasagar, Robot Modeling and Control, 2006, Ch. 8.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dynamics import ArmDynamics
+from .parameters import ArmParameters
+
+#: Sigma-modification variants (MODEL.md): leak toward 0 (paper) or toward theta_0.
+SIGMA_TO_ZERO = "zero"
+SIGMA_TO_INITIAL = "initial"
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Desired actuator trajectory at one instant: q_d (m), qd_d (m/s), qdd_d (m/s^2)."""
+
+    q_d: np.ndarray
+    qd_d: np.ndarray
+    qdd_d: np.ndarray
+
+
+@dataclass(frozen=True)
+class Saturation:
+    """Elementwise bounds of the actuator force, N."""
+
+    tau_min: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tau_max: np.ndarray = field(default_factory=lambda: np.full(3, 500.0))
+
+    def __post_init__(self) -> None:
+        for name in ("tau_min", "tau_max"):
+            value = np.array(np.broadcast_to(np.asarray(getattr(self, name), float), (3,)))
+            object.__setattr__(self, name, value)
+
+    def problems(self) -> list[str]:
+        """Messages naming each invalid bound (empty when valid)."""
+        found = []
+        for name in ("tau_min", "tau_max"):
+            for i, v in enumerate(getattr(self, name)):
+                if not math.isfinite(v):
+                    found.append(f"{name}[{i + 1}] = {v} is not finite")
+        for i, (lo, hi) in enumerate(zip(self.tau_min, self.tau_max)):
+            if lo > hi:
+                found.append(f"tau_min[{i + 1}] = {lo} > tau_max[{i + 1}] = {hi}")
+        return found
+
+    def apply(self, tau: np.ndarray) -> np.ndarray:
+        return np.minimum(np.maximum(tau, self.tau_min), self.tau_max)
+
+
+class Controller:
+    """Base: a static law ``raw_force`` plus saturation, and optional internal state.
+
+    Subclasses implement ``raw_force(ref, q, qd, h)``; stateful ones also ``state``,
+    ``set_state`` and ``advance``. ``model`` is the controller's own dynamics.
+    """
+
+    #: Which inputs the output depends on (for FMI ModelStructure).
+    uses_hysteresis = False
+
+    def __init__(self, model_params: ArmParameters | None = None,
+                 saturation: Saturation | None = None) -> None:
+        self.model = ArmDynamics(model_params or ArmParameters())
+        self.saturation = saturation or Saturation()
+        problems = self.saturation.problems()
+        if problems:
+            raise ValueError(problems[0])
+
+    def force(self, ref: Reference, q, qd, h=None) -> np.ndarray:
+        """Saturated actuator force (N)."""
+        return self.saturation.apply(self.raw_force(ref, np.asarray(q, float),
+                                                    np.asarray(qd, float), h))
+
+    def raw_force(self, ref: Reference, q, qd, h) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    # stateless by default
+    def state(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def set_state(self, state) -> None:
+        pass
+
+    def advance(self, ref: Reference, q, qd, interval: float, h=None) -> None:
+        """Integrate internal state over ``interval`` s with the inputs held (ZOH)."""
+
+
+def _positive(name: str, value) -> np.ndarray:
+    value = np.array(np.broadcast_to(np.asarray(value, float), (3,)))
+    for i, v in enumerate(value):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{name}[{i + 1}] = {v} must be a finite number > 0")
+    return value
+
+
+def _non_negative(name: str, value) -> np.ndarray:
+    value = np.array(np.broadcast_to(np.asarray(value, float), (3,)))
+    for i, v in enumerate(value):
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name}[{i + 1}] = {v} must be a finite number >= 0")
+    return value
+
+
+class KinematicController(Controller):
+    """tau = K_kin (q_d - q). K_kin (N/m) defaults to 1e5 (MODEL.md): stiff enough that the
+    static error K/(K + K_kin) is below 2 %, which is what a kinematic scheme relies on."""
+
+    def __init__(self, K_kin=1e5, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.K_kin = _positive("K_kin", K_kin)
+
+    def raw_force(self, ref, q, qd, h):
+        return self.K_kin * (ref.q_d - q)
+
+
+class PDFLController(Controller):
+    """PD + feedback linearisation; with ``hysteresis_compensation`` it adds the measured h."""
+
+    def __init__(self, Kp=1e4, Kd=200.0, hysteresis_compensation: bool = False,
+                 **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.Kp, self.Kd = _positive("Kp", Kp), _positive("Kd", Kd)
+        self.hysteresis_compensation = bool(hysteresis_compensation)
+        self.uses_hysteresis = self.hysteresis_compensation
+
+    def raw_force(self, ref, q, qd, h):
+        p = self.model.params
+        q_tilde, qd_tilde = q - ref.q_d, qd - ref.qd_d
+        a = ref.qdd_d - self.Kd * qd_tilde - self.Kp * q_tilde
+        # M a + C qd + G: the forward dynamics' own terms, evaluated once
+        tau = (self.model.mass_matrix(q) @ a + self.model.coriolis_force(q, qd)
+               + self.model.gravity(q) + p.D * qd + p.K * q)
+        if self.hysteresis_compensation:
+            tau = tau + np.asarray(h, float)
+        return tau
+
+
+class AdaptivePassivityController(Controller):
+    """Passivity-based control with adapted theta_hat = [K_hat; D_hat] (see module doc).
+
+    Args:
+        Lambda (1/s), K_G (N s/m): the paper's gains.
+        gamma: adaptation gain multiplying Y^T r (MODEL.md reads the paper's Gamma^-1 = 1e5,
+            "smaller" 1e3 and "bigger" 1e6 all as this factor); 0 freezes theta_hat.
+        sigma (1/s): sigma-modification constant; ``sigma_mode`` "zero" leaks toward 0 (the
+            paper), "initial" toward the initial estimate theta_0.
+        theta_0: initial estimates; default the model's K and D.
+    """
+
+    def __init__(self, Lambda=100.0, K_G=10.0, gamma=1e5, sigma=0.0,
+                 sigma_mode: str = SIGMA_TO_ZERO, theta_0=None, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.Lambda, self.K_G = _positive("Lambda", Lambda), _positive("K_G", K_G)
+        self.gamma = _non_negative("gamma", gamma)
+        self.sigma = _non_negative("sigma", sigma)
+        if sigma_mode not in (SIGMA_TO_ZERO, SIGMA_TO_INITIAL):
+            raise ValueError(f"sigma_mode = {sigma_mode!r} must be 'zero' or 'initial'")
+        self.sigma_mode = sigma_mode
+        p = self.model.params
+        theta_0 = np.concatenate([p.K, p.D]) if theta_0 is None else np.asarray(theta_0, float)
+        if theta_0.shape != (6,) or not np.all(np.isfinite(theta_0)):
+            raise ValueError(f"theta_0 = {theta_0} must be 6 finite numbers")
+        self.theta_0 = theta_0.copy()
+        self.theta_hat = theta_0.copy()
+
+    def errors(self, ref: Reference, q, qd):
+        """(v, a, r): reference velocity (m/s), its rate (m/s^2), filtered error r (m/s)."""
+        q_tilde, qd_tilde = q - ref.q_d, qd - ref.qd_d
+        v = ref.qd_d - self.Lambda * q_tilde
+        a = ref.qdd_d - self.Lambda * qd_tilde
+        return v, a, qd - v
+
+    def raw_force(self, ref, q, qd, h):
+        v, a, r = self.errors(ref, q, qd)
+        model = self.model
+        K_hat, D_hat = self.theta_hat[:3], self.theta_hat[3:]
+        return (model.mass_matrix(q) @ a + model.coriolis_matrix(q, qd) @ v + model.gravity(q)
+                + K_hat * q + D_hat * v - self.K_G * r)
+
+    def state(self) -> np.ndarray:
+        return self.theta_hat.copy()
+
+    def set_state(self, state) -> None:
+        self.theta_hat = np.array(state, float)
+
+    def advance(self, ref, q, qd, interval, h=None) -> None:
+        """Exact solution of the adaptation ODE with Y and r held over the interval:
+        theta' = -gamma Y^T r - sigma (theta - theta_leak) is linear with constant forcing."""
+        q, qd = np.asarray(q, float), np.asarray(qd, float)
+        v, _, r = self.errors(ref, q, qd)
+        gamma = np.concatenate([self.gamma, self.gamma])
+        drive = -gamma * np.concatenate([q * r, v * r])  # -gamma Y^T r
+        sigma = np.concatenate([self.sigma, self.sigma])
+        leak = self.theta_0 if self.sigma_mode == SIGMA_TO_INITIAL else np.zeros(6)
+        theta = self.theta_hat
+        with np.errstate(divide="ignore", invalid="ignore"):
+            decay = np.exp(-sigma * interval)
+            # (1 - e^{-sigma h}) / sigma, which tends to h as sigma -> 0
+            gain = np.where(sigma * interval > 1e-12, -np.expm1(-sigma * interval) / sigma,
+                            interval)
+        self.theta_hat = decay * theta + gain * (drive + sigma * leak)
+
+
+class PassivityController(AdaptivePassivityController):
+    """The passivity law: the adaptive law with the estimates frozen at the model's K, D."""
+
+    def __init__(self, Lambda=100.0, K_G=10.0, **kwargs) -> None:
+        super().__init__(Lambda=Lambda, K_G=K_G, gamma=0.0, sigma=0.0, **kwargs)

@@ -1,0 +1,44 @@
+"""Position sensor: y = q + white noise (MODEL.md "Measurement noise").
+
+One Gaussian sample per actuator per sampling instant (held between samples), drawn from a
+PCG64 generator seeded with ``seed``: the same seed gives bit-identical runs, and a zero
+standard deviation passes q through exactly (no generator call changes y).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class NoisySensor:
+    """Args: std (m, per actuator, per sample, >= 0; default 1e-4 per MODEL.md); seed."""
+
+    def __init__(self, std=1e-4, seed: int = 0) -> None:
+        std = np.array(np.broadcast_to(np.asarray(std, float), (3,)))
+        for i, v in enumerate(std):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"noise_std[{i + 1}] = {v} must be a finite number >= 0")
+        self.std = std
+        self.seed = int(seed)
+        self._rng = np.random.Generator(np.random.PCG64(self.seed))
+        self.noise = self._draw()
+
+    def _draw(self) -> np.ndarray:
+        return self.std * self._rng.standard_normal(3)
+
+    def measure(self, q) -> np.ndarray:
+        """The measurement at the current sample, m."""
+        return np.asarray(q, float) + self.noise
+
+    def advance(self) -> None:
+        """Move to the next sample (draws the next noise vector)."""
+        self.noise = self._draw()
+
+    def state(self) -> dict:
+        return {"rng": self._rng.bit_generator.state, "noise": self.noise.copy()}
+
+    def set_state(self, state: dict) -> None:
+        self._rng.bit_generator.state = state["rng"]
+        self.noise = np.array(state["noise"], float)

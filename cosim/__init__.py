@@ -1,0 +1,1 @@
+"""softarm-cosim tooling: FMU build pipeline and command line (``softarm``)."""

@@ -1,0 +1,171 @@
+/*
+ * Status shim for pythonfmu 0.7 FMUs (Linux).
+ *
+ * pythonfmu's native layer can only return fmi2OK, fmi2Discard (do_step() returned False) or
+ * fmi2Fatal (a Python exception escaped, after which the instance is destroyed). This library
+ * becomes binaries/linux64/<modelIdentifier>.so; it loads the original pythonfmu library
+ * (renamed REAL_LIBRARY, same folder) and forwards every FMI call to it. During a call the
+ * Python slave may call softarm_report_status(status) (through ctypes); the shim then returns
+ * max(status returned by pythonfmu, reported status) instead of fmi2OK / fmi2Discard.
+ *
+ * The reported status is thread-local: pythonfmu runs the Python code on the caller's thread.
+ *
+ * If SOFTARM_LIBPYTHON is defined and the process has no Python symbols (a C/C++ host), that
+ * libpython is loaded with RTLD_GLOBAL first so that pythonfmu's library can bind to it.
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stddef.h>
+#include <stdio.h>
+#include <string.h>
+
+#ifndef REAL_LIBRARY
+#define REAL_LIBRARY "libpythonfmu-export.so"
+#endif
+
+#define EXPORT __attribute__((visibility("default")))
+
+typedef void *fmi2Component;
+typedef void *fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef double fmi2Real;
+typedef int fmi2Integer;
+typedef int fmi2Boolean;
+typedef int fmi2Status;
+typedef int fmi2Type;
+typedef int fmi2StatusKind;
+typedef char fmi2Byte;
+typedef const char *fmi2String;
+enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal };
+
+typedef struct {
+    void (*logger)(void *env, fmi2String instance, fmi2Status status, fmi2String category,
+                   fmi2String message, ...);
+    void *allocateMemory, *freeMemory, *stepFinished;
+    void *componentEnvironment;
+} fmi2CallbackFunctions;
+
+static __thread int reported = fmi2OK;
+
+EXPORT void softarm_report_status(int status)
+{
+    if (status > reported) reported = status;
+}
+
+/* X(name, parameter list, argument list) for every FMI function returning fmi2Status. */
+#define STATUS_FUNCTIONS(X)                                                                      \
+    X(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String k[]),   \
+      (c, on, n, k))                                                                             \
+    X(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0,         \
+                            fmi2Boolean sd, fmi2Real t1), (c, td, tol, t0, sd, t1))              \
+    X(fmi2EnterInitializationMode, (fmi2Component c), (c))                                       \
+    X(fmi2ExitInitializationMode, (fmi2Component c), (c))                                        \
+    X(fmi2Terminate, (fmi2Component c), (c))                                                     \
+    X(fmi2Reset, (fmi2Component c), (c))                                                         \
+    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference r[], size_t n, fmi2Real v[]),     \
+      (c, r, n, v))                                                                              \
+    X(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference r[], size_t n,                  \
+                       fmi2Integer v[]), (c, r, n, v))                                           \
+    X(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference r[], size_t n,                  \
+                       fmi2Boolean v[]), (c, r, n, v))                                           \
+    X(fmi2GetString, (fmi2Component c, const fmi2ValueReference r[], size_t n, fmi2String v[]), \
+      (c, r, n, v))                                                                              \
+    X(fmi2SetReal, (fmi2Component c, const fmi2ValueReference r[], size_t n,                     \
+                    const fmi2Real v[]), (c, r, n, v))                                           \
+    X(fmi2SetInteger, (fmi2Component c, const fmi2ValueReference r[], size_t n,                  \
+                       const fmi2Integer v[]), (c, r, n, v))                                     \
+    X(fmi2SetBoolean, (fmi2Component c, const fmi2ValueReference r[], size_t n,                  \
+                       const fmi2Boolean v[]), (c, r, n, v))                                     \
+    X(fmi2SetString, (fmi2Component c, const fmi2ValueReference r[], size_t n,                   \
+                      const fmi2String v[]), (c, r, n, v))                                       \
+    X(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                               \
+    X(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))                                \
+    X(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                              \
+    X(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *n), (c, s, n))      \
+    X(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n),         \
+      (c, s, b, n))                                                                              \
+    X(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t n,                   \
+                                fmi2FMUstate *s), (c, b, n, s))                                  \
+    X(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu, \
+                                     const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], \
+                                     fmi2Real dz[]), (c, u, nu, z, nz, dv, dz))                  \
+    X(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference r[], size_t n,    \
+                                    const fmi2Integer o[], const fmi2Real v[]), (c, r, n, o, v)) \
+    X(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference r[], size_t n,   \
+                                     const fmi2Integer o[], fmi2Real v[]), (c, r, n, o, v))      \
+    X(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean nosp), (c, t, h, nosp)) \
+    X(fmi2CancelStep, (fmi2Component c), (c))                                                    \
+    X(fmi2GetStatus, (fmi2Component c, fmi2StatusKind k, fmi2Status *v), (c, k, v))              \
+    X(fmi2GetRealStatus, (fmi2Component c, fmi2StatusKind k, fmi2Real *v), (c, k, v))            \
+    X(fmi2GetIntegerStatus, (fmi2Component c, fmi2StatusKind k, fmi2Integer *v), (c, k, v))      \
+    X(fmi2GetBooleanStatus, (fmi2Component c, fmi2StatusKind k, fmi2Boolean *v), (c, k, v))      \
+    X(fmi2GetStringStatus, (fmi2Component c, fmi2StatusKind k, fmi2String *v), (c, k, v))
+
+#define DECLARE(name, params, args) static fmi2Status(*p_##name) params;
+STATUS_FUNCTIONS(DECLARE)
+static fmi2Component (*p_fmi2Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
+                                          const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
+static void (*p_fmi2FreeInstance)(fmi2Component);
+
+static pthread_once_t once = PTHREAD_ONCE_INIT;
+static char load_error[1200] = "";
+
+static void load(void)
+{
+#ifdef SOFTARM_LIBPYTHON
+    if (!dlsym(RTLD_DEFAULT, "Py_IsInitialized")) dlopen(SOFTARM_LIBPYTHON, RTLD_NOW | RTLD_GLOBAL);
+#endif
+    Dl_info self;
+    char path[1024];
+    if (!dladdr((void *)&softarm_report_status, &self) || !self.dli_fname) {
+        snprintf(load_error, sizeof load_error, "status shim: cannot locate itself");
+        return;
+    }
+    snprintf(path, sizeof path, "%s", self.dli_fname);
+    char *slash = strrchr(path, '/');
+    size_t dir = slash ? (size_t)(slash - path + 1) : 0;
+    snprintf(path + dir, sizeof path - dir, "%s", REAL_LIBRARY);
+    void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!lib) {
+        snprintf(load_error, sizeof load_error, "status shim: %s", dlerror());
+        return;
+    }
+#define LOAD(name, params, args) *(void **)(&p_##name) = dlsym(lib, #name);
+    STATUS_FUNCTIONS(LOAD)
+    LOAD(fmi2Instantiate, , )
+    LOAD(fmi2FreeInstance, , )
+}
+
+#define FORWARD(name, params, args)                                                              \
+    EXPORT fmi2Status name params                                                                \
+    {                                                                                            \
+        if (!p_##name) return fmi2Error;                                                         \
+        reported = fmi2OK;                                                                       \
+        fmi2Status shim_status_ = p_##name args;                                                 \
+        int shim_reported_ = reported;                                                           \
+        reported = fmi2OK;                                                                       \
+        if (shim_reported_ > shim_status_ && shim_status_ < fmi2Fatal) return shim_reported_;    \
+        return shim_status_;                                                                     \
+    }
+STATUS_FUNCTIONS(FORWARD)
+
+EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
+EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
+
+EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
+                                     fmi2String resources, const fmi2CallbackFunctions *f,
+                                     fmi2Boolean visible, fmi2Boolean logging)
+{
+    pthread_once(&once, load);
+    if (!p_fmi2Instantiate) {
+        if (f && f->logger) f->logger(f->componentEnvironment, name, fmi2Fatal, "", load_error);
+        return NULL;
+    }
+    return p_fmi2Instantiate(name, type, guid, resources, f, visible, logging);
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component c)
+{
+    if (p_fmi2FreeInstance) p_fmi2FreeInstance(c);
+}

@@ -1,0 +1,127 @@
+"""One FMI 2.0 co-simulation instance loaded through fmpy's low-level API, with its log.
+
+The master and the tests talk to FMUs through this class only: value references are resolved
+once by name, and reads and writes are batched (one fmi2GetReal / fmi2SetReal per call), since
+each FMI call costs microseconds.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.logging import addLoggerProxy
+
+OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
+STATUS_NAMES = ("fmi2OK", "fmi2Warning", "fmi2Discard", "fmi2Error", "fmi2Fatal", "fmi2Pending")
+
+_UNZIPPED: dict[str, tuple[object, str]] = {}
+
+
+def load_description(fmu_path: str | Path):
+    """(modelDescription, unzip directory) of an FMU, extracted once per process."""
+    key = str(Path(fmu_path).resolve())
+    if key not in _UNZIPPED:
+        if not Path(key).is_file():
+            raise FileNotFoundError(f"FMU not found: {key} (build the FMUs with 'softarm build')")
+        _UNZIPPED[key] = (read_model_description(key), extract(key))
+    return _UNZIPPED[key]
+
+
+class FmuInstance:
+    """An instantiated co-simulation FMU.
+
+    Args:
+        fmu_path: the ``.fmu`` file.
+        instance_name: the instance's name (used in logs and error messages).
+        logging: instantiate with loggingOn (pythonfmu drops every message otherwise).
+    """
+
+    def __init__(self, fmu_path: str | Path, instance_name: str = "instance",
+                 logging: bool = True) -> None:
+        self.path = Path(fmu_path)
+        self.name = instance_name
+        self.description, self.unzipdir = load_description(fmu_path)
+        md = self.description
+        self.variables = {v.name: v for v in md.modelVariables}
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.messages: list[tuple[int, str]] = []
+
+        def logger(env, instance, status, category, message):
+            self.messages.append((status, message.decode(errors="replace")))
+
+        # the callbacks must live as long as the instance
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(ctypes.byref(self._callbacks))
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self.unzipdir,
+                             modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging)
+        self._closed = False
+
+    # -- variables ---------------------------------------------------------------------
+    def refs(self, names: Iterable[str]) -> list[int]:
+        """Value references of variables by name (KeyError names the missing one)."""
+        out = []
+        for n in names:
+            if n not in self.vr:
+                raise KeyError(f"{self.name}: the FMU {self.path.name} has no variable {n!r}")
+            out.append(self.vr[n])
+        return out
+
+    def set(self, values: dict) -> None:
+        """Set variables by name; bools go to setBoolean, ints to setInteger, others Real."""
+        groups: dict[str, tuple[list[int], list]] = {"Real": ([], []), "Integer": ([], []),
+                                                     "Boolean": ([], [])}
+        for name, value in values.items():
+            kind = self.variables[name].type if name in self.variables else None
+            if kind is None:
+                raise KeyError(f"{self.name}: the FMU {self.path.name} has no variable {name!r}")
+            refs, vals = groups["Real" if kind not in groups else kind]
+            refs.append(self.vr[name])
+            vals.append(value)
+        if groups["Real"][0]:
+            self.fmu.setReal(groups["Real"][0], [float(v) for v in groups["Real"][1]])
+        if groups["Integer"][0]:
+            self.fmu.setInteger(groups["Integer"][0], [int(v) for v in groups["Integer"][1]])
+        if groups["Boolean"][0]:
+            self.fmu.setBoolean(groups["Boolean"][0], [bool(v) for v in groups["Boolean"][1]])
+
+    def get(self, names: Sequence[str]) -> np.ndarray:
+        """Real values by name, one fmi2GetReal call."""
+        return np.array(self.fmu.getReal(self.refs(names)))
+
+    # -- log -----------------------------------------------------------------------------
+    def log_text(self, status: int | None = None) -> str:
+        """The captured log lines, optionally only those with the given status."""
+        return "\n".join(m for s, m in self.messages if status is None or s == status)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def close(self) -> None:
+        """Terminate (when possible) and free the instance; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.fmu.terminate()
+        except FMICallException:
+            pass
+        self.fmu.freeInstance()
+
+
+__all__ = ["FmuInstance", "FMICallException", "load_description", "STATUS_NAMES",
+           "OK", "WARNING", "DISCARD", "ERROR", "FATAL"]

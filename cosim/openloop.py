@@ -1,0 +1,97 @@
+"""Open-loop run of the plant FMU: ``softarm openloop [--out DIR]``.
+
+The arm starts at rest at the paper's initial tip and receives a staircase of actuator
+forces (N); the FMU is stepped through fmpy at 1 ms. Writes ``openloop.csv`` (time, tau, q,
+qd, h, tip) and ``openloop.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from .build import ensure_built
+from .fmu import FmuInstance
+
+SIGNALS = [f"{n}[{i}]" for n in ("q", "qd", "h", "tip") for i in (1, 2, 3)]
+TAU = ["tau[1]", "tau[2]", "tau[3]"]
+
+
+def force_profile(t: float) -> list[float]:
+    """Staircase of forces (N): hold the start, push actuator 1, then 2, then release."""
+    base = [48.0, 1.5, 0.8]
+    if t >= 0.5:
+        base[0] += 30.0
+    if t >= 1.0:
+        base[1] += 40.0
+    if t >= 1.5:
+        base = [20.0, 20.0, 20.0]
+    return base
+
+
+def simulate(fmu_dir: Path, stop: float = 2.0, step: float = 1e-3) -> tuple[list[str], np.ndarray]:
+    plant = FmuInstance(fmu_dir / "SoftArmPlant.fmu", "plant")
+    try:
+        plant.fmu.setupExperiment(startTime=0.0, stopTime=stop)
+        plant.fmu.enterInitializationMode()
+        plant.fmu.exitInitializationMode()
+        tau_refs, out_refs = plant.refs(TAU), plant.refs(SIGNALS)
+        rows = []
+        n = int(round(stop / step))
+        for k in range(n + 1):
+            t = k * step
+            tau = force_profile(t)
+            plant.fmu.setReal(tau_refs, tau)
+            rows.append([t, *tau, *plant.fmu.getReal(out_refs)])
+            if k < n:
+                plant.fmu.doStep(t, step)
+    finally:
+        plant.close()
+    return ["time", *[f"plant.{n}" for n in TAU + SIGNALS]], np.array(rows)
+
+
+def plot(columns: list[str], data: np.ndarray, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    t = data[:, 0]
+    for i in (1, 2, 3):
+        axes[0].plot(t, data[:, columns.index(f"plant.tau[{i}]")], label=f"tau[{i}]")
+        axes[1].plot(t, 1e3 * data[:, columns.index(f"plant.q[{i}]")], label=f"q[{i}]")
+        axes[2].plot(t, 1e3 * data[:, columns.index(f"plant.tip[{i}]")],
+                     label=f"tip[{i}] ({'xyz'[i - 1]})")
+    for ax, label in zip(axes, ("force (N)", "actuator length change (mm)", "tip (mm)")):
+        ax.set_ylabel(label)
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle("SoftArmPlant FMU, open loop (fmpy, 1 ms steps)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    fmu_dir = ensure_built(Path(args.fmus))
+    columns, data = simulate(fmu_dir, stop=args.stop)
+    with open(out / "openloop.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        writer.writerows(data.tolist())
+    plot(columns, data, out / "openloop.png")
+    print(f"wrote {out / 'openloop.csv'} and {out / 'openloop.png'}")
+    return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="out", help="output folder (default: out)")
+    parser.add_argument("--fmus", default="fmus", help="folder of the FMUs (built if stale)")
+    parser.add_argument("--stop", type=float, default=2.0, help="stop time, s")
