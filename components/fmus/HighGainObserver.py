@@ -1,0 +1,65 @@
+"""FMU of the high-gain observer of the actuator rates (paper Sec. V-A)."""
+
+import numpy as np
+
+from softarm.blocks import declare_model_parameters, model_parameters
+from softarm.fmi import BlockSlave, StepRejected
+from softarm.integrator import IntegrationError
+from softarm.kinematics import inverse_kinematics
+from softarm.observer import DEFAULT_EPS, gains_from_eps
+from softarm.observer import HighGainObserver as Law
+from softarm.parameters import INITIAL_TIP, ArmParameters
+from softarm.plant import PlantStateError
+
+_P = ArmParameters()
+_Q0 = inverse_kinematics(INITIAL_TIP, _P.L0, _P.r)
+_G1, _G2 = gains_from_eps(DEFAULT_EPS)
+
+
+class HighGainObserver(BlockSlave):
+    """q_hat' = qd_hat + g1 (y - q_hat), qd_hat' = Theta0(q_hat, qd_hat, tau) + g2 (y - q_hat)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.input("y", _Q0, "m", "measured actuator lengths")
+        self.input("tau", np.zeros(3), "N", "actuator force applied to the plant")
+        self.input("h", np.zeros(3), "N", "hysteresis force (used when use_hysteresis)")
+        declare_model_parameters(self, whose="the observer's nominal model")
+        self.parameter("g1", _G1, "1/s", "gain on y - q_hat in q_hat' (default 2/eps, eps 2 ms)")
+        self.parameter("g2", _G2, "1/s2", "gain on y - q_hat in qd_hat' (default 1/eps^2)")
+        self.boolean_parameter("use_hysteresis", False,
+                               "the nominal model subtracts the input h (study 4's ideal case)")
+        self.parameter("max_step", 1e-3, "s", "largest internal ROS2 step")
+        self.parameter("q_hat0", _Q0, "m", "initial estimate of q")
+        self.parameter("qd_hat0", np.zeros(3), "m/s", "initial estimate of qd")
+        self.output("q_hat", _Q0, "m", "estimated actuator lengths", depends_on=["q_hat0[i]"])
+        self.output("qd_hat", np.zeros(3), "m/s", "estimated actuator rates",
+                    depends_on=["qd_hat0[i]"])
+        self.observer = None
+
+    def make_observer(self) -> Law:
+        return Law(model_params=model_parameters(self), g1=self.g1, g2=self.g2,
+                   use_hysteresis=self.use_hysteresis, max_step=self.max_step,
+                   q0=self.q_hat0.copy(), qd0=self.qd_hat0.copy())
+
+    def validate_parameters(self):
+        self.make_observer()
+
+    def initialize(self):
+        self.observer = self.make_observer()
+
+    def compute_outputs(self):
+        self.q_hat[:] = self.observer.x_hat[:3]
+        self.qd_hat[:] = self.observer.x_hat[3:]
+
+    def step(self, t, h):
+        try:
+            self.observer.advance(self.y, self.tau, h, self.h)
+        except (PlantStateError, IntegrationError, ValueError) as exc:
+            raise StepRejected(str(exc)) from None
+
+    def internal_state(self):
+        return {"x_hat": self.observer.state()}
+
+    def restore_internal_state(self, state):
+        self.observer.set_state(state["x_hat"])

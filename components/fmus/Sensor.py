@@ -1,0 +1,37 @@
+"""FMU of the position sensor: y = q + white noise (MODEL.md "Measurement noise")."""
+
+import numpy as np
+
+from softarm.fmi import BlockSlave
+from softarm.sensor import NoisySensor
+
+
+class Sensor(BlockSlave):
+    """y = q + white noise, one sample per communication step; the same seed, the same run."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.input("q", np.zeros(3), "m", "true actuator lengths")
+        self.parameter("noise_std", 1e-4, "m", "standard deviation per actuator per sample")
+        self.integer_parameter("seed", 0, "seed of the PCG64 noise generator")
+        self.output("y", np.zeros(3), "m", "measured actuator lengths",
+                    depends_on=["q[i]", "noise_std", "seed"])
+        self.sensor = NoisySensor(0.0, 0)
+
+    def validate_parameters(self):
+        NoisySensor(self.noise_std, self.seed)
+
+    def initialize(self):
+        self.sensor = NoisySensor(self.noise_std, self.seed)
+
+    def compute_outputs(self):
+        self.y[:] = self.sensor.measure(self.q)
+
+    def step(self, t, h):
+        self.sensor.advance()
+
+    def internal_state(self):
+        return {"sensor": self.sensor.state()}
+
+    def restore_internal_state(self, state):
+        self.sensor.set_state(state["sensor"])

@@ -1,0 +1,63 @@
+"""FMU of the desired path: the paper's circle (Eq. 18) or a held tip, in actuator space."""
+
+import numpy as np
+
+from softarm.blocks import DEFAULTS
+from softarm.fmi import BlockSlave
+from softarm.trajectory import CIRCLE, HOLD, TipPath
+
+_PATH = TipPath()
+
+
+class TrajectoryGenerator(BlockSlave):
+    """Desired tip path and its exact inverse kinematics q_d, qd_d, qdd_d."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.boolean_parameter("hold", False, "hold tip_hold instead of following the circle")
+        self.parameter("radius", _PATH.radius, "m", "circle radius")
+        self.parameter("rate", _PATH.rate, "rad/s", "angular rate on the circle")
+        self.parameter("centre", np.array(_PATH.centre), "m",
+                       "circle centre: tip_d = centre + (R sin wt, R cos wt, 0)")
+        self.parameter("tip_hold", np.array(_PATH.hold_tip), "m", "held tip in hold mode")
+        self.parameter("L0", DEFAULTS.L0, "m", "nominal length of the arm (inverse kinematics)")
+        self.parameter("r", DEFAULTS.r, "m", "actuator radius of the arm (inverse kinematics)")
+        spec = ["hold", "radius", "rate", "centre", "tip_hold", "L0", "r"]
+        ref = _PATH.reference(0.0, DEFAULTS.L0, DEFAULTS.r)
+        self.output("q_d", ref.q_d, "m", "desired actuator lengths", depends_on=spec)
+        self.output("qd_d", ref.qd_d, "m/s", "desired actuator rates", depends_on=spec)
+        self.output("qdd_d", ref.qdd_d, "m/s2", "desired actuator accelerations",
+                    depends_on=spec)
+        self.output("tip_d", _PATH.tip(0.0)[0], "m", "desired tip position x, y, z",
+                    depends_on=spec)
+        self.time = 0.0
+        self.path = _PATH
+
+    def make_path(self) -> TipPath:
+        return TipPath(mode=HOLD if self.hold else CIRCLE, radius=self.radius, rate=self.rate,
+                       centre=tuple(self.centre.tolist()), hold_tip=tuple(self.tip_hold.tolist()))
+
+    def validate_parameters(self):
+        path = self.make_path()
+        for name in ("L0", "r"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
+        path.reference(0.0, self.L0, self.r)  # the path must start above the base
+
+    def initialize(self):
+        self.path = self.make_path()
+        self.time = self.start_time
+
+    def compute_outputs(self):
+        ref = self.path.reference(self.time, self.L0, self.r)
+        self.q_d[:], self.qd_d[:], self.qdd_d[:] = ref.q_d, ref.qd_d, ref.qdd_d
+        self.tip_d[:] = self.path.tip(self.time)[0]
+
+    def step(self, t, h):
+        self.time = t + h
+
+    def internal_state(self):
+        return {"time": self.time}
+
+    def restore_internal_state(self, state):
+        self.time = state["time"]

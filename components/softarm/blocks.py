@@ -1,0 +1,126 @@
+"""FMU adapters of the control side: thin layers that map FMI variables onto the plain laws.
+
+Each adapter declares the block's variables (one name per signal, used unchanged in the
+SSP connections, the result columns and the plots) and forwards to ``controllers``,
+``observer``, ``trajectory`` or ``sensor``. The FMU scripts in components/fmus subclass
+these and only say which law they are.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .controllers import Controller, Reference, Saturation
+from .fmi import BlockSlave, StepRejected
+from .parameters import INITIAL_TIP, ArmParameters
+from .plant import PlantStateError
+
+DEFAULTS = ArmParameters()
+REFERENCE_INPUTS = ("q_d", "qd_d", "qdd_d")
+
+
+def declare_model_parameters(block: BlockSlave, prefix: str = "", stiffness_name="K",
+                             damping_name="D", whose="the controller's model") -> None:
+    """The arm parameters of a block's own model (defaults: the plant's, i.e. the paper's)."""
+    p = DEFAULTS
+    block.parameter(stiffness_name, p.K, "N/m", f"stiffness of {whose}")
+    block.parameter(damping_name, p.D, "N.s/m", f"damping of {whose}")
+    block.parameter("m", p.m, "kg", f"mass of {whose}")
+    block.parameter("L0", p.L0, "m", f"nominal length of {whose}")
+    block.parameter("r", p.r, "m", f"actuator radius of {whose}")
+    block.parameter("Ixx", p.Ixx, "kg.m2", f"slice inertia of {whose}")
+    block.parameter("g", p.g, "m/s2", f"z component of gravity in {whose}")
+
+
+def model_parameters(block: BlockSlave, stiffness_name="K", damping_name="D",
+                     hysteresis: bool = False) -> ArmParameters:
+    """ArmParameters from a block's declared model parameters (ValueError names bad ones)."""
+    return ArmParameters(
+        m=block.m, L0=block.L0, r=block.r, Ixx=block.Ixx, g=block.g,
+        K=getattr(block, stiffness_name).copy(), D=getattr(block, damping_name).copy(),
+        hysteresis=hysteresis)
+
+
+class ControllerBlock(BlockSlave):
+    """Shared interface of the controller FMUs (issue contract):
+
+    inputs   q_d[i], qd_d[i], qdd_d[i] (reference, m, m/s, m/s^2), q[i], qd[i] (measured or
+             estimated, m, m/s) and, for laws that use it, h[i] (N)
+    output   tau[i] (N), saturated to [tau_min[i], tau_max[i]], computed from the inputs at the
+             same instant (direct feedthrough, declared in ModelStructure)
+    params   the controller's model K_hat[i], D_hat[i], m, L0, r, Ixx, g; saturation; gains
+    """
+
+    #: the inputs each tau[i] depends on, as BlockSlave depends_on specs
+    tau_depends_on: tuple[str, ...] = ("q_d", "qd_d", "qdd_d", "q", "qd")
+    uses_hysteresis_input = False
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        q0 = np.zeros(3)
+        self.input("q_d", q0, "m", "desired actuator lengths")
+        self.input("qd_d", q0, "m/s", "desired actuator rates")
+        self.input("qdd_d", q0, "m/s2", "desired actuator accelerations")
+        self.input("q", q0, "m", "measured or estimated actuator lengths")
+        self.input("qd", q0, "m/s", "measured or estimated actuator rates")
+        if self.uses_hysteresis_input:
+            self.input("h", q0, "N", "hysteresis force (for hysteresis compensation)")
+        declare_model_parameters(self, stiffness_name="K_hat", damping_name="D_hat")
+        sat = Saturation()
+        self.parameter("tau_min", sat.tau_min, "N", "lower force bound (actuators push only)")
+        self.parameter("tau_max", sat.tau_max, "N", "upper force bound")
+        self.declare_gains()
+        self.output("tau", np.zeros(3), "N", "actuator force command",
+                    depends_on=[*self.tau_depends_on, "K_hat", "D_hat", "m", "L0", "r", "Ixx",
+                                "g", "tau_min[i]", "tau_max[i]", *self.gain_names()])
+        self.controller: Controller | None = None
+
+    # -- what each law adds ------------------------------------------------------------
+    def declare_gains(self) -> None:
+        raise NotImplementedError
+
+    def gain_names(self) -> list[str]:
+        raise NotImplementedError
+
+    def make_controller(self) -> Controller:
+        raise NotImplementedError
+
+    # -- shared plumbing ---------------------------------------------------------------
+    def model_params(self) -> ArmParameters:
+        return model_parameters(self, "K_hat", "D_hat")
+
+    def saturation(self) -> Saturation:
+        return Saturation(tau_min=self.tau_min.copy(), tau_max=self.tau_max.copy())
+
+    def validate_parameters(self):
+        self.make_controller()  # raises ValueError naming the first bad value
+
+    def initialize(self):
+        self.controller = self.make_controller()
+
+    def reference(self) -> Reference:
+        return Reference(self.q_d, self.qd_d, self.qdd_d)
+
+    def hysteresis_input(self):
+        return self.h if self.uses_hysteresis_input else None
+
+    def compute_outputs(self):
+        self.tau[:] = self.controller.force(self.reference(), self.q, self.qd,
+                                            self.hysteresis_input())
+
+    def step(self, t, h):
+        try:
+            self.controller.advance(self.reference(), self.q, self.qd, h,
+                                    self.hysteresis_input())
+        except PlantStateError as exc:  # the controller's model left its domain
+            raise StepRejected(str(exc)) from None
+
+    def internal_state(self):
+        return {"controller": self.controller.state()}
+
+    def restore_internal_state(self, state):
+        self.controller.set_state(state["controller"])
+
+
+__all__ = ["ControllerBlock", "declare_model_parameters", "model_parameters", "DEFAULTS",
+           "INITIAL_TIP", "StepRejected"]

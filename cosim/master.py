@@ -1,0 +1,386 @@
+"""The fixed-step co-simulation master, on fmpy's low-level FMI 2.0 API.
+
+Communication points are ``t_k = t0 + k h`` (computed, never accumulated); the last step is
+shortened if needed so that the run ends exactly at the stop time.
+
+Orderings
+    ``feedthrough`` (default): at every communication point the blocks are visited in the
+    topological order of their direct-feedthrough dependencies (declared in each FMU's
+    ModelStructure): a block's inputs are set from its sources' outputs at the same instant
+    before its outputs are read. A controller therefore sees the measurement of t_k when it
+    computes tau(t_k): no artificial one-step delay. A cycle of feedthrough connections is an
+    algebraic loop, reported with the blocks and connections in it.
+    ``jacobi``: every block reads the outputs that all blocks had after the previous step,
+    as libcosim and Ecos do: at each t_k all outputs are read first, then all inputs set, then
+    all blocks step.
+
+Step rejection (``rollback=True``): the FMU states are saved before each step; if any FMU
+returns fmi2Discard, all are restored and the interval is redone in 2, 4, ... equal
+substeps (inputs exchanged at each substep), up to ``max_halvings`` times.
+
+Failures: any other error status stops the run with :class:`CoSimulationError`, whose
+message names the instance, its FMU, the FMI call, the time and the FMU's log; its
+``result`` holds every row computed up to then.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+from .fmu import DISCARD, STATUS_NAMES, FmuInstance
+from .system import Connection, SystemSpec
+
+FEEDTHROUGH = "feedthrough"
+JACOBI = "jacobi"
+
+
+class CoSimulationError(RuntimeError):
+    """The run stopped; ``result`` holds what was computed up to the failure."""
+
+    def __init__(self, message: str, result: Result) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+class AlgebraicLoopError(ValueError):
+    """A cycle of direct-feedthrough connections."""
+
+
+@dataclass
+class Result:
+    """Recorded signals: ``columns[0] == "time"``, then ``instance.variable``."""
+
+    columns: list[str]
+    rows: list[list[float]] = field(default_factory=list)
+    error: str | None = None
+    wall_time: float = 0.0
+
+    @property
+    def data(self) -> np.ndarray:
+        return np.array(self.rows, dtype=float).reshape(len(self.rows), len(self.columns))
+
+    def column(self, name: str) -> np.ndarray:
+        if name not in self.columns:
+            raise KeyError(f"no recorded signal {name!r}")
+        return self.data[:, self.columns.index(name)]
+
+    def signal(self, instance: str, variable: str, size: int | None = None) -> np.ndarray:
+        """A scalar signal, or the (n, size) array of ``variable[1..size]``."""
+        if size is None:
+            return self.column(f"{instance}.{variable}")
+        idx = [self.columns.index(f"{instance}.{variable}[{i}]") for i in range(1, size + 1)]
+        return self.data[:, idx]
+
+    def to_csv(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(self.columns)
+            writer.writerows(self.rows)
+        return path
+
+
+class _Block:
+    """One instance with its batched value references and preallocated ctypes buffers."""
+
+    def __init__(self, instance: FmuInstance, outputs: list[str], inputs: list[str]) -> None:
+        self.instance = instance
+        self.fmu = instance.fmu
+        self.outputs = outputs
+        self.inputs = inputs
+        self.out_refs = (fmi2ValueReference * len(outputs))(*instance.refs(outputs))
+        self.out_values = (fmi2Real * len(outputs))()
+        self.in_refs = (fmi2ValueReference * len(inputs))(*instance.refs(inputs))
+        self.in_values = (fmi2Real * len(inputs))()
+        self.sources: list[tuple[int, int]] = []  # per input: (block index, output position)
+        self.cache: list[float] = [0.0] * len(outputs)
+
+    def read(self) -> list[float]:
+        if self.outputs:
+            self.fmu.fmi2GetReal(self.fmu.component, self.out_refs, len(self.outputs),
+                                 self.out_values)
+            self.cache = self.out_values[:]
+        return self.cache
+
+    def write(self, blocks: list[_Block]) -> None:
+        if self.inputs:
+            self.in_values[:] = [blocks[b].cache[o] for b, o in self.sources]
+            self.fmu.fmi2SetReal(self.fmu.component, self.in_refs, len(self.inputs),
+                                 self.in_values)
+
+
+def feedthrough_order(system: SystemSpec, depends: dict[str, dict[str, set[str]]]) -> list[str]:
+    """Components in an order where every direct-feedthrough source comes first.
+
+    ``depends[component][output]`` is the set of inputs the output depends on.
+    Raises AlgebraicLoopError naming the blocks and connections of a cycle.
+    """
+    feeding: dict[str, set[str]] = {c.name: set() for c in system.components}
+    edges: dict[tuple[str, str], list[Connection]] = {}
+    for con in system.connections:
+        if any(con.input in inputs for inputs in depends[con.target].values()):
+            feeding[con.target].add(con.source)
+            edges.setdefault((con.source, con.target), []).append(con)
+    order, state = [], {}
+
+    def visit(name, path):
+        if state.get(name) == "done":
+            return
+        if state.get(name) == "active":
+            cycle = path[path.index(name):] + [name]
+            links = [str(edges[(a, b)][0]) for a, b in zip(cycle, cycle[1:])]
+            raise AlgebraicLoopError(
+                "algebraic loop through direct-feedthrough blocks "
+                + " -> ".join(cycle) + " (connections: " + "; ".join(links) + ")")
+        state[name] = "active"
+        for src in sorted(feeding[name]):
+            visit(src, path + [name])
+        state[name] = "done"
+        order.append(name)
+
+    for c in system.components:
+        visit(c.name, [])
+    return order
+
+
+class Master:
+    """Run a :class:`SystemSpec` with fixed communication steps.
+
+    Args:
+        system: the system (e.g. from :func:`cosim.ssp.read_system` or a scenario).
+        fmu_dir: folder resolving components given by FMU name.
+        ordering: "feedthrough" or "jacobi".
+        step: communication step (s); default the system's.
+        rollback: redo discarded steps in smaller substeps through FMU state.
+        progress: show a progress bar on stderr (default: when stderr is a terminal).
+        logging: instantiate the FMUs with loggingOn.
+    """
+
+    def __init__(self, system: SystemSpec, fmu_dir: str | Path = "fmus",
+                 ordering: str = FEEDTHROUGH, step: float | None = None,
+                 rollback: bool = False, max_halvings: int = 4,
+                 progress: bool | None = None, logging: bool = True) -> None:
+        if ordering not in (FEEDTHROUGH, JACOBI):
+            raise ValueError(f"ordering = {ordering!r} must be 'feedthrough' or 'jacobi'")
+        self.system = system
+        self.fmu_dir = Path(fmu_dir)
+        self.ordering = ordering
+        self.step = system.step if step is None else float(step)
+        if not (math.isfinite(self.step) and self.step > 0):
+            raise ValueError(f"step = {self.step} must be a finite number > 0")
+        self.rollback = rollback
+        self.max_halvings = max_halvings
+        self.progress = sys.stderr.isatty() if progress is None else progress
+        self.logging = logging
+
+    # -- set-up ------------------------------------------------------------------------
+    def _instantiate(self, start: float, stop: float):
+        instances: dict[str, FmuInstance] = {}
+        depends: dict[str, dict[str, set[str]]] = {}
+        outputs: dict[str, list[str]] = {}
+        for comp in self.system.components:
+            inst = FmuInstance(self.system.fmu_path(comp, self.fmu_dir), comp.name,
+                               logging=self.logging)
+            instances[comp.name] = inst
+            md = inst.description
+            real_inputs = [v.name for v in md.modelVariables
+                           if v.causality == "input" and v.type == "Real"]
+            deps = {}
+            for u in md.outputs:
+                if u.variable.type != "Real":
+                    continue
+                deps[u.variable.name] = (set(real_inputs) if u.dependencies is None
+                                         else {d.name for d in u.dependencies})
+            depends[comp.name] = deps
+            outputs[comp.name] = list(deps)
+        return instances, depends, outputs
+
+    def run(self, stop_time: float | None = None, start_time: float | None = None) -> Result:
+        """Run from the start to the stop time (defaults: the system's); returns the Result."""
+        t0 = self.system.start_time if start_time is None else start_time
+        stop = self.system.stop_time if stop_time is None else stop_time
+        if not stop > t0:
+            raise ValueError(f"stop time {stop} must be after the start time {t0}")
+        for con in self.system.connections:
+            for end in (con.source, con.target):
+                self.system.component(end)
+        n_full = math.floor((stop - t0) / self.step * (1 + 1e-12))
+        times = [t0 + k * self.step for k in range(n_full + 1)]
+        if stop - times[-1] > 1e-9 * self.step:
+            times.append(stop)
+        else:
+            times[-1] = stop if n_full > 0 else times[-1]
+
+        wall = time.perf_counter()
+        instances, depends, outputs = self._instantiate(t0, stop)
+        order = (feedthrough_order(self.system, depends) if self.ordering == FEEDTHROUGH
+                 else [c.name for c in self.system.components])
+        names = [c.name for c in self.system.components]
+        inputs: dict[str, list[str]] = {n: [] for n in names}
+        for con in self.system.connections:
+            inputs[con.target].append(con.input)
+        blocks = [_Block(instances[n], outputs[n], inputs[n]) for n in names]
+        index = {n: i for i, n in enumerate(names)}
+        for con in self.system.connections:
+            if con.output not in outputs[con.source]:
+                raise ValueError(f"connection {con}: {con.output} is not a Real output of "
+                                 f"{con.source}")
+            blocks[index[con.target]].sources.append(
+                (index[con.source], outputs[con.source].index(con.output)))
+        visit = [blocks[index[n]] for n in order]
+        position = {id(b): i for i, b in enumerate(visit)}
+        self._rewrite = [b for b in visit if any(position[id(blocks[src])] > position[id(b)]
+                                                 for src, _ in b.sources)]
+        result = Result(["time"] + [f"{n}.{o}" for n in names for o in outputs[n]])
+        self._current = ("fmi2Instantiate", None, 0.0)
+        try:
+            self._initialize(instances, blocks, visit, t0, stop)
+            self._loop(blocks, visit, times, result)
+        except FMICallException as exc:
+            result.error = self._describe_failure(exc)
+            raise CoSimulationError(result.error, result) from None
+        except KeyboardInterrupt:
+            result.error = f"interrupted at t = {self._current[2]:.9g} s"
+            raise CoSimulationError(result.error, result) from None
+        finally:
+            result.wall_time = time.perf_counter() - wall
+            for inst in instances.values():
+                try:
+                    inst.close()
+                except Exception:  # freeing must not hide the original error
+                    pass
+        return result
+
+    def _call(self, call: str, inst: FmuInstance, t: float):
+        self._current = (call, inst, t)
+
+    def _describe_failure(self, exc: FMICallException) -> str:
+        call, inst, t = self._current
+        status = STATUS_NAMES[exc.status] if 0 <= exc.status < len(STATUS_NAMES) else exc.status
+        if inst is None:
+            return f"{call} failed with {status} at t = {t:.9g} s"
+        log = inst.log_text()
+        return (f"{inst.name} ({inst.path.name}) returned {status} from {call} at t = {t:.9g} s"
+                + (f"; FMU log:\n{log}" if log else "; the FMU logged nothing"))
+
+    def _initialize(self, instances, blocks, visit, t0, stop):
+        for comp in self.system.components:
+            inst = instances[comp.name]
+            self._call("fmi2SetupExperiment", inst, t0)
+            inst.fmu.setupExperiment(startTime=t0, stopTime=stop)
+            self._call("fmi2EnterInitializationMode", inst, t0)
+            inst.fmu.enterInitializationMode()
+            if comp.parameters:
+                self._call("fmi2Set (parameters)", inst, t0)
+                inst.set(comp.parameters)
+        # initial exchange in initialization mode (outputs are valid there), sources first
+        self._exchange(blocks, visit, t0)
+        for comp in self.system.components:
+            inst = instances[comp.name]
+            self._call("fmi2ExitInitializationMode", inst, t0)
+            inst.fmu.exitInitializationMode()
+
+    def _exchange(self, blocks, visit, t):
+        if self.ordering == FEEDTHROUGH:
+            for block in visit:
+                self._call("fmi2SetReal", block.instance, t)
+                block.write(blocks)
+                self._call("fmi2GetReal", block.instance, t)
+                block.read()
+            # inputs fed (without feedthrough) by blocks visited later, e.g. the plant's tau
+            for block in self._rewrite:
+                self._call("fmi2SetReal", block.instance, t)
+                block.write(blocks)
+        else:
+            for block in blocks:
+                self._call("fmi2GetReal", block.instance, t)
+                block.read()
+            for block in blocks:
+                self._call("fmi2SetReal", block.instance, t)
+                block.write(blocks)
+
+    def _loop(self, blocks, visit, times, result):
+        n = len(times) - 1
+        bar = _Progress(times[0], times[-1]) if self.progress else None
+        for k, t in enumerate(times):
+            self._exchange(blocks, visit, t)
+            row = [t]
+            for block in blocks:
+                row.extend(block.cache)
+            result.rows.append(row)
+            if k == n:
+                break
+            self._advance(blocks, visit, t, times[k + 1] - t)
+            if bar is not None:
+                bar.update(times[k + 1])
+        if bar is not None:
+            bar.close()
+
+    def _advance(self, blocks, visit, t, h):
+        if not self.rollback:
+            for block in blocks:
+                self._call("fmi2DoStep", block.instance, t)
+                block.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            return
+        saved = [b.fmu.getFMUState() for b in blocks]
+        try:
+            for halvings in range(self.max_halvings + 1):
+                pieces = 2**halvings
+                try:
+                    for j in range(pieces):
+                        tj = t + j * h / pieces
+                        if j > 0:
+                            self._exchange(blocks, visit, tj)
+                        for block in blocks:
+                            self._call("fmi2DoStep", block.instance, tj)
+                            block.fmu.doStep(currentCommunicationPoint=tj,
+                                             communicationStepSize=h / pieces)
+                    return
+                except FMICallException as exc:
+                    if exc.status != DISCARD or halvings == self.max_halvings:
+                        raise
+                    for block, state in zip(blocks, saved):
+                        block.fmu.setFMUState(state)
+                    for block in blocks:  # the restored outputs, for the substep exchange
+                        block.read()
+        finally:
+            for block, state in zip(blocks, saved):
+                block.fmu.freeFMUState(state)
+
+
+class _Progress:
+    """A one-line progress bar on stderr."""
+
+    def __init__(self, t0: float, t1: float, width: int = 40) -> None:
+        self.t0, self.t1, self.width = t0, t1, width
+        self.shown = -1
+        self.start = time.perf_counter()
+
+    def update(self, t: float) -> None:
+        fraction = (t - self.t0) / (self.t1 - self.t0)
+        percent = int(fraction * 100)
+        if percent != self.shown:
+            self.shown = percent
+            filled = int(fraction * self.width)
+            elapsed = time.perf_counter() - self.start
+            sys.stderr.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {percent:3d}% "
+                             f"t = {t:.3f} s, {elapsed:.1f} s wall")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+__all__ = ["Master", "Result", "CoSimulationError", "AlgebraicLoopError", "feedthrough_order",
+           "FEEDTHROUGH", "JACOBI"]

@@ -1,0 +1,205 @@
+"""SSP 1.0 system files: write a :class:`SystemSpec` as ``.ssd`` / ``.ssp``, and read one back.
+
+The written SystemStructure.ssd is meant to be accepted unchanged by fmpy's ``read_ssd``
+(schema-validated), libcosim (literal ``ssd:``/``ssc:``/``ssv:`` prefixes, a type element in
+every connector, the first ParameterSet applied) and Ecos (``version="1.0"``). Parameter
+values are inline ``ssv:ParameterSet``s in each component's ParameterBindings; the
+communication step is kept in a DefaultExperiment annotation (SSP 1.0 has no attribute for
+it), with the stop time in ``stopTime``.
+
+The reader understands what the writer writes plus what other tools commonly write:
+components with ``source``, connectors, connections, inline parameter values, and
+DefaultExperiment; it refuses what it cannot honour (parameter files, sub-systems,
+connection transformations) with a message instead of ignoring it.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from fmpy import read_model_description
+
+from .system import ComponentSpec, Connection, SystemSpec
+
+SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+NS = {"ssd": SSD, "ssc": SSC, "ssv": SSV}
+ANNOTATION_TYPE = "org.softarm-cosim.master"
+for prefix, uri in NS.items():
+    ET.register_namespace(prefix, uri)
+
+
+class SSPError(ValueError):
+    """A system file the master cannot run, with the reason."""
+
+
+def _q(prefix: str, tag: str) -> str:
+    return f"{{{NS[prefix]}}}{tag}"
+
+
+def _format(value) -> tuple[str, str]:
+    if isinstance(value, bool):
+        return "Boolean", "true" if value else "false"
+    if isinstance(value, int):
+        return "Integer", str(value)
+    return "Real", repr(float(value))
+
+
+def _connector_types(system: SystemSpec, fmu_dir: Path) -> dict[tuple[str, str], str]:
+    types = {}
+    for comp in system.components:
+        md = read_model_description(str(system.fmu_path(comp, fmu_dir)))
+        for v in md.modelVariables:
+            types[(comp.name, v.name)] = (v.causality, v.type)
+    return types
+
+
+def ssd_xml(system: SystemSpec, fmu_dir: str | Path, source_prefix: str = "resources/") -> str:
+    """The SystemStructure.ssd text of ``system``; FMU sources are ``source_prefix + file``."""
+    fmu_dir = Path(fmu_dir)
+    types = _connector_types(system, fmu_dir)
+    root = ET.Element(_q("ssd", "SystemStructureDescription"), version="1.0", name=system.name)
+    sys_el = ET.SubElement(root, _q("ssd", "System"), name=system.name)
+    if system.description:
+        sys_el.set("description", system.description)
+    elements = ET.SubElement(sys_el, _q("ssd", "Elements"))
+    used: dict[str, list[str]] = {c.name: [] for c in system.components}
+    for con in system.connections:
+        used[con.source].append(con.output)
+        used[con.target].append(con.input)
+    for comp in system.components:
+        fmu = system.fmu_path(comp, fmu_dir)
+        el = ET.SubElement(elements, _q("ssd", "Component"), name=comp.name,
+                           type="application/x-fmu-sharedlibrary", source=source_prefix + fmu.name)
+        connectors = ET.SubElement(el, _q("ssd", "Connectors"))
+        names = list(dict.fromkeys(used[comp.name] + list(comp.parameters)))
+        for name in names:
+            if (comp.name, name) not in types:
+                raise SSPError(f"{comp.name}: {fmu.name} has no variable {name!r}")
+            causality, type_ = types[(comp.name, name)]
+            kind = {"input": "input", "output": "output"}.get(causality, "parameter")
+            c = ET.SubElement(connectors, _q("ssd", "Connector"), name=name, kind=kind)
+            ET.SubElement(c, _q("ssc", type_))
+        if comp.parameters:
+            bindings = ET.SubElement(el, _q("ssd", "ParameterBindings"))
+            binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
+            values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
+            pset = ET.SubElement(values, _q("ssv", "ParameterSet"), version="1.0",
+                                 name="parameters")
+            params = ET.SubElement(pset, _q("ssv", "Parameters"))
+            for name, value in comp.parameters.items():
+                type_, text = _format(value)
+                p = ET.SubElement(params, _q("ssv", "Parameter"), name=name)
+                ET.SubElement(p, _q("ssv", type_), value=text)
+    cons = ET.SubElement(sys_el, _q("ssd", "Connections"))
+    for con in system.connections:
+        ET.SubElement(cons, _q("ssd", "Connection"), startElement=con.source,
+                      startConnector=con.output, endElement=con.target, endConnector=con.input)
+    experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
+                               startTime=repr(system.start_time), stopTime=repr(system.stop_time))
+    annotations = ET.SubElement(experiment, _q("ssc", "Annotations"))
+    annotation = ET.SubElement(annotations, _q("ssc", "Annotation"), type=ANNOTATION_TYPE)
+    ET.SubElement(annotation, "Master", stepSize=repr(system.step))
+    ET.indent(root)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode")
+
+
+def write_ssp(system: SystemSpec, fmu_dir: str | Path, path: str | Path) -> Path:
+    """Write ``path`` (.ssp: a zip with SystemStructure.ssd and resources/<FMU>.fmu)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    xml = ssd_xml(system, fmu_dir)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("SystemStructure.ssd", xml)
+        for fmu in dict.fromkeys(system.fmu_path(c, fmu_dir) for c in system.components):
+            z.write(fmu, "resources/" + fmu.name)
+    return path
+
+
+def write_ssd(system: SystemSpec, fmu_dir: str | Path, path: str | Path) -> Path:
+    """Write a bare .ssd whose FMU sources are relative to the .ssd's folder."""
+    path = Path(path)
+    fmu_dir = Path(fmu_dir).resolve()
+    rel = Path(shutil.os.path.relpath(fmu_dir, path.parent.resolve()))
+    path.write_text(ssd_xml(system, fmu_dir, source_prefix=rel.as_posix().rstrip("/") + "/"))
+    return path
+
+
+def _parse_value(el: ET.Element, where: str):
+    for type_ in ("Real", "Integer", "Boolean"):
+        v = el.find(f"ssv:{type_}", NS)
+        if v is not None:
+            text = v.get("value")
+            if type_ == "Real":
+                return float(text)
+            if type_ == "Integer":
+                return int(text)
+            return text.strip().lower() in ("true", "1")
+    raise SSPError(f"{where}: only Real, Integer and Boolean parameter values are supported")
+
+
+def read_system(path: str | Path) -> tuple[SystemSpec, Path]:
+    """Read an .ssp archive (extracted to a temporary folder) or an .ssd file.
+
+    Returns the system (component FMU paths absolute) and the folder it was read from.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SSPError(f"system file not found: {path}")
+    if zipfile.is_zipfile(path):
+        base = Path(tempfile.mkdtemp(prefix="softarm_ssp_"))
+        with zipfile.ZipFile(path) as z:
+            z.extractall(base)
+        ssd = base / "SystemStructure.ssd"
+        if not ssd.is_file():
+            raise SSPError(f"{path}: no SystemStructure.ssd in the archive")
+    else:
+        base, ssd = path.parent, path
+    try:
+        root = ET.parse(ssd).getroot()
+    except ET.ParseError as exc:
+        raise SSPError(f"{ssd}: not valid XML: {exc}") from None
+    system = root.find("ssd:System", NS)
+    if system is None:
+        raise SSPError(f"{ssd}: no ssd:System element")
+    components = []
+    for el in system.findall("ssd:Elements/*", NS):
+        if el.tag != _q("ssd", "Component"):
+            raise SSPError(f"{ssd}: element {el.tag} (sub-systems are not supported)")
+        name, source = el.get("name"), el.get("source")
+        params = {}
+        for binding in el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+            if binding.get("source"):
+                raise SSPError(f"{ssd}: {name}: parameter files ({binding.get('source')}) "
+                               "are not supported; inline the values")
+            prefix = binding.get("prefix", "")
+            for p in binding.findall("ssd:ParameterValues/ssv:ParameterSet/ssv:Parameters/"
+                                     "ssv:Parameter", NS):
+                params[prefix + p.get("name")] = _parse_value(p, f"{ssd}: {name}.{p.get('name')}")
+        components.append(ComponentSpec(name, str((base / source).resolve()), params))
+    connections = []
+    for c in system.findall("ssd:Connections/ssd:Connection", NS):
+        if len(c):
+            raise SSPError(f"{ssd}: connection {c.get('startElement')}.{c.get('startConnector')}"
+                           " carries a transformation, which the master does not apply")
+        if c.get("startElement") is None or c.get("endElement") is None:
+            raise SSPError(f"{ssd}: connections to the system's own connectors are not "
+                           "supported")
+        connections.append(Connection(c.get("startElement"), c.get("startConnector"),
+                                      c.get("endElement"), c.get("endConnector")))
+    spec = SystemSpec(root.get("name") or system.get("name"), components, connections,
+                      description=system.get("description", ""))
+    experiment = root.find("ssd:DefaultExperiment", NS)
+    if experiment is not None:
+        spec.start_time = float(experiment.get("startTime", spec.start_time))
+        spec.stop_time = float(experiment.get("stopTime", spec.stop_time))
+        for a in experiment.findall("ssc:Annotations/ssc:Annotation", NS):
+            master = a.find("Master")
+            if a.get("type") == ANNOTATION_TYPE and master is not None:
+                spec.step = float(master.get("stepSize", spec.step))
+    return spec, base
