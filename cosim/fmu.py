@@ -28,6 +28,24 @@ STATUS_NAMES = ("fmi2OK", "fmi2Warning", "fmi2Discard", "fmi2Error", "fmi2Fatal"
 
 _UNZIPPED: dict[str, tuple[object, str]] = {}
 
+# fmpy's logger proxy keeps ONE process-wide Python callback (the last one registered), so
+# every instance gets the same dispatcher, which routes each message by its instance name.
+_LOG_TARGETS: dict[str, FmuInstance] = {}
+_ORPHAN_MESSAGES: list[tuple[str, int, str]] = []
+
+
+def _dispatch(env, instance, status, category, message):
+    name = instance.decode(errors="replace") if instance else ""
+    text = message.decode(errors="replace") if message else ""
+    target = _LOG_TARGETS.get(name)
+    if target is not None:
+        target.messages.append((status, text))
+    else:
+        _ORPHAN_MESSAGES.append((name, status, text))
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
+
 
 def load_description(fmu_path: str | Path):
     """(modelDescription, unzip directory) of an FMU, extracted once per process."""
@@ -46,6 +64,8 @@ class FmuInstance:
         fmu_path: the ``.fmu`` file.
         instance_name: the instance's name (used in logs and error messages).
         logging: instantiate with loggingOn (pythonfmu drops every message otherwise).
+
+    Messages are kept per instance name: give live instances distinct names.
     """
 
     def __init__(self, fmu_path: str | Path, instance_name: str = "instance",
@@ -57,13 +77,10 @@ class FmuInstance:
         self.variables = {v.name: v for v in md.modelVariables}
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.messages: list[tuple[int, str]] = []
-
-        def logger(env, instance, status, category, message):
-            self.messages.append((status, message.decode(errors="replace")))
-
+        _LOG_TARGETS[instance_name] = self
         # the callbacks must live as long as the instance
         self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.logger = _LOGGER
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         addLoggerProxy(ctypes.byref(self._callbacks))
@@ -116,6 +133,8 @@ class FmuInstance:
         if self._closed:
             return
         self._closed = True
+        if _LOG_TARGETS.get(self.name) is self:
+            del _LOG_TARGETS[self.name]
         try:
             self.fmu.terminate()
         except FMICallException:

@@ -122,13 +122,19 @@ class _Block:
 def feedthrough_order(system: SystemSpec, depends: dict[str, dict[str, set[str]]]) -> list[str]:
     """Components in an order where every direct-feedthrough source comes first.
 
-    ``depends[component][output]`` is the set of inputs the output depends on.
+    ``depends[component][output]`` is the set of inputs the output depends on. Only
+    connected outputs count; an unconnected output that depends on an input fed by a later
+    block is refreshed after that input is set (see ``Master._exchange``).
     Raises AlgebraicLoopError naming the blocks and connections of a cycle.
     """
     feeding: dict[str, set[str]] = {c.name: set() for c in system.components}
     edges: dict[tuple[str, str], list[Connection]] = {}
+    # Only outputs that feed other blocks matter: an unconnected output that depends on an
+    # input (Gain's y when only its integral is used) cannot close a loop.
+    connected = {(con.source, con.output) for con in system.connections}
     for con in system.connections:
-        if any(con.input in inputs for inputs in depends[con.target].values()):
+        if any(con.input in inputs for output, inputs in depends[con.target].items()
+               if (con.target, output) in connected):
             feeding[con.target].add(con.source)
             edges.setdefault((con.source, con.target), []).append(con)
     order, state = [], {}
@@ -239,8 +245,13 @@ class Master:
                 (index[con.source], outputs[con.source].index(con.output)))
         visit = [blocks[index[n]] for n in order]
         position = {id(b): i for i, b in enumerate(visit)}
-        self._rewrite = [b for b in visit if any(position[id(blocks[src])] > position[id(b)]
-                                                 for src, _ in b.sources)]
+        self._rewrite = []
+        for name, b in zip(order, visit):
+            late = [u for u, (src, _) in zip(b.inputs, b.sources)
+                    if position[id(blocks[src])] > position[id(b)]]
+            if late:
+                reread = any(set(late) & inputs for inputs in depends[name].values())
+                self._rewrite.append((b, reread))
         result = Result(["time"] + [f"{n}.{o}" for n in names for o in outputs[n]])
         self._current = ("fmi2Instantiate", None, 0.0)
         try:
@@ -298,9 +309,12 @@ class Master:
                 self._call("fmi2GetReal", block.instance, t)
                 block.read()
             # inputs fed (without feedthrough) by blocks visited later, e.g. the plant's tau
-            for block in self._rewrite:
+            for block, reread in self._rewrite:
                 self._call("fmi2SetReal", block.instance, t)
                 block.write(blocks)
+                if reread:  # an unconnected output depends on that input: keep the record exact
+                    self._call("fmi2GetReal", block.instance, t)
+                    block.read()
         else:
             for block in blocks:
                 self._call("fmi2GetReal", block.instance, t)

@@ -12,6 +12,7 @@ class Gain(BlockSlave):
         super().__init__(**kwargs)
         self.parameter("k", 2.0, "1", "gain, must be > 0")
         self.parameter("u_max", 1e3, "m", "steps with |u| > u_max are rejected (fmi2Discard)")
+        self.parameter("h_max", 1e3, "s", "steps longer than h_max are rejected (fmi2Discard)")
         self.parameter("noise", 0.0, "m/s", "std. dev. of white noise added to u when integrating")
         self.integer_parameter("seed", 0, "seed of the noise generator")
         self.boolean_parameter("hold", False, "freeze the integral")
@@ -36,6 +37,8 @@ class Gain(BlockSlave):
         np.multiply(self.k, self.u, out=self.y)
 
     def step(self, t, h):
+        if h > self.h_max * (1 + 1e-12):
+            raise StepRejected(f"h = {h:g} s exceeds h_max = {self.h_max:g} s")
         if np.max(np.abs(self.u)) > self.u_max:
             raise StepRejected(f"|u| = {np.max(np.abs(self.u)):g} exceeds u_max = {self.u_max:g}")
         if not self.hold:

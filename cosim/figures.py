@@ -1,0 +1,107 @@
+"""Figures of a study, mirroring the paper's: tracking, 3-D path, control effort, L2 error.
+
+``traces[controller] = (columns, data)`` with the columns time, plant.tip[1..3],
+trajectory.tip_d[1..3], controller.tau[1..3], tip_error (signal names as everywhere else).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+LABELS = {"kinematic": "kinematic", "pdfl": "PD+FL", "pdfl_hc": "PD+FL + hyst. comp.",
+          "passivity": "passivity", "adaptive": "adaptive passivity",
+          "adaptive_sigma": "adaptive + sigma-mod."}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _get(trace, name):
+    columns, data = trace
+    return data[:, columns.index(name)]
+
+
+def study_figures(number: int, title: str, traces: dict, out: Path) -> list[Path]:
+    plt = _plt()
+    out = Path(out)
+    paths = []
+    first = next(iter(traces.values()))
+    t = _get(first, "time")
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for i, axis in enumerate("xyz"):
+        ax = axes[i]
+        ax.plot(t, 1e3 * _get(first, f"trajectory.tip_d[{i + 1}]"), "k--", lw=1.2,
+                label="target")
+        for controller, trace in traces.items():
+            ax.plot(_get(trace, "time"), 1e3 * _get(trace, f"plant.tip[{i + 1}]"), lw=1,
+                    label=LABELS.get(controller, controller))
+        ax.set_ylabel(f"tip {axis} (mm)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(f"Study {number}: {title} - tip tracking")
+    fig.tight_layout()
+    paths.append(_save(fig, out / f"study{number}_tracking.png", plt))
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(*(1e3 * _get(first, f"trajectory.tip_d[{i}]") for i in (1, 2, 3)), "k--", lw=1.2,
+            label="target")
+    for controller, trace in traces.items():
+        ax.plot(*(1e3 * _get(trace, f"plant.tip[{i}]") for i in (1, 2, 3)), lw=0.8,
+                label=LABELS.get(controller, controller))
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
+    ax.legend(fontsize=8)
+    ax.set_title(f"Study {number}: tip paths")
+    paths.append(_save(fig, out / f"study{number}_path3d.png", plt))
+
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharey="row")
+    for i in range(3):
+        for col, (lo, hi) in enumerate(((0.0, 0.3), (t[0], t[-1]))):
+            ax = axes[i, col]
+            for controller, trace in traces.items():
+                tt = _get(trace, "time")
+                keep = (tt >= lo) & (tt <= hi)
+                ax.plot(tt[keep], _get(trace, f"controller.tau[{i + 1}]")[keep], lw=0.8,
+                        label=LABELS.get(controller, controller))
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(f"tau[{i + 1}] (N)")
+    axes[0, 0].set_title("transient (0-0.3 s)")
+    axes[0, 1].set_title("whole run")
+    axes[0, 1].legend(fontsize=8, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
+    fig.suptitle(f"Study {number}: control effort")
+    fig.tight_layout()
+    paths.append(_save(fig, out / f"study{number}_effort.png", plt))
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for controller, trace in traces.items():
+        ax.semilogy(_get(trace, "time"), np.maximum(_get(trace, "tip_error"), 1e-9), lw=0.9,
+                    label=LABELS.get(controller, controller))
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("|tip - tip_d| (m)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(f"Study {number}: time-varying L2 tip error")
+    fig.tight_layout()
+    paths.append(_save(fig, out / f"study{number}_error.png", plt))
+    return paths
+
+
+def _save(fig, path: Path, plt) -> Path:
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
