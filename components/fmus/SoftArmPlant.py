@@ -42,6 +42,12 @@ class SoftArmPlant(BlockSlave):
         self.output("tip", tip_position(_Q0, p.L0, p.r), "m", "tip position x, y, z",
                     depends_on=["q0", "L0", "r"])
         self.model = SoftArmModel(p)
+        # q, qd and h are views into one state vector x = (q, qd, h): a step reads x with one
+        # tolist() and writes it back with one assignment instead of concatenating three
+        # arrays and copying three slices. BlockSlave only needs each name to be a float
+        # array that is updated in place, which views are.
+        self._x = np.concatenate([self.q, self.qd, self.h])
+        self.q, self.qd, self.h = self._x[0:3], self._x[3:6], self._x[6:9]
 
     def _params(self) -> ArmParameters:
         return ArmParameters(
@@ -60,12 +66,11 @@ class SoftArmPlant(BlockSlave):
         self.q[:], self.qd[:], self.h[:] = self.q0, self.qd0, self.h0
 
     def compute_outputs(self):
-        self.tip[:] = tip_position(self.q, self.L0, self.r)
+        self.tip = tip_position(self.q, self.L0, self.r)  # a fresh array: no copy needed
 
     def step(self, t, h):
-        x = np.concatenate([self.q, self.qd, self.h])
         try:
-            x = self.model.advance(x, self.tau, h)
+            x = self.model.advance(self._x, self.tau, h)
         except (PlantStateError, IntegrationError) as exc:
             raise StepRejected(str(exc)) from None
-        self.q[:], self.qd[:], self.h[:] = x[:3], x[3:6], x[6:]
+        self._x[:] = x  # q, qd, h at once (views); nothing changed if the step was rejected

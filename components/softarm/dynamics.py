@@ -20,12 +20,17 @@ C = A^T C_s A and G = A^T G_s follow by the tensor rule of a linear change of co
 The shape integrals are entire functions of S. ``shape_integrals_quadrature`` evaluates them
 by Gauss-Legendre quadrature (the reference: converges to machine precision with about 12
 nodes over the workspace, see tests). The fast path integrates their Taylor series in S
-term by term (int_0^1 xi^p dxi = 1/(p+1) exactly) and evaluates one polynomial per
-integral; it is used up to phi = 4 rad, where it agrees with quadrature to ~1e-15 relative,
-and quadrature takes over beyond.
+term by term (int_0^1 xi^p dxi = 1/(p+1) exactly) and evaluates the seven polynomials and
+their seven derivatives with ONE matrix-vector product against the powers of S; it is used
+up to phi = 4 rad, where it agrees with quadrature to ~1e-15 relative, and quadrature takes
+over beyond.
 
 The forward dynamics then needs no 3x3 matrix algebra: the Coriolis vector follows from the
 Lagrangian in closed form, and M_s has a 2x2-plus-scalar structure that is inverted by hand.
+``forward`` is the plant's hot path (two calls per integration step): it works on plain
+Python floats, because with three coordinates numpy's per-call overhead (about 1 us here)
+costs far more than the arithmetic. The matrix-valued methods above it are the readable
+reference that the tests hold it to.
 """
 
 from __future__ import annotations
@@ -60,7 +65,12 @@ SHAPE_NAMES = tuple(SHAPE_INTEGRANDS)
 
 #: Bending angle up to which the series path is used, rad.
 SERIES_MAX_PHI = 4.0
+#: Taylor terms of each kernel product when building the series (exact coefficients).
 _SERIES_TERMS = 48
+#: Polynomial coefficients kept (degree + 1). Up to S = SERIES_MAX_PHI**2 = 16 the terms
+#: beyond S**23 sum to less than 2e-18 of each integral's scale (sum |c_k| S^k), so 26 keeps
+#: a margin; evaluating 48 terms would cost twice as much in np.power for no digit.
+_SERIES_KEPT = 26
 
 
 def _kernel_series(name: str, terms: int) -> np.ndarray:
@@ -143,26 +153,40 @@ class ArmDynamics:
         p = self.params
         self.A = actuator_to_arc(p.r)
         self.A_inv = arc_to_actuator(p.r)
-        series = _shape_series()
-        powers = np.arange(series.shape[1])
+        series = _shape_series()[:, :_SERIES_KEPT]
+        powers = np.arange(_SERIES_KEPT)
         derivative = np.zeros_like(series)
         derivative[:, :-1] = series[:, 1:] * powers[1:]
-        self._series = np.vstack([series, derivative])
+        # rows: the 7 integrals, then their 7 S-derivatives; one np.dot evaluates all 14
+        self._series = np.ascontiguousarray(np.vstack([series, derivative]))
         self._powers = powers.astype(float)
         self._power_buffer = np.empty(powers.size)
         self._value_buffer = np.empty(2 * len(SHAPE_NAMES))
         self._series_max_S = SERIES_MAX_PHI**2
+        # plain-float copies of the parameters for the hot path (ArmParameters is frozen)
+        self._m, self._ixx, self._mg = float(p.m), float(p.Ixx), float(p.m * p.g)
+        self._L0, self._r = float(p.L0), float(p.r)
+        # M = A^T M_s A written out (see _mass_lists): A's bending rows give
+        # A_u^T A_u + A_w^T A_w = (2 / (3 r^2)) (I - J/3), J the all-ones matrix.
+        self._bend_diag = 4.0 / (9.0 * p.r * p.r)
+        self._bend_off = -2.0 / (9.0 * p.r * p.r)
 
     # -- shape integrals -------------------------------------------------------------
     def shape_integrals(self, S: float) -> tuple[list[float], list[float]]:
         """Values and S-derivatives of the shape integrals (order of ``SHAPE_NAMES``)."""
+        both = self._shape_values(S)
+        return both[:7], both[7:]
+
+    def _shape_values(self, S: float) -> list[float]:
+        """The 7 shape integrals followed by their 7 S-derivatives, as one list of floats."""
         if S <= self._series_max_S:
-            np.power(S, self._powers, out=self._power_buffer)
-            both = np.dot(self._series, self._power_buffer, out=self._value_buffer).tolist()
-            return both[:7], both[7:]
+            # Three numpy calls in all (power vector, product, conversion): their overhead,
+            # not the 14 x 26 multiply-adds, is the cost.
+            powers = np.power(S, self._powers, out=self._power_buffer)
+            return np.dot(self._series, powers, out=self._value_buffer).tolist()
         step = 1e-30
         f = shape_integrals_quadrature(S + 1j * step, nodes=48)
-        return f.real.tolist(), (f.imag / step).tolist()
+        return f.real.tolist() + (f.imag / step).tolist()
 
     def _arc(self, q) -> tuple[float, float, float]:
         p = self.params
@@ -246,19 +270,30 @@ class ArmDynamics:
         """C(q, qd) qd (N), from the Lagrangian in arc coordinates (no matrices)."""
         L, u, w = self._arc(q)
         Ld, ud, wd = self._arc_rate(qd)
-        n_L, n_u, n_w = self._coriolis_arc(L, u, w, Ld, ud, wd, self.arc_inertia(L, u * u + w * w))
+        n_L, n_u, n_w = self._coriolis_arc(L, u, w, Ld, ud, wd, self._shape_values(u * u + w * w))
         return self.A.T @ np.array([n_L, n_u, n_w])
 
-    def _coriolis_arc(self, L, u, w, Ld, ud, wd, k: ArcInertia):
-        m = self.params.m
+    def _coriolis_arc(self, L, u, w, Ld, ud, wd, shape):
+        """n = C_s(s, sdot) sdot in arc coordinates from the 14 values of ``_shape_values``.
+
+        With beta = b . bdot and v2 = |bdot|^2, the Euler-Lagrange equations of
+        T = (e Ld^2 + 2 d Ld beta + a v2 + c beta^2) / 2 give n_L along L and
+        along_b b + along_bd bdot in the bending plane (the _p suffix is d/dS).
+        """
+        m, ixx = self._m, self._ixx
+        _, d0, av, cv, aw, cw, _, e0p, d0p, avp, cvp, awp, cwp, _ = shape
+        mL = m * L
+        mL2 = mL * L
+        d, c = mL * d0, mL2 * cv + ixx * cw
+        e_p, d_p = m * e0p, mL * d0p
+        a_p, c_p = mL2 * avp + ixx * awp, mL2 * cvp + ixx * cwp
         beta = u * ud + w * wd
         v2 = ud * ud + wd * wd
-        mL = m * L
-        n_L = 2 * k.e_p * beta * Ld + 2 * k.d_p * beta * beta + (k.d - mL * k.av) * v2 \
-            - mL * k.cv * beta * beta
-        along_b = (m * k.d0 - k.e_p) * Ld * Ld + 2 * mL * k.cv * Ld * beta \
-            + k.c_p * beta * beta + (k.c - k.a_p) * v2
-        along_bd = 2 * mL * k.av * Ld + 2 * k.a_p * beta
+        n_L = 2 * e_p * beta * Ld + 2 * d_p * beta * beta + (d - mL * av) * v2 \
+            - mL * cv * beta * beta
+        along_b = (m * d0 - e_p) * Ld * Ld + 2 * mL * cv * Ld * beta \
+            + c_p * beta * beta + (c - a_p) * v2
+        along_bd = 2 * mL * av * Ld + 2 * a_p * beta
         return n_L, along_b * u + along_bd * ud, along_b * w + along_bd * wd
 
     def accelerations(self, q, qd, force) -> np.ndarray:
@@ -272,40 +307,76 @@ class ArmDynamics:
         ``with_mass`` also returns M(q) as nested lists, sharing the shape integrals (the
         integrator needs both at the start of each step). Raises ValueError when L <= 0.
         """
-        p = self.params
-        L, u, w = self._arc(q)
-        Ld, ud, wd = self._arc_rate(qd)
-        S = u * u + w * w
+        q1, q2, q3 = q.tolist() if isinstance(q, np.ndarray) else q
+        v1, v2, v3 = qd.tolist() if isinstance(qd, np.ndarray) else qd
+        f1, f2, f3 = force.tolist() if isinstance(force, np.ndarray) else force
+        *qdd, M = self._forward(q1, q2, q3, v1, v2, v3, f1, f2, f3, with_mass)
+        return qdd, M
+
+    def _forward(self, q1, q2, q3, v1, v2, v3, f1, f2, f3, with_mass):
+        """``forward`` on nine floats, returning (qdd1, qdd2, qdd3, M or None)."""
+        r, m = self._r, self._m
+        # arc coordinates s = (L, u, w) and rates, as in _arc
+        L = self._L0 + (q1 + q2 + q3) / 3.0
+        u = (q2 + q3 - 2.0 * q1) / (3.0 * r)
+        w = SQRT3 * (q3 - q2) / (3.0 * r)
+        Ld = (v1 + v2 + v3) / 3.0
+        ud = (v2 + v3 - 2.0 * v1) / (3.0 * r)
+        wd = SQRT3 * (v3 - v2) / (3.0 * r)
         if not L > 0:
             raise ValueError(f"arc length L = {L} m must be > 0")
-        k = self.arc_inertia(L, S)
-        n_L, n_u, n_w = self._coriolis_arc(L, u, w, Ld, ud, wd, k)
-        f1, f2, f3 = force.tolist() if isinstance(force, np.ndarray) else force
-        mg = p.m * p.g
-        # right-hand side in arc coordinates: A^-T force - n - G_s
-        r_L = f1 + f2 + f3 - n_L + mg * k.u0
-        r_u = p.r * (0.5 * (f2 + f3) - f1) - n_u + 2 * mg * L * k.u0_p * u
-        r_w = p.r * SQRT3 / 2 * (f3 - f2) - n_w + 2 * mg * L * k.u0_p * w
+        S = u * u + w * w
+        shape = self._shape_values(S)
+        e0, d0, av, cv, aw, cw, u0 = shape[:7]
+        u0_p = shape[13]
+        # the scalar blocks of M_s (module doc; same as ArcInertia)
+        mL = m * L
+        e, d = m * e0, mL * d0
+        a, c = mL * L * av + self._ixx * aw, mL * L * cv + self._ixx * cw
+        n_L, n_u, n_w = self._coriolis_arc(L, u, w, Ld, ud, wd, shape)
+        mg = self._mg
+        # right-hand side in arc coordinates: A^-T force - n - G_s, G_s = -m g (u0, 2 L u0_p b)
+        grav_b = 2.0 * mg * L * u0_p
+        r_L = f1 + f2 + f3 - n_L + mg * u0
+        r_u = r * (0.5 * (f2 + f3) - f1) - n_u + grav_b * u
+        r_w = r * SQRT3 / 2 * (f3 - f2) - n_w + grav_b * w
+        # M_s sdd = r_s: the components along b and across it decouple (a I + c b b^T)
         r_b = u * r_u + w * r_w
-        a_cS = k.a + k.c * S
-        det = k.e * a_cS - k.d * k.d * S
-        Ldd = (a_cS * r_L - k.d * r_b) / det
-        b_bdd = (k.e * r_b - k.d * S * r_L) / det
-        along = k.d * Ldd + k.c * b_bdd
-        udd = (r_u - along * u) / k.a
-        wdd = (r_w - along * w) / k.a
-        r = p.r
-        qdd = [
-            Ldd - r * udd,
-            Ldd + r * (0.5 * udd - SQRT3 / 2 * wdd),
-            Ldd + r * (0.5 * udd + SQRT3 / 2 * wdd),
-        ]
-        return qdd, (self._mass_from_inertia(k, u, w).tolist() if with_mass else None)
+        a_cS = a + c * S
+        det = e * a_cS - d * d * S
+        Ldd = (a_cS * r_L - d * r_b) / det
+        b_bdd = (e * r_b - d * S * r_L) / det
+        along = d * Ldd + c * b_bdd
+        udd = (r_u - along * u) / a
+        wdd = (r_w - along * w) / a
+        # qdd = A^-1 sdd: l_i = dL - r b . d_i
+        return (Ldd - r * udd,
+                Ldd + r * (0.5 * udd - SQRT3 / 2 * wdd),
+                Ldd + r * (0.5 * udd + SQRT3 / 2 * wdd),
+                self._mass_lists(e, d, a, c, u, w) if with_mass else None)
+
+    def _mass_lists(self, e, d, a, c, u, w):
+        """M = A^T M_s A as nested lists, written out: with A's rows A_L = (1, 1, 1)/3 and
+        g = u A_u + w A_w (the bending row along b),
+
+            M[j][k] = e/9 + d/3 (g_j + g_k) + a (A_u^T A_u + A_w^T A_w)[j][k] + c g_j g_k.
+        """
+        inv3r = 1.0 / (3.0 * self._r)
+        g1 = -2.0 * u * inv3r
+        g2 = (u - SQRT3 * w) * inv3r
+        g3 = (u + SQRT3 * w) * inv3r
+        base, d3 = e / 9.0, d / 3.0
+        diag, off = base + a * self._bend_diag, base + a * self._bend_off
+        m11 = diag + 2.0 * d3 * g1 + c * g1 * g1
+        m22 = diag + 2.0 * d3 * g2 + c * g2 * g2
+        m33 = diag + 2.0 * d3 * g3 + c * g3 * g3
+        m12 = off + d3 * (g1 + g2) + c * g1 * g2
+        m13 = off + d3 * (g1 + g3) + c * g1 * g3
+        m23 = off + d3 * (g2 + g3) + c * g2 * g3
+        return [[m11, m12, m13], [m12, m22, m23], [m13, m23, m33]]
 
     def _mass_from_inertia(self, k: ArcInertia, u: float, w: float) -> np.ndarray:
-        du, dw, cuw = k.d * u, k.d * w, k.c * u * w
-        M_s = np.array([[k.e, du, dw], [du, k.a + k.c * u * u, cuw], [dw, cuw, k.a + k.c * w * w]])
-        return self.A.T @ M_s @ self.A
+        return np.array(self._mass_lists(k.e, k.d, k.a, k.c, u, w))
 
 
 def mass_matrix_quadrature(q, params: ArmParameters, nodes: int = 16) -> np.ndarray:

@@ -45,6 +45,28 @@ def ros2_step(
     return y_new
 
 
+def ros2_step_lists(
+    f: Callable[[list[float]], list[float]],
+    solve: Callable[[list[float]], list[float]],
+    y: list[float],
+    h: float,
+    f0: list[float] | None = None,
+) -> list[float]:
+    """:func:`ros2_step` on plain lists of floats, with the same formulas.
+
+    For small systems (the plant has nine states) numpy's per-call overhead costs more than
+    the arithmetic, so the stage combinations are list comprehensions over zip.
+    """
+    k1 = solve(f(y) if f0 is None else f0)
+    f1 = f([a + h * b for a, b in zip(y, k1)])
+    k2 = solve([a - 2.0 * b for a, b in zip(f1, k1)])
+    c1, c2 = 1.5 * h, 0.5 * h
+    y_new = [a + c1 * b + c2 * c for a, b, c in zip(y, k1, k2)]
+    if not all(map(math.isfinite, y_new)):
+        raise IntegrationError(f"non-finite state after a step of {h} s")
+    return y_new
+
+
 def substeps(interval: float, max_step: float) -> int:
     """Number of equal substeps of at most ``max_step`` that cover ``interval``."""
     return max(1, math.ceil(interval / max_step * (1 - 1e-12)))

@@ -139,9 +139,12 @@ def backbone_jacobians(q, xi, L0: float, r: float) -> tuple[np.ndarray, np.ndarr
 
 def tip_position(q, L0: float, r: float) -> np.ndarray:
     """Tip position P(1) (m); real q takes a scalar fast path, complex q the backbone."""
-    if np.iscomplexobj(q):
+    if isinstance(q, np.ndarray) and q.dtype == np.float64:
+        q1, q2, q3 = q.tolist()  # the common case first: np.iscomplexobj alone costs ~1 us
+    elif np.iscomplexobj(q):
         return backbone(q, 1.0, L0, r)[1][0]
-    q1, q2, q3 = np.asarray(q, float).tolist()
+    else:
+        q1, q2, q3 = np.asarray(q, float).tolist()
     L = L0 + (q1 + q2 + q3) / 3.0
     u = (q2 + q3 - 2.0 * q1) / (3.0 * r)
     w = SQRT3 * (q3 - q2) / (3.0 * r)

@@ -11,8 +11,10 @@ the elastic, damping and hysteresis couplings with the mass matrix frozen
 (d qd'/dq ~ -M^-1 K, d qd'/dqd ~ -M^-1 D, and the Bouc-Wen slopes). The Coriolis and
 gravity derivatives are left out; ROS2 keeps second order for any W.
 
-The state and every intermediate are plain Python floats: with three actuators, numpy's
-per-call overhead would cost more than the arithmetic.
+The state and every intermediate are plain Python floats (and a step is
+``integrator.ros2_step_lists``): with three actuators, numpy's per-call overhead (about 1 us
+here) would cost more than the arithmetic. The hot path therefore unpacks lists into named
+locals instead of slicing and zipping them.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ import math
 import numpy as np
 
 from .dynamics import ArmDynamics
-from .hysteresis import bouc_wen_rate, bouc_wen_slopes
-from .integrator import GAMMA, IntegrationError, ros2_step, substeps
+from .hysteresis import lane_rate, lane_slopes
+from .integrator import GAMMA, IntegrationError, ros2_step_lists, substeps
 from .kinematics import inverse_kinematics, tip_position
 from .parameters import INITIAL_TIP, ArmParameters
 
@@ -76,52 +78,71 @@ class SoftArmModel:
     def _derivative(self, x, tau, with_mass: bool = False):
         if isinstance(x, np.ndarray):
             x = x.tolist()
-        q, qd, h = x[0:3], x[3:6], x[6:9]
-        force = [t - d * v - k * x for t, d, v, k, x in zip(tau, self._D, qd, self._K, q)]
+        q1, q2, q3, v1, v2, v3, h1, h2, h3 = x
+        t1, t2, t3 = tau
+        (K1, K2, K3), (D1, D2, D3) = self._K, self._D
+        # the generalized force that ArmDynamics.forward balances: tau - D qd - K q - H
+        f1 = t1 - D1 * v1 - K1 * q1
+        f2 = t2 - D2 * v2 - K2 * q2
+        f3 = t3 - D3 * v3 - K3 * q3
         if self.params.hysteresis:
-            force = [f - hi for f, hi in zip(force, h)]
-            h_rate = bouc_wen_rate(qd, h, *self._bw)
+            f1, f2, f3 = f1 - h1, f2 - h2, f3 - h3
+            (al1, al2, al3), (be1, be2, be3), (ga1, ga2, ga3) = self._bw
+            hr1 = lane_rate(v1, h1, al1, be1, ga1)
+            hr2 = lane_rate(v2, h2, al2, be2, ga2)
+            hr3 = lane_rate(v3, h3, al3, be3, ga3)
         else:
-            h_rate = [0.0, 0.0, 0.0]
+            hr1 = hr2 = hr3 = 0.0
         try:
-            qdd, M = self.dynamics.forward(q, qd, force, with_mass)
+            qdd1, qdd2, qdd3, M = self.dynamics._forward(q1, q2, q3, v1, v2, v3, f1, f2, f3,
+                                                         with_mass)
         except ValueError as exc:
             raise PlantStateError(str(exc)) from None
-        return [*qd, *qdd, *h_rate], M
+        return [v1, v2, v3, qdd1, qdd2, qdd3, hr1, hr2, hr3], M
 
     def _w_solver(self, x, step: float, M):
-        """(I - GAMMA step W)^-1 for the stiff part W of the Jacobian at x (see module doc);
-        M is the mass matrix at x as nested lists."""
+        """v -> (I - GAMMA step W)^-1 v on lists, for the stiff part W of the Jacobian at x
+        (see module doc); M is the mass matrix at x as nested lists.
+
+        With kq = rq + gh kv and kh = (rh + gh s_qd kv) / den (den = 1 - gh s_h), the
+        velocity block is (M + gh D + gh^2 K + gh^2 s_qd / den) kv = M rv - gh K rq - gh rh / den,
+        gh = GAMMA step. Without hysteresis s_qd = s_h = 0, so kh = rh (which is then 0).
+        """
         gh = GAMMA * step
-        qd, h = x[3:6], x[6:9]
-        K, D = self._K, self._D
-        hysteresis = self.params.hysteresis
-        if hysteresis:
-            slope_qd, slope_h = bouc_wen_slopes(qd, h, *self._bw)
-            # Only the damping part of dh'/dh: 1 - gh*slope stays >= 1.
-            den = [1.0 - gh * min(s, 0.0) for s in slope_h]
-            coupling = [gh * gh * s / d for s, d in zip(slope_qd, den)]
+        (m11, m12, m13), (_, m22, m23), (_, _, m33) = M
+        (K1, K2, K3), (D1, D2, D3) = self._K, self._D
+        if self.params.hysteresis:
+            _, _, _, v1, v2, v3, h1, h2, h3 = x
+            (al1, al2, al3), (be1, be2, be3), (ga1, ga2, ga3) = self._bw
+            s1, sh1 = lane_slopes(v1, h1, al1, be1, ga1)
+            s2, sh2 = lane_slopes(v2, h2, al2, be2, ga2)
+            s3, sh3 = lane_slopes(v3, h3, al3, be3, ga3)
+            # Only the damping part of dh'/dh: den = 1 - gh*slope stays >= 1; n = 1/den.
+            n1 = 1.0 / (1.0 - gh * sh1) if sh1 < 0.0 else 1.0
+            n2 = 1.0 / (1.0 - gh * sh2) if sh2 < 0.0 else 1.0
+            n3 = 1.0 / (1.0 - gh * sh3) if sh3 < 0.0 else 1.0
         else:
-            coupling = [0.0] * 3
-        W = [row[:] for row in M]
-        for i in range(3):
-            W[i][i] += gh * D[i] + gh * gh * K[i] + coupling[i]
-        W_inv = _inverse3(W)
+            n1 = n2 = n3 = 1.0
+            s1 = s2 = s3 = 0.0
+        gh2 = gh * gh
+        w11, w12, w13, w22, w23, w33 = _inverse3_symmetric(
+            m11 + gh * D1 + gh2 * (K1 + s1 * n1), m12, m13,
+            m22 + gh * D2 + gh2 * (K2 + s2 * n2), m23,
+            m33 + gh * D3 + gh2 * (K3 + s3 * n3))
+        gk1, gk2, gk3 = gh * K1, gh * K2, gh * K3
+        gn1, gn2, gn3 = gh * n1, gh * n2, gh * n3
+        gs1, gs2, gs3 = gn1 * s1, gn2 * s2, gn3 * s3
 
         def solve(r):
-            rq0, rq1, rq2, rv0, rv1, rv2, rh0, rh1, rh2 = r.tolist()
-            rhs = [m0 * rv0 + m1 * rv1 + m2 * rv2 for m0, m1, m2 in M]
-            rhs = [b - gh * k * rq for b, k, rq in zip(rhs, K, (rq0, rq1, rq2))]
-            if hysteresis:
-                rhs = [b - gh * rh / d for b, rh, d in zip(rhs, (rh0, rh1, rh2), den)]
-            kv = [w0 * rhs[0] + w1 * rhs[1] + w2 * rhs[2] for w0, w1, w2 in W_inv]
-            kq = [rq0 + gh * kv[0], rq1 + gh * kv[1], rq2 + gh * kv[2]]
-            if hysteresis:
-                kh = [(rh + gh * s * v) / d
-                      for rh, s, v, d in zip((rh0, rh1, rh2), slope_qd, kv, den)]
-            else:
-                kh = [0.0, 0.0, 0.0]
-            return np.array(kq + kv + kh)
+            rq1, rq2, rq3, rv1, rv2, rv3, rh1, rh2, rh3 = r
+            b1 = m11 * rv1 + m12 * rv2 + m13 * rv3 - gk1 * rq1 - gn1 * rh1
+            b2 = m12 * rv1 + m22 * rv2 + m23 * rv3 - gk2 * rq2 - gn2 * rh2
+            b3 = m13 * rv1 + m23 * rv2 + m33 * rv3 - gk3 * rq3 - gn3 * rh3
+            kv1 = w11 * b1 + w12 * b2 + w13 * b3
+            kv2 = w12 * b1 + w22 * b2 + w23 * b3
+            kv3 = w13 * b1 + w23 * b2 + w33 * b3
+            return [rq1 + gh * kv1, rq2 + gh * kv2, rq3 + gh * kv3, kv1, kv2, kv3,
+                    n1 * rh1 + gs1 * kv1, n2 * rh2 + gs2 * kv2, n3 * rh3 + gs3 * kv3]
 
         return solve
 
@@ -131,36 +152,33 @@ class SoftArmModel:
         Raises PlantStateError when the state leaves the model's domain and
         IntegrationError when the integrator produces a non-finite state.
         """
-        tau = [float(t) for t in tau]
+        tau = tau.tolist() if isinstance(tau, np.ndarray) else [float(t) for t in tau]
         n = substeps(interval, self.max_step)
         step = interval / n
-        y = np.asarray(x, float)
+        y = np.asarray(x, float).tolist()
+        derivative = self._derivative
 
         def f(state):
-            return np.array(self._derivative(state, tau)[0])
+            return derivative(state, tau)[0]
 
         for _ in range(n):
-            listed = y.tolist()
-            f0, M = self._derivative(listed, tau, with_mass=True)
-            y = ros2_step(f, self._w_solver(listed, step, M), y, step, f0=np.array(f0))
-        return y
+            f0, M = derivative(y, tau, True)  # stage 1 shares the shape integrals with W
+            y = ros2_step_lists(f, self._w_solver(y, step, M), y, step, f0)
+        return np.array(y)
 
 
-def _inverse3(a):
-    """Inverse of a 3 x 3 matrix given as nested lists (adjugate / determinant)."""
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
-    c00 = a11 * a22 - a12 * a21
-    c01 = a12 * a20 - a10 * a22
-    c02 = a10 * a21 - a11 * a20
-    det = a00 * c00 + a01 * c01 + a02 * c02
+def _inverse3_symmetric(a11, a12, a13, a22, a23, a33):
+    """Upper triangle (11, 12, 13, 22, 23, 33) of the inverse of a symmetric 3 x 3 matrix
+    (adjugate / determinant)."""
+    c11 = a22 * a33 - a23 * a23
+    c12 = a13 * a23 - a12 * a33
+    c13 = a12 * a23 - a13 * a22
+    det = a11 * c11 + a12 * c12 + a13 * c13
     if det == 0 or not math.isfinite(det):
         raise IntegrationError(f"singular iteration matrix (det = {det})")
     inv = 1.0 / det
-    return [
-        [c00 * inv, (a02 * a21 - a01 * a22) * inv, (a01 * a12 - a02 * a11) * inv],
-        [c01 * inv, (a00 * a22 - a02 * a20) * inv, (a02 * a10 - a00 * a12) * inv],
-        [c02 * inv, (a01 * a20 - a00 * a21) * inv, (a00 * a11 - a01 * a10) * inv],
-    ]
+    return (c11 * inv, c12 * inv, c13 * inv, (a11 * a33 - a13 * a13) * inv,
+            (a12 * a13 - a11 * a23) * inv, (a11 * a22 - a12 * a12) * inv)
 
 
 __all__ = ["SoftArmModel", "PlantStateError", "IntegrationError", "DEFAULT_MAX_STEP"]

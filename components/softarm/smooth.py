@@ -7,7 +7,8 @@ angle (MODEL.md, "Geometry and coordinates").
 
 Each kernel is evaluated by its Taylor series for |z| < 4, where the closed form loses digits
 to cancellation, and by the closed form elsewhere. Both branches accept complex arguments so
-that tests can differentiate the geometry by complex step.
+that tests can differentiate the geometry by complex step. The scalar ``sinc1_cosc2`` (the
+tip's hot path) uses closed forms without cancellation instead, and the series only near 0.
 
 Kernels (a = sqrt(z)):
 
@@ -50,19 +51,29 @@ _COEFFS = {
 }
 
 
-_COEFF_LISTS = {name: c.tolist() for name, c in _COEFFS.items()}
+#: Below this z the scalar path uses the series (six terms: z**6/13! < 1e-22 there).
+_SCALAR_SERIES_LIMIT = 1e-2
+_SCALAR_SINC1 = taylor_coefficients("sinc1", 6)[::-1].tolist()
+_SCALAR_COSC2 = taylor_coefficients("cosc2", 6)[::-1].tolist()
 
 
 def sinc1_cosc2(z: float) -> tuple[float, float]:
-    """sinc1(z) and cosc2(z) for one real z >= 0 in plain floats (the tip's hot path)."""
-    if z < _SERIES_LIMIT:
+    """sinc1(z) and cosc2(z) for one real z >= 0 in plain floats (the tip's hot path).
+
+    Away from the straight arm this uses closed forms that lose no digits at any angle:
+    sin(a)/a, and (1 - cos a)/a**2 = (sin(a/2) / (a/2))**2 / 2, which has no cancellation.
+    The series takes over only near z = 0, where a -> 0 would divide zero by zero.
+    """
+    if z < _SCALAR_SERIES_LIMIT:
         s = c = 0.0
-        for a, b in zip(_COEFF_LISTS["sinc1"], _COEFF_LISTS["cosc2"]):
+        for a, b in zip(_SCALAR_SINC1, _SCALAR_COSC2):
             s = s * z + a
             c = c * z + b
         return s, c
     a = math.sqrt(z)
-    return math.sin(a) / a, (1.0 - math.cos(a)) / z
+    half = 0.5 * a
+    sinc_half = math.sin(half) / half
+    return math.sin(a) / a, 0.5 * sinc_half * sinc_half
 
 
 def _series(name: str, z: np.ndarray) -> np.ndarray:
