@@ -109,13 +109,15 @@ def test_passivity_filtered_error_decays_as_the_theory_says():
     assert np.abs(q_tilde[-1]).max() < 0.05 * np.abs(q_tilde[0]).max()
 
 
-def test_adaptive_lyapunov_function_does_not_increase():
-    """Model K, D wrong (1020/77 against 1700/110): V = r^T M r / 2 + |theta_tilde|^2/(2 gamma)
+@pytest.mark.parametrize("model", [EXACT, UNCERTAIN], ids=["exact", "uncertain"])
+def test_adaptive_lyapunov_function_does_not_increase(model):
+    """Exact model, and K, D wrong (1020/77 against 1700/110):
+    V = r^T M r / 2 + |theta_tilde|^2/(2 gamma)
     has V' = -r^T (K_G + D) r <= 0 along the continuous loop; at a small step it never rises.
     (r's own mode is ~8e3 1/s, so "small" means h = 10 us here.)"""
     plant = SoftArmModel(EXACT, max_step=1e-5)
     gamma = 1e5
-    controller = AdaptivePassivityController(model_params=UNCERTAIN, gamma=gamma,
+    controller = AdaptivePassivityController(model_params=model, gamma=gamma,
                                              saturation=WIDE)
     times, states, _, thetas = closed_loop(controller, plant, T=0.01, h=1e-5)
     theta_true = np.concatenate([EXACT.K, EXACT.D])

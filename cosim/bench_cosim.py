@@ -1,0 +1,332 @@
+"""Co-simulation benchmarks: study 4's heaviest loop against its floor and its peers.
+
+    study4_wall_s            the loop (adaptive + sigma modification, observer, sensor; 10 s
+                             simulated, 1 ms step) through the FMUs and the fmpy master
+    study4_rtf               simulated time / wall time
+    study4_inprocess_wall_s  the same FMU classes called directly, in the master's order
+                             (``DirectLoop``), without FMI
+    fmi_floor_us_per_step    the same system made of trivial pythonfmu FMUs (same variables,
+                             same declared dependencies, no computation), per step
+    fmi_tax_ratio            (study4_wall - inprocess_wall) / (floor x steps): 1.0 means the
+                             master adds nothing to what the FMI interface itself costs
+    solve_ivp_ratio          the monolithic peer (plant + observer integrated by
+                             scipy.integrate.solve_ivp between 1 ms samples, at a tolerance
+                             whose tip error against a tight reference is at most the
+                             co-simulation's) wall time / the co-simulation's, same horizon
+    peak_rss_mb              peak resident memory of ``softarm study 4`` for that loop
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import scenarios
+from .build import build_all, project_root
+from .fmu import load_description
+from .master import FEEDTHROUGH, Master, feedthrough_order
+from .system import ComponentSpec, SystemSpec
+
+HEAVIEST = (4, "adaptive_sigma")
+
+
+# -- the same classes without FMI ------------------------------------------------------
+def load_slave_class(model_name: str):
+    """The Fmi2Slave class of ``components/fmus/<model_name>.py``, imported in-process."""
+    path = project_root() / "components" / "fmus" / f"{model_name}.py"
+    spec = importlib.util.spec_from_file_location(f"_direct_{model_name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return getattr(module, model_name)
+
+
+class DirectLoop:
+    """The feedthrough-ordered master's exchange and stepping, calling the slaves directly.
+
+    It visits the blocks in the same order and makes the same get/set/step calls as
+    :class:`cosim.master.Master` with ordering "feedthrough", so its results are the
+    co-simulation's, bit for bit (tested), minus the FMI layer.
+    """
+
+    def __init__(self, system: SystemSpec, fmu_dir: Path) -> None:
+        self.system = system
+        self.slaves, self.outputs, depends = {}, {}, {}
+        for comp in system.components:
+            md, _ = load_description(system.fmu_path(comp, fmu_dir))
+            cls = load_slave_class(md.coSimulation.modelIdentifier)
+            slave = cls(instance_name=comp.name)
+            refs = {v.name: v.valueReference for v in md.modelVariables}
+            kinds = {v.name: v.type for v in md.modelVariables}
+            for name, value in comp.parameters.items():
+                setter = {"Real": slave.set_real, "Integer": slave.set_integer,
+                          "Boolean": slave.set_boolean}[kinds[name]]
+                setter([refs[name]], [value])
+            outs = [u.variable.name for u in md.outputs if u.variable.type == "Real"]
+            depends[comp.name] = {u.variable.name: {d.name for d in u.dependencies}
+                                  for u in md.outputs if u.variable.type == "Real"}
+            self.slaves[comp.name] = (slave, refs)
+            self.outputs[comp.name] = outs
+        self.order = feedthrough_order(system, depends)
+        position = {n: i for i, n in enumerate(self.order)}
+        self.inputs = {c.name: [] for c in system.components}
+        for con in system.connections:
+            self.inputs[con.target].append(con)
+        self.late = [n for n in self.order
+                     if any(position[c.source] > position[n] for c in self.inputs[n])]
+        self.cache = {n: [0.0] * len(self.outputs[n]) for n in self.slaves}
+        self.out_refs = {n: [self.slaves[n][1][o] for o in self.outputs[n]] for n in self.slaves}
+        self.in_refs = {n: [self.slaves[n][1][c.input] for c in self.inputs[n]]
+                        for n in self.slaves}
+        self.in_src = {n: [(c.source, self.outputs[c.source].index(c.output))
+                           for c in self.inputs[n]] for n in self.slaves}
+
+    def _write(self, name):
+        if self.in_refs[name]:
+            values = [self.cache[s][i] for s, i in self.in_src[name]]
+            self.slaves[name][0].set_real(self.in_refs[name], values)
+
+    def _read(self, name):
+        if self.out_refs[name]:
+            self.cache[name] = self.slaves[name][0].get_real(self.out_refs[name])
+
+    def run(self, stop: float, step: float) -> np.ndarray:
+        for slave, _ in self.slaves.values():
+            slave.setup_experiment(0.0, stop)
+            slave.enter_initialization_mode()
+        for n in self.order:
+            self._write(n)
+            self._read(n)
+        for n in self.late:
+            self._write(n)
+        for slave, _ in self.slaves.values():
+            slave.exit_initialization_mode()
+        steps = int(round(stop / step))
+        rows = []
+        names = [c.name for c in self.system.components]
+        for k in range(steps + 1):
+            t = k * step
+            for n in self.order:
+                self._write(n)
+                self._read(n)
+            for n in self.late:
+                self._write(n)
+            rows.append([t] + [v for n in names for v in self.cache[n]])
+            if k == steps:
+                break
+            for n in names:
+                if not self.slaves[n][0].do_step(t, step):
+                    raise RuntimeError(f"{n} rejected the step at t = {t}")
+        return np.array(rows)
+
+
+# -- the FMI floor ---------------------------------------------------------------------
+_FLOOR_SCRIPT = '''"""Trivial stand-in for {model}: same variables and dependencies, no computation."""
+
+import numpy as np
+
+from softarm.fmi import BlockSlave
+
+
+class {cls}(BlockSlave):
+    """Benchmark floor: the FMI interface cost of {model} with nothing behind it."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+{declarations}
+
+    def step(self, t, h):
+        pass
+'''
+
+
+def _vectors(names: list[str]) -> dict[str, int]:
+    sizes: dict[str, int] = {}
+    for n in names:
+        base = n.partition("[")[0]
+        sizes[base] = sizes.get(base, 0) + 1
+    return sizes
+
+
+def floor_script(fmu_path: Path, cls: str) -> str:
+    md, _ = load_description(fmu_path)
+    ins = [v.name for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
+    lines = [f'        self.input("{b}", np.zeros({n}), "1", "input")'
+             for b, n in _vectors(ins).items()]
+    deps: dict[str, set[str]] = {}
+    for u in md.outputs:
+        base = u.variable.name.partition("[")[0]
+        deps.setdefault(base, set()).update(d.name.partition("[")[0] for d in u.dependencies)
+    outs = [u.variable.name for u in md.outputs]
+    for base, n in _vectors(outs).items():
+        spec = sorted(deps[base])
+        lines.append(f'        self.output("{base}", np.zeros({n}), "1", "output", '
+                     f'depends_on={spec if spec else None})')
+    return _FLOOR_SCRIPT.format(model=md.modelName, cls=cls, declarations="\n".join(lines))
+
+
+def floor_system(system: SystemSpec, fmu_dir: Path, out_dir: Path) -> SystemSpec:
+    """The system with every component replaced by its trivial stand-in (built here)."""
+    scripts = Path(tempfile.mkdtemp(prefix="floor_scripts_"))
+    components = []
+    for comp in system.components:
+        model = load_description(system.fmu_path(comp, fmu_dir))[0].coSimulation.modelIdentifier
+        cls = f"Floor{model}"
+        if not (scripts / f"{cls}.py").exists():
+            (scripts / f"{cls}.py").write_text(floor_script(system.fmu_path(comp, fmu_dir), cls))
+        components.append(ComponentSpec(comp.name, str(out_dir / f"{cls}.fmu")))
+    build_all(out_dir, script_dir=scripts, verbose=False)
+    return SystemSpec(f"floor_{system.name}", components, system.connections,
+                      stop_time=system.stop_time, step=system.step)
+
+
+# -- the monolithic peer ----------------------------------------------------------------
+def solve_ivp_peer(stop: float, step: float, rtol: float, seed: int = 1):
+    """Study 4's heaviest loop as one plain-Python program: plant and observer states
+    integrated together by solve_ivp (Radau) between samples; the controller (and its
+    adaptation, the sensor) sampled every ``step`` with zero-order hold. Returns tips."""
+    from scipy.integrate import solve_ivp
+
+    from softarm.controllers import SIGMA_TO_ZERO, AdaptivePassivityController
+    from softarm.observer import HighGainObserver, gains_from_eps
+    from softarm.parameters import ArmParameters
+    from softarm.plant import SoftArmModel
+    from softarm.sensor import NoisySensor
+    from softarm.trajectory import TipPath
+
+    s = scenarios.study(HEAVIEST[0])
+    plant = SoftArmModel(ArmParameters(hysteresis=True))
+    nominal = ArmParameters(K=scenarios.UNCERTAIN_K, D=scenarios.UNCERTAIN_D, hysteresis=False)
+    g1, g2 = gains_from_eps(scenarios.OBSERVER_EPS)
+    x = plant.initial_state()
+    observer = HighGainObserver(nominal, g1=g1, g2=g2, q0=x[:3])
+    controller = AdaptivePassivityController(model_params=nominal, gamma=s.sigma_gamma,
+                                             sigma=s.sigma, sigma_mode=SIGMA_TO_ZERO)
+    sensor = NoisySensor(s.noise_std, seed)
+    path, p = TipPath(), plant.params
+    z = np.concatenate([x, observer.state()])
+    tips = [plant.tip(x)]
+    for k in range(int(round(stop / step))):
+        t = k * step
+        ref = path.reference(t, p.L0, p.r)
+        q_hat, qd_hat = z[9:12], z[12:15]
+        tau = controller.force(ref, q_hat, qd_hat)
+        controller.advance(ref, q_hat, qd_hat, step)
+        y = sensor.measure(z[:3])
+        sensor.advance()
+
+        def rhs(_t, state, tau=tau, y=y):
+            return np.concatenate([plant.derivative(state[:9], tau),
+                                   observer.derivative(state[9:], y, tau)])
+
+        z = solve_ivp(rhs, (t, t + step), z, method="Radau", rtol=rtol, atol=rtol * 1e-3).y[:, -1]
+        tips.append(plant.tip(z[:9]))
+    return np.array(tips)
+
+
+def peak_rss_mb(fmu_dir: Path, stop: float) -> float:
+    """Peak RSS (MB) of a child process running the heaviest study-4 loop."""
+    code = ("import resource, sys; from cosim.studies import run_one; "
+            f"run_one({HEAVIEST[0]}, '{HEAVIEST[1]}', r'{fmu_dir}', 1e-3, {stop}, None); "
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return int(out.stdout.strip().splitlines()[-1]) / 1024.0
+
+
+def heaviest_system(step: float = 1e-3, stop: float = 10.0) -> SystemSpec:
+    system = scenarios.system(*HEAVIEST, step=step)
+    system.stop_time = stop
+    return system
+
+
+def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
+                peer_horizon: float = 1.0) -> dict:
+    """The co-simulation figures (see module doc); medians over ``repeats`` runs."""
+    system = heaviest_system(stop=stop)
+    steps = int(round(stop / system.step))
+    walls, direct_walls, floor_walls = [], [], []
+    with tempfile.TemporaryDirectory(prefix="floor_fmus_") as tmp:
+        floor = floor_system(system, fmu_dir, Path(tmp))
+        for _ in range(repeats):
+            walls.append(Master(system, fmu_dir, ordering=FEEDTHROUGH, progress=False,
+                                logging=False).run().wall_time)
+            start = time.perf_counter()
+            DirectLoop(system, fmu_dir).run(stop, system.step)
+            direct_walls.append(time.perf_counter() - start)
+            floor_walls.append(Master(floor, fmu_dir, progress=False,
+                                      logging=False).run().wall_time)
+    wall, direct, floor_wall = (float(np.median(w)) for w in (walls, direct_walls, floor_walls))
+    floor_us = floor_wall / steps * 1e6
+
+    # the peer on a shorter horizon, at matched accuracy against a tight reference
+    short = heaviest_system(stop=peer_horizon)
+    cosim = Master(short, fmu_dir, progress=False, logging=False).run()
+    reference = solve_ivp_peer(peer_horizon, short.step, rtol=1e-10)
+    cosim_error = np.abs(cosim.signal("plant", "tip", 3) - reference).max()
+    peer_rtol, peer_wall = None, None
+    for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8):
+        start = time.perf_counter()
+        tips = solve_ivp_peer(peer_horizon, short.step, rtol=rtol)
+        elapsed = time.perf_counter() - start
+        if np.abs(tips - reference).max() <= cosim_error:
+            peer_rtol, peer_wall = rtol, elapsed
+            break
+    return {
+        "study4_wall_s": wall,
+        "study4_rtf": stop / wall,
+        "study4_inprocess_wall_s": direct,
+        "fmi_floor_us_per_step": floor_us,
+        "fmi_tax_ratio": (wall - direct) / (floor_wall),
+        "solve_ivp_ratio": (peer_wall / cosim.wall_time) if peer_wall else float("nan"),
+        "solve_ivp_rtol": peer_rtol,
+        "cosim_tip_error_vs_reference_m": float(cosim_error),
+        "peak_rss_mb": peak_rss_mb(fmu_dir, stop),
+        "self_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def scaling(fmu_dir: Path, steps=(1e-4, 5e-4, 1e-3, 2e-3, 5e-3),
+            horizons=(1.0, 2.0, 5.0, 10.0)) -> dict:
+    """Wall time of the heaviest loop against simulated time (1 ms) and against the step
+    (1 s simulated, wall per simulated second)."""
+    by_horizon = {}
+    for T in horizons:
+        by_horizon[T] = Master(heaviest_system(stop=T), fmu_dir, progress=False,
+                               logging=False).run().wall_time
+    by_step = {}
+    for h in steps:
+        by_step[h] = Master(heaviest_system(step=h, stop=1.0), fmu_dir, progress=False,
+                            logging=False).run().wall_time
+    return {"wall_s_by_simulated_s": by_horizon, "wall_s_per_simulated_s_by_step": by_step}
+
+
+def plot_scaling(figures: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    T = sorted(figures["wall_s_by_simulated_s"])
+    a.plot(T, [figures["wall_s_by_simulated_s"][t] for t in T], "o-")
+    a.set_xlabel("simulated time (s)")
+    a.set_ylabel("wall time (s)")
+    a.set_title("study 4 adaptive+sigma, 1 ms step")
+    a.grid(alpha=0.3)
+    h = sorted(figures["wall_s_per_simulated_s_by_step"])
+    b.loglog([1e3 * x for x in h], [figures["wall_s_per_simulated_s_by_step"][x] for x in h],
+             "o-")
+    b.set_xlabel("communication step (ms)")
+    b.set_ylabel("wall time per simulated second (s)")
+    b.set_title("cost against the step")
+    b.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,46 @@
+"""The benchmark's instruments measure what they claim: the in-process loop does the
+co-simulation's work, and the FMI floor has the real system's interface."""
+
+import numpy as np
+from fmpy import read_model_description
+
+from cosim import scenarios
+from cosim.bench_cosim import DirectLoop, floor_system, heaviest_system
+from cosim.master import Master
+
+
+def test_direct_loop_reproduces_the_cosimulation(built_fmus):
+    """Same classes, same order, no FMI: the same numbers up to rounding. (BLAS kernels round
+    differently with array alignment, a few ulps, and the adaptive loop with gamma = 1e6
+    amplifies that by ~10x per step, so its horizon is 10 steps.)"""
+    system = heaviest_system(stop=0.01)
+    cosim = Master(system, built_fmus, progress=False).run().data
+    direct = DirectLoop(system, built_fmus).run(0.01, system.step)
+    assert cosim.shape == direct.shape
+    np.testing.assert_allclose(direct, cosim, rtol=1e-13, atol=1e-15)
+    calm = scenarios.system(1, "pdfl")
+    calm.stop_time = 0.2
+    cosim = Master(calm, built_fmus, progress=False).run().data
+    np.testing.assert_allclose(DirectLoop(calm, built_fmus).run(0.2, calm.step), cosim,
+                               rtol=1e-13, atol=1e-15)
+
+
+def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path):
+    system = heaviest_system(stop=0.01)
+    floor = floor_system(system, built_fmus, tmp_path)
+    for real, fake in zip(system.components, floor.components):
+        md_real = read_model_description(str(system.fmu_path(real, built_fmus)))
+        md_fake = read_model_description(fake.fmu)
+
+        def io(md):
+            return sorted((v.name, v.causality) for v in md.modelVariables
+                          if v.causality in ("input", "output"))
+
+        assert io(md_real) == io(md_fake), real.name
+
+        def feedthrough(md):
+            return {u.variable.name: bool(u.dependencies) for u in md.outputs}
+
+        assert feedthrough(md_real) == feedthrough(md_fake), real.name
+    result = Master(floor, built_fmus, progress=False).run()
+    assert len(result.rows) == 11
