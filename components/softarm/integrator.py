@@ -11,6 +11,10 @@ Comput. 20 (1999) 1456-1480), and L-stable when W is the Jacobian: the axial mod
 arm (about -1e4 1/s) is damped at any step instead of exploding as with explicit RK4 above
 ~0.2 ms. Each step costs two evaluations of f and two solves with the same matrix, with no
 Newton iteration, so its cost is fixed and its result deterministic.
+
+``ros2_step`` works on numpy arrays (the observer uses it); the plant writes the same formulas
+out on plain floats (``SoftArmModel._ros2_step``), where numpy's per-call overhead would cost
+more than its nine-state arithmetic.
 """
 
 from __future__ import annotations
@@ -41,28 +45,6 @@ def ros2_step(
     k2 = solve(f(y + h * k1) - 2.0 * k1)
     y_new = y + (1.5 * h) * k1 + (0.5 * h) * k2
     if not np.all(np.isfinite(y_new)):
-        raise IntegrationError(f"non-finite state after a step of {h} s")
-    return y_new
-
-
-def ros2_step_lists(
-    f: Callable[[list[float]], list[float]],
-    solve: Callable[[list[float]], list[float]],
-    y: list[float],
-    h: float,
-    f0: list[float] | None = None,
-) -> list[float]:
-    """:func:`ros2_step` on plain lists of floats, with the same formulas.
-
-    For small systems (the plant has nine states) numpy's per-call overhead costs more than
-    the arithmetic, so the stage combinations are list comprehensions over zip.
-    """
-    k1 = solve(f(y) if f0 is None else f0)
-    f1 = f([a + h * b for a, b in zip(y, k1)])
-    k2 = solve([a - 2.0 * b for a, b in zip(f1, k1)])
-    c1, c2 = 1.5 * h, 0.5 * h
-    y_new = [a + c1 * b + c2 * c for a, b, c in zip(y, k1, k2)]
-    if not all(map(math.isfinite, y_new)):
         raise IntegrationError(f"non-finite state after a step of {h} s")
     return y_new
 

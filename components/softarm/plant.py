@@ -11,10 +11,10 @@ the elastic, damping and hysteresis couplings with the mass matrix frozen
 (d qd'/dq ~ -M^-1 K, d qd'/dqd ~ -M^-1 D, and the Bouc-Wen slopes). The Coriolis and
 gravity derivatives are left out; ROS2 keeps second order for any W.
 
-The state and every intermediate are plain Python floats (and a step is
-``integrator.ros2_step_lists``): with three actuators, numpy's per-call overhead (about 1 us
-here) would cost more than the arithmetic. The hot path therefore unpacks lists into named
-locals instead of slicing and zipping them.
+The state and every intermediate are plain Python floats: with three actuators, numpy's
+per-call overhead (about 1 us here) would cost more than the arithmetic. The hot path also
+unpacks lists into named locals instead of slicing and zipping them, which costs several
+times less in CPython.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 
 from .dynamics import ArmDynamics
 from .hysteresis import lane_rate, lane_slopes
-from .integrator import GAMMA, IntegrationError, ros2_step_lists, substeps
+from .integrator import GAMMA, IntegrationError, substeps
 from .kinematics import inverse_kinematics, tip_position
 from .parameters import INITIAL_TIP, ArmParameters
 
@@ -156,15 +156,33 @@ class SoftArmModel:
         n = substeps(interval, self.max_step)
         step = interval / n
         y = np.asarray(x, float).tolist()
-        derivative = self._derivative
-
-        def f(state):
-            return derivative(state, tau)[0]
-
         for _ in range(n):
-            f0, M = derivative(y, tau, True)  # stage 1 shares the shape integrals with W
-            y = ros2_step_lists(f, self._w_solver(y, step, M), y, step, f0)
+            y = self._ros2_step(y, tau, step)
         return np.array(y)
+
+    def _ros2_step(self, y: list[float], tau: list[float], h: float) -> list[float]:
+        """One ROS2 step of size h: ``integrator.ros2_step``'s formulas on the nine floats,
+
+            k1 = solve(f(y)),  k2 = solve(f(y + h k1) - 2 k1),  y + 1.5 h k1 + 0.5 h k2.
+        """
+        f0, M = self._derivative(y, tau, True)  # stage 1 shares the shape integrals with W
+        solve = self._w_solver(y, h, M)
+        k1 = solve(f0)
+        k2 = solve(_axpy(-2.0, k1, self._derivative(_axpy(h, k1, y), tau)[0]))
+        y_new = _axpy(0.5 * h, k2, _axpy(1.5 * h, k1, y))
+        # the sum is finite exactly when every entry is (short of overflow past 1e308)
+        if not math.isfinite(sum(y_new)):
+            raise IntegrationError(f"non-finite state after a step of {h} s")
+        return y_new
+
+
+def _axpy(a: float, x: list[float], y: list[float]) -> list[float]:
+    """a x + y for the nine-element state, written out: here a list comprehension over zip
+    costs four times as much as the arithmetic."""
+    x1, x2, x3, x4, x5, x6, x7, x8, x9 = x
+    y1, y2, y3, y4, y5, y6, y7, y8, y9 = y
+    return [a * x1 + y1, a * x2 + y2, a * x3 + y3, a * x4 + y4, a * x5 + y5,
+            a * x6 + y6, a * x7 + y7, a * x8 + y8, a * x9 + y9]
 
 
 def _inverse3_symmetric(a11, a12, a13, a22, a23, a33):
