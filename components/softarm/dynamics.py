@@ -327,8 +327,7 @@ class ArmDynamics:
             raise ValueError(f"arc length L = {L} m must be > 0")
         S = u * u + w * w
         shape = self._shape_values(S)
-        e0, d0, av, cv, aw, cw, u0 = shape[:7]
-        u0_p = shape[13]
+        e0, d0, av, cv, aw, cw, u0, _, _, _, _, _, _, u0_p = shape
         # the scalar blocks of M_s (module doc; same as ArcInertia)
         mL = m * L
         e, d = m * e0, mL * d0
