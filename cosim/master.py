@@ -1,7 +1,9 @@
 """The fixed-step co-simulation master, on fmpy's low-level FMI 2.0 API.
 
 Communication points are ``t_k = t0 + k h`` (computed, never accumulated); the last step is
-shortened if needed so that the run ends exactly at the stop time.
+shortened if needed so that the run ends exactly at the stop time. Row ``k`` of the result is
+labelled ``t_k`` and holds the outputs at ``t_k``: read after the step that ends there (after
+initialization for ``k = 0``), which is how libcosim's observers and Ecos label samples too.
 
 Orderings
     ``feedthrough`` (default): at every communication point the blocks are visited in the
@@ -12,7 +14,13 @@ Orderings
     algebraic loop, reported with the blocks and connections in it.
     ``jacobi``: every block reads the outputs that all blocks had after the previous step,
     as libcosim and Ecos do: at each t_k all outputs are read first, then all inputs set, then
-    all blocks step.
+    all blocks step. Initialization follows libcosim's fixed-step algorithm (Ecos's is
+    equivalent): in initialization mode all outputs are read, then N - 1 Jacobi iterations
+    (set all inputs, read all outputs) propagate the initial values through up to N - 1
+    direct-feedthrough hops (N = number of blocks), the inputs are set once more, and all
+    blocks leave initialization mode; the first step then starts from the outputs read after
+    that. The plant trajectories then agree with libcosim and Ecos to rounding
+    (tests/test_cross_tool.py, cosim/crosstool.py).
 
 Step rejection (``rollback=True``): the FMU states are saved before each step; if any FMU
 returns fmi2Discard, all are restored and the interval is redone in 2, 4, ... equal
@@ -294,12 +302,35 @@ class Master:
             if comp.parameters:
                 self._call("fmi2Set (parameters)", inst, t0)
                 inst.set(comp.parameters)
-        # initial exchange in initialization mode (outputs are valid there), sources first
-        self._exchange(blocks, visit, t0)
+        if self.ordering == JACOBI:
+            self._jacobi_initial_exchange(blocks, t0)
+        else:
+            # initial exchange in initialization mode (outputs are valid there), sources first
+            self._exchange(blocks, visit, t0)
         for comp in self.system.components:
             inst = instances[comp.name]
             self._call("fmi2ExitInitializationMode", inst, t0)
             inst.fmu.exitInitializationMode()
+
+    def _jacobi_initial_exchange(self, blocks, t0):
+        """libcosim's initialization, in initialization mode: read all outputs, then N - 1
+        times set all inputs and read all outputs, then set all inputs."""
+
+        def read_all():
+            for block in blocks:
+                self._call("fmi2GetReal", block.instance, t0)
+                block.read()
+
+        def write_all():
+            for block in blocks:
+                self._call("fmi2SetReal", block.instance, t0)
+                block.write(blocks)
+
+        read_all()
+        for _ in range(len(blocks) - 1):
+            write_all()
+            read_all()
+        write_all()
 
     def _exchange(self, blocks, visit, t):
         if self.ordering == FEEDTHROUGH:

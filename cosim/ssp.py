@@ -1,16 +1,28 @@
 """SSP 1.0 system files: write a :class:`SystemSpec` as ``.ssd`` / ``.ssp``, and read one back.
 
-The written SystemStructure.ssd is meant to be accepted unchanged by fmpy's ``read_ssd``
-(schema-validated), libcosim (literal ``ssd:``/``ssc:``/``ssv:`` prefixes, a type element in
-every connector, the first ParameterSet applied) and Ecos (``version="1.0"``). Parameter
-values are inline ``ssv:ParameterSet``s in each component's ParameterBindings; the
-communication step is kept in a DefaultExperiment annotation (SSP 1.0 has no attribute for
-it), with the stop time in ``stopTime``.
+The written SystemStructure.ssd is accepted unchanged by fmpy's ``read_ssd``
+(schema-validated), libcosim (``CosimExecution.from_ssp_file``) and Ecos (ecospy and the
+``ecos`` CLI); tests/test_cross_tool.py runs it in all of them. What each needs:
+
+- libcosim reads the XML with literal prefixes: the elements must be written as ``ssd:``,
+  ``ssc:``, ``ssv:`` (and ``osp:``), which the registered namespace prefixes guarantee; every
+  connector needs a type element (``<ssc:Real/>``); it applies each component's first
+  ParameterSet by itself.
+- Ecos wants ``version="1.0"`` on the root and applies a parameter set only when asked for it
+  by name (``init(parameter_set=...)``, CLI ``--parameterSet``): every component's set is
+  named :data:`PARAMETER_SET`, so one name applies them all.
+- fmpy validates against the SSP 1.0 schema: DefaultExperiment annotations go in
+  ``ssd:Annotations`` (not ``ssc:Annotations``).
+
+Parameter values are inline ``ssv:ParameterSet``s in each component's ParameterBindings. SSP
+1.0 has no attribute for the communication step: it is written twice in DefaultExperiment
+annotations, as libcosim's ``osp:FixedStepAlgorithm baseStepSize`` (libcosim then needs no
+step argument) and as the project's own ``Master stepSize``; the stop time is ``stopTime``.
 
 The reader understands what the writer writes plus what other tools commonly write:
 components with ``source``, connectors, connections, inline parameter values, and
-DefaultExperiment; it refuses what it cannot honour (parameter files, sub-systems,
-connection transformations) with a message instead of ignoring it.
+DefaultExperiment (with either step annotation); it refuses what it cannot honour (parameter
+files, sub-systems, connection transformations) with a message instead of ignoring it.
 """
 
 from __future__ import annotations
@@ -28,8 +40,13 @@ from .system import ComponentSpec, Connection, SystemSpec
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
-NS = {"ssd": SSD, "ssc": SSC, "ssv": SSV}
+OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+NS = {"ssd": SSD, "ssc": SSC, "ssv": SSV, "osp": OSP}
 ANNOTATION_TYPE = "org.softarm-cosim.master"
+#: libcosim's annotation type: its fixed-step algorithm reads the step from it.
+OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
+#: The name of every component's ParameterSet (Ecos applies a set only when asked by name).
+PARAMETER_SET = "parameters"
 for prefix, uri in NS.items():
     ET.register_namespace(prefix, uri)
 
@@ -90,7 +107,7 @@ def ssd_xml(system: SystemSpec, fmu_dir: str | Path, source_prefix: str = "resou
             binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
             values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
             pset = ET.SubElement(values, _q("ssv", "ParameterSet"), version="1.0",
-                                 name="parameters")
+                                 name=PARAMETER_SET)
             params = ET.SubElement(pset, _q("ssv", "Parameters"))
             for name, value in comp.parameters.items():
                 type_, text = _format(value)
@@ -102,7 +119,10 @@ def ssd_xml(system: SystemSpec, fmu_dir: str | Path, source_prefix: str = "resou
                       startConnector=con.output, endElement=con.target, endConnector=con.input)
     experiment = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
                                startTime=repr(system.start_time), stopTime=repr(system.stop_time))
-    annotations = ET.SubElement(experiment, _q("ssc", "Annotations"))
+    annotations = ET.SubElement(experiment, _q("ssd", "Annotations"))
+    osp = ET.SubElement(annotations, _q("ssc", "Annotation"), type=OSP_ANNOTATION_TYPE)
+    algorithm = ET.SubElement(osp, _q("osp", "Algorithm"))
+    ET.SubElement(algorithm, _q("osp", "FixedStepAlgorithm"), baseStepSize=repr(system.step))
     annotation = ET.SubElement(annotations, _q("ssc", "Annotation"), type=ANNOTATION_TYPE)
     ET.SubElement(annotation, "Master", stepSize=repr(system.step))
     ET.indent(root)
@@ -198,8 +218,15 @@ def read_system(path: str | Path) -> tuple[SystemSpec, Path]:
     if experiment is not None:
         spec.start_time = float(experiment.get("startTime", spec.start_time))
         spec.stop_time = float(experiment.get("stopTime", spec.stop_time))
-        for a in experiment.findall("ssc:Annotations/ssc:Annotation", NS):
-            master = a.find("Master")
-            if a.get("type") == ANNOTATION_TYPE and master is not None:
-                spec.step = float(master.get("stepSize", spec.step))
+        # the project's own annotation wins over libcosim's; "ssc:Annotations" is what
+        # earlier versions of the writer wrote (not schema-valid there)
+        annotations = (experiment.findall("ssd:Annotations/ssc:Annotation", NS)
+                       + experiment.findall("ssc:Annotations/ssc:Annotation", NS))
+        for a in sorted(annotations, key=lambda a: a.get("type") == ANNOTATION_TYPE):
+            if a.get("type") == ANNOTATION_TYPE and a.find("Master") is not None:
+                spec.step = float(a.find("Master").get("stepSize", spec.step))
+            elif a.get("type") == OSP_ANNOTATION_TYPE:
+                fixed = a.find("osp:Algorithm/osp:FixedStepAlgorithm", NS)
+                if fixed is not None and fixed.get("baseStepSize"):
+                    spec.step = float(fixed.get("baseStepSize"))
     return spec, base
