@@ -127,7 +127,7 @@ class DirectLoop:
 
 
 # -- the FMI floor ---------------------------------------------------------------------
-_FLOOR_SCRIPT = '''"""Trivial stand-in for {model}: same variables and dependencies, no computation."""
+_FLOOR_SCRIPT = '''"""Trivial stand-in for {model}: same interface, no computation."""
 
 import numpy as np
 
@@ -176,7 +176,8 @@ def floor_system(system: SystemSpec, fmu_dir: Path, out_dir: Path) -> SystemSpec
     scripts = Path(tempfile.mkdtemp(prefix="floor_scripts_"))
     components = []
     for comp in system.components:
-        model = load_description(system.fmu_path(comp, fmu_dir))[0].coSimulation.modelIdentifier
+        md, _ = load_description(system.fmu_path(comp, fmu_dir))
+        model = md.coSimulation.modelIdentifier
         cls = f"Floor{model}"
         if not (scripts / f"{cls}.py").exists():
             (scripts / f"{cls}.py").write_text(floor_script(system.fmu_path(comp, fmu_dir), cls))
