@@ -39,6 +39,19 @@ def test_feedthrough_ordering_matches_the_closed_form(built_fmus):
     np.testing.assert_allclose(result.signal("B", "y", 3), k * expected, rtol=1e-13)
 
 
+def test_jacobi_ordering_matches_the_closed_form(built_fmus):
+    """Jacobi: B's output read at t_k was computed from A's state at t_(k-1) (libcosim's
+    initialization makes it current at t_0): x_1 = (1 + k h) x_0, x_(n+1) = x_n + k h x_(n-1)."""
+    k, h, steps = 0.5, 0.01, 100
+    result = Master(integrator_loop(k, h, steps * h), built_fmus, ordering="jacobi").run()
+    x = [np.array(X0), (1 + k * h) * np.array(X0)]
+    for _ in range(steps - 1):
+        x.append(x[-1] + k * h * x[-2])
+    np.testing.assert_allclose(result.signal("A", "integral", 3), np.array(x), rtol=1e-13)
+    lagged = np.array([x[0]] + x[:-1])  # B.y at t_n = k x_(n-1), and k x_0 at t_0
+    np.testing.assert_allclose(result.signal("B", "y", 3), k * lagged, rtol=1e-13)
+
+
 def test_time_grid_has_no_drift_and_ends_exactly_at_the_stop_time(built_fmus):
     result = Master(integrator_loop(0.01, 0.1, 100.0), built_fmus).run()
     t = result.column("time")
