@@ -1,10 +1,15 @@
-"""Benchmarks (figures, never assertions): ``softarm bench [--json]``.
+"""Benchmarks (figures, never assertions): ``softarm bench [--json] [--quick] [--scaling]``.
 
 Each figure is the median over repeated timing runs, taken side by side in one process:
-    rhs_us                the plant right-hand side: M, C qd, G, Bouc-Wen and the solve for qdd
-    plant_step_direct_us  one 1 ms plant step calling the SoftArmPlant class directly
-    plant_step_us         the same step through fmpy (setReal tau + doStep + getReal outputs)
-    fmi_overhead_ratio    plant_step_us / plant_step_direct_us
+    rhs_us                    the plant right-hand side: M, C qd, G, Bouc-Wen, the solve for qdd
+    plant_step_us             one fmi2DoStep of 1 ms of the plant FMU through fmpy
+    plant_step_direct_us      the same do_step calling the SoftArmPlant class directly
+    fmi_overhead_ratio        plant_step_us / plant_step_direct_us
+    plant_exchange_us         a master's whole step: setReal tau, doStep, getReal 12 outputs
+    plant_exchange_direct_us  the same three calls on the class directly
+and the co-simulation figures of ``cosim.bench_cosim`` (study 4's heaviest loop, its FMI
+floor, its in-process twin, the solve_ivp peer, peak memory). ``--scaling`` adds the wall
+time against simulated time and against the communication step, as a table and a PNG.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
 from softarm.plant import SoftArmModel
 
@@ -46,45 +52,61 @@ def _plant_class():
 
 
 def bench_plant(fmu_dir: Path, calls: int = 2000, repeats: int = 7) -> dict:
+    """The plant figures. A "step" is one fmi2DoStep of 1 ms; an "exchange" is what the
+    master does per step: set tau, doStep, get the 12 outputs (through fmpy with the
+    master's preallocated ctypes buffers, or calling the class's methods directly)."""
     model = SoftArmModel()
     x = model.initial_state()
     rhs_us = _median_us(lambda: model.derivative(x, TAU), calls, repeats)
 
     slave = _plant_class()(instance_name="bench")
     slave.exit_initialization_mode()
-    refs_in = [slave.vars[vr].value_reference for vr in slave.vars
-               if slave.vars[vr].name.startswith("tau[")]
-    refs_out = [slave.vars[vr].value_reference for vr in slave.vars
-                if slave.vars[vr].causality.name == "output"]
+    refs_in = [v.value_reference for v in slave.vars.values() if v.name.startswith("tau[")]
+    refs_out = [v.value_reference for v in slave.vars.values()
+                if v.causality.name == "output"]
     clock = {"t": 0.0}
+    slave.set_real(refs_in, TAU)
 
-    def direct():
-        slave.set_real(refs_in, TAU)
+    def direct_step():
         slave.do_step(clock["t"], 1e-3)
         clock["t"] += 1e-3
+
+    def direct_exchange():
+        slave.set_real(refs_in, TAU)
+        direct_step()
         slave.get_real(refs_out)
 
-    direct_us = _median_us(direct, calls, repeats)
+    direct_step_us = _median_us(direct_step, calls, repeats)
+    direct_exchange_us = _median_us(direct_exchange, calls, repeats)
 
     inst = FmuInstance(fmu_dir / "SoftArmPlant.fmu", "bench", logging=False)
-    inst.fmu.setupExperiment(startTime=0.0)
-    inst.fmu.enterInitializationMode()
-    inst.fmu.exitInitializationMode()
-    tau_refs = inst.refs(["tau[1]", "tau[2]", "tau[3]"])
-    out_refs = inst.refs([v.name for v in inst.description.modelVariables
-                          if v.causality == "output"])
+    fmu = inst.fmu
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    tau_refs = (fmi2ValueReference * 3)(*inst.refs(["tau[1]", "tau[2]", "tau[3]"]))
+    tau_values = (fmi2Real * 3)(*TAU)
+    outputs = [v.name for v in inst.description.modelVariables if v.causality == "output"]
+    out_refs = (fmi2ValueReference * len(outputs))(*inst.refs(outputs))
+    out_values = (fmi2Real * len(outputs))()
+    fmu.fmi2SetReal(fmu.component, tau_refs, 3, tau_values)
     fclock = {"t": 0.0}
 
-    def through_fmpy():
-        inst.fmu.setReal(tau_refs, TAU)
-        inst.fmu.doStep(fclock["t"], 1e-3)
+    def fmpy_step():
+        fmu.fmi2DoStep(fmu.component, fclock["t"], 1e-3, 1)
         fclock["t"] += 1e-3
-        inst.fmu.getReal(out_refs)
 
-    fmpy_us = _median_us(through_fmpy, calls, repeats)
+    def fmpy_exchange():
+        fmu.fmi2SetReal(fmu.component, tau_refs, 3, tau_values)
+        fmpy_step()
+        fmu.fmi2GetReal(fmu.component, out_refs, len(outputs), out_values)
+
+    step_us = _median_us(fmpy_step, calls, repeats)
+    exchange_us = _median_us(fmpy_exchange, calls, repeats)
     inst.close()
-    return {"rhs_us": rhs_us, "plant_step_direct_us": direct_us, "plant_step_us": fmpy_us,
-            "fmi_overhead_ratio": fmpy_us / direct_us}
+    return {"rhs_us": rhs_us, "plant_step_us": step_us, "plant_step_direct_us": direct_step_us,
+            "fmi_overhead_ratio": step_us / direct_step_us,
+            "plant_exchange_us": exchange_us, "plant_exchange_direct_us": direct_exchange_us}
 
 
 def machine() -> str:
@@ -95,15 +117,35 @@ def machine() -> str:
 
 
 def run(args) -> int:
+    from .bench_cosim import bench_cosim, plot_scaling, scaling
+
     fmu_dir = ensure_built(Path(args.fmus))
     figures = bench_plant(fmu_dir, calls=args.calls, repeats=args.repeats)
+    stop = 2.0 if args.quick else 10.0
+    figures |= bench_cosim(fmu_dir, stop=stop, repeats=1 if args.quick else 3,
+                           peer_horizon=0.2 if args.quick else 1.0)
+    extra = {}
+    if args.scaling:
+        extra = scaling(fmu_dir)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        extra["png"] = str(plot_scaling(extra, out / "bench_scaling.png"))
     if args.json:
-        print(json.dumps({**figures, "machine": machine()}, indent=2))
-    else:
-        print(f"machine: {machine()}")
-        print(f"{'figure':<24}{'value':>12}")
-        for key, value in figures.items():
-            print(f"{key:<24}{value:>12.2f}")
+        print(json.dumps({**figures, **extra, "machine": machine()}, indent=2))
+        return 0
+    print(f"machine: {machine()}")
+    print(f"{'figure':<34}{'value':>14}")
+    for key, value in figures.items():
+        text = "-" if value is None else f"{value:>14.4g}"
+        print(f"{key:<34}{text:>14}")
+    if extra:
+        print("\nwall time (s) against simulated time, 1 ms step:")
+        for T, w in extra["wall_s_by_simulated_s"].items():
+            print(f"  {T:6.1f} s simulated  {w:8.2f} s wall  ({w / T:.3f} s per s)")
+        print("wall time per simulated second against the communication step (1 s runs):")
+        for h, w in extra["wall_s_per_simulated_s_by_step"].items():
+            print(f"  {1e3 * h:6.2f} ms  {w:8.2f} s")
+        print(f"plot: {extra['png']}")
     return 0
 
 
@@ -112,3 +154,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fmus", default="fmus", help="folder of the FMUs (rebuilt if stale)")
     parser.add_argument("--calls", type=int, default=2000, help="calls per timing run")
     parser.add_argument("--repeats", type=int, default=7, help="timing runs (median taken)")
+    parser.add_argument("--quick", action="store_true",
+                        help="2 s co-simulations and one repeat (a rough look)")
+    parser.add_argument("--scaling", action="store_true",
+                        help="also time the loop against simulated time and the step")
+    parser.add_argument("--out", default="out", help="folder for the scaling PNG")

@@ -1,18 +1,22 @@
 """Co-simulation benchmarks: study 4's heaviest loop against its floor and its peers.
 
     study4_wall_s            the loop (adaptive + sigma modification, observer, sensor; 10 s
-                             simulated, 1 ms step) through the FMUs and the fmpy master
-    study4_rtf               simulated time / wall time
+                             simulated, 1 ms step) through the FMUs and the fmpy master,
+                             instantiation and initialization included
+    study4_rtf               simulated time / study4_wall_s
+    study4_loop_s            the stepping loop alone (no instantiation)
     study4_inprocess_wall_s  the same FMU classes called directly, in the master's order
-                             (``DirectLoop``), without FMI
+                             (``DirectLoop``), without FMI: its stepping loop
     fmi_floor_us_per_step    the same system made of trivial pythonfmu FMUs (same variables,
                              same declared dependencies, no computation), per step
-    fmi_tax_ratio            (study4_wall - inprocess_wall) / (floor x steps): 1.0 means the
-                             master adds nothing to what the FMI interface itself costs
+    fmi_tax_ratio            (study4_loop - inprocess) / (floor x steps), stepping loops
+                             only: 1.0 means the master adds nothing to what the FMI interface
+                             itself costs
     solve_ivp_ratio          the monolithic peer (plant + observer integrated by
                              scipy.integrate.solve_ivp between 1 ms samples, at a tolerance
                              whose tip error against a tight reference is at most the
-                             co-simulation's) wall time / the co-simulation's, same horizon
+                             co-simulation's) wall time / the co-simulation's stepping loop,
+                             over the same horizon (default 1 s: the peer is slow)
     peak_rss_mb              peak resident memory of ``softarm study 4`` for that loop
 """
 
@@ -97,6 +101,7 @@ class DirectLoop:
             self.cache[name] = self.slaves[name][0].get_real(self.out_refs[name])
 
     def run(self, stop: float, step: float) -> np.ndarray:
+        """Rows (time, every output) like the master's; ``loop_time`` (s) is kept."""
         for slave, _ in self.slaves.values():
             slave.setup_experiment(0.0, stop)
             slave.enter_initialization_mode()
@@ -110,6 +115,7 @@ class DirectLoop:
         steps = int(round(stop / step))
         rows = []
         names = [c.name for c in self.system.components]
+        start = time.perf_counter()
         for k in range(steps + 1):
             t = k * step
             for n in self.order:
@@ -123,6 +129,7 @@ class DirectLoop:
             for n in names:
                 if not self.slaves[n][0].do_step(t, step):
                     raise RuntimeError(f"{n} rejected the step at t = {t}")
+        self.loop_time = time.perf_counter() - start
         return np.array(rows)
 
 
@@ -251,19 +258,22 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
     """The co-simulation figures (see module doc); medians over ``repeats`` runs."""
     system = heaviest_system(stop=stop)
     steps = int(round(stop / system.step))
-    walls, direct_walls, floor_walls = [], [], []
+    walls, loops, direct_loops, floor_loops = [], [], [], []
     with tempfile.TemporaryDirectory(prefix="floor_fmus_") as tmp:
         floor = floor_system(system, fmu_dir, Path(tmp))
         for _ in range(repeats):
-            walls.append(Master(system, fmu_dir, ordering=FEEDTHROUGH, progress=False,
-                                logging=False).run().wall_time)
-            start = time.perf_counter()
-            DirectLoop(system, fmu_dir).run(stop, system.step)
-            direct_walls.append(time.perf_counter() - start)
-            floor_walls.append(Master(floor, fmu_dir, progress=False,
-                                      logging=False).run().wall_time)
-    wall, direct, floor_wall = (float(np.median(w)) for w in (walls, direct_walls, floor_walls))
-    floor_us = floor_wall / steps * 1e6
+            result = Master(system, fmu_dir, ordering=FEEDTHROUGH, progress=False,
+                            logging=False).run()
+            walls.append(result.wall_time)
+            loops.append(result.loop_time)
+            direct = DirectLoop(system, fmu_dir)
+            direct.run(stop, system.step)
+            direct_loops.append(direct.loop_time)
+            floor_loops.append(Master(floor, fmu_dir, progress=False,
+                                      logging=False).run().loop_time)
+    wall, loop, direct_loop, floor_loop = (float(np.median(w)) for w in
+                                           (walls, loops, direct_loops, floor_loops))
+    floor_us = floor_loop / steps * 1e6
 
     # the peer on a shorter horizon, at matched accuracy against a tight reference
     short = heaviest_system(stop=peer_horizon)
@@ -281,10 +291,11 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
     return {
         "study4_wall_s": wall,
         "study4_rtf": stop / wall,
-        "study4_inprocess_wall_s": direct,
+        "study4_loop_s": loop,
+        "study4_inprocess_wall_s": direct_loop,
         "fmi_floor_us_per_step": floor_us,
-        "fmi_tax_ratio": (wall - direct) / (floor_wall),
-        "solve_ivp_ratio": (peer_wall / cosim.wall_time) if peer_wall else float("nan"),
+        "fmi_tax_ratio": (loop - direct_loop) / floor_loop,
+        "solve_ivp_ratio": (peer_wall / cosim.loop_time) if peer_wall else float("nan"),
         "solve_ivp_rtol": peer_rtol,
         "cosim_tip_error_vs_reference_m": float(cosim_error),
         "peak_rss_mb": peak_rss_mb(fmu_dir, stop),

@@ -70,7 +70,8 @@ class Result:
     columns: list[str]
     rows: list[list[float]] = field(default_factory=list)
     error: str | None = None
-    wall_time: float = 0.0
+    wall_time: float = 0.0  # s, the whole run: instantiation, initialization, stepping
+    loop_time: float = 0.0  # s, the stepping loop alone (exchange, record, doStep)
 
     @property
     def data(self) -> np.ndarray:
@@ -264,7 +265,9 @@ class Master:
         self._current = ("fmi2Instantiate", None, 0.0)
         try:
             self._initialize(instances, blocks, visit, t0, stop)
+            loop_start = time.perf_counter()
             self._loop(blocks, visit, times, result)
+            result.loop_time = time.perf_counter() - loop_start
         except FMICallException as exc:
             result.error = self._describe_failure(exc)
             raise CoSimulationError(result.error, result) from None
