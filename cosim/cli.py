@@ -6,6 +6,7 @@
     softarm export-ssp --study N --controller C --out FILE.ssp
     softarm openloop [--out DIR]
     softarm bench [--json]
+    softarm stability --study N --controller C [--step H] [--out DIR] [--json]
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ def _export_ssp(args) -> int:
     from .ssp import write_ssp
 
     try:
-        system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed)
+        system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
+                                  sigma_toward_initial=args.sigma_toward_initial or None)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -86,12 +88,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, help="FILE.ssp")
     p.add_argument("--step", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=1, help="noise seed (study 4)")
+    p.add_argument("--sigma-toward-initial", action="store_true",
+                   help="variant: sigma modification leaks toward the initial estimates")
     p.add_argument("--fmus", default="fmus")
     p.set_defaults(func=_export_ssp)
 
     p = sub.add_parser("openloop", help="run the plant FMU open loop; CSV and plot")
     openloop.add_arguments(p)
     p.set_defaults(func=openloop.run)
+
+    p = sub.add_parser("stability", help="linear stability analysis of a study's closed loop")
+    from . import stability
+
+    stability.add_arguments(p)
+    p.set_defaults(func=stability.run)
 
     p = sub.add_parser("bench", help="benchmark the model and the FMUs (prints figures)")
     bench.add_arguments(p)

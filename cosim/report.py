@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .figures import LABELS
-from .studies import overshoot, read_metrics
+from .studies import VARIANT_DIR, overshoot, read_metrics
 
 
 def _by(rows, study):
@@ -107,8 +107,48 @@ def claims(out: Path) -> list[tuple[str, str, list[str]]]:
                  f"{LABELS[c]} {v:.3f} N" for c, v in sorted(chatter.items(),
                                                               key=lambda kv: -kv[1])),
              f"checks: ideal best {checks[0]}, sigma < adaptive {checks[1]}, "
-             f"sigma < passivity {checks[2]}, PD+FL chatters most {checks[3]}"]))
+             f"sigma < passivity {checks[2]}, PD+FL chatters most {checks[3]}",
+             "adaptive + sigma-mod. is saturated "
+             f"{100 * m['adaptive_sigma']['saturated_fraction']:.1f} % of the time"]
+            + _variant_lines(out, m)))
     return found
+
+
+def _variant_lines(out: Path, m: dict) -> list[str]:
+    """What the sigma-toward-initial variant (MODEL.md) changes, when it was run."""
+    path = out / VARIANT_DIR / "metrics.csv"
+    if not path.is_file():
+        return []
+    v = _by(read_metrics(path), 4).get("adaptive_sigma")
+    if v is None:
+        return []
+    paper = m["adaptive_sigma"]
+    return [
+        "variant `--sigma-toward-initial` (leak toward theta_0 instead of 0): steady RMS "
+        f"{_mm(v['rms_steady_m'])} (paper's variant {_mm(paper['rms_steady_m'])}), chattering "
+        f"{v['chattering_N']:.3f} N (paper's {paper['chattering_N']:.3f} N), saturated "
+        f"{100 * v['saturated_fraction']:.1f} % (paper's "
+        f"{100 * paper['saturated_fraction']:.1f} %); better than adaptive: "
+        f"{v['rms_steady_m'] < m['adaptive']['rms_steady_m']}, than passivity: "
+        f"{v['rms_steady_m'] < m['passivity']['rms_steady_m']}; PD+FL chatters more than it: "
+        f"{m['pdfl']['chattering_N'] > v['chattering_N']}"]
+
+
+NOTES = """## Notes on what does not hold
+
+- *PD+FL chatters most* (study 4) does not hold here. Every controller is fed the same
+  high-gain-observer estimates `q_hat`, `qd_hat`; PD+FL's gain from estimation noise to force
+  (`M Kd + D_hat` on `qd_hat`) is below that of the adaptive laws, whose estimates are driven
+  by `gamma Y^T r` with `gamma` = 1e3-1e6. Feeding the controllers the raw sensor `q` instead
+  of `q_hat` was tried and does not change the ranking. We found no variant within the paper's
+  setup that makes it hold, and did not tune one.
+- The paper's sigma modification (leak toward 0, `sigma` = 1e3 1/s with `gamma` = 1e6) pulls
+  `theta_hat` toward `-(gamma/sigma) Y^T r`, a noisy high-gain term, so its force chatters
+  and saturates. The variant that leaks toward the initial estimates
+  (`softarm study 4 --sigma-toward-initial`, run by `softarm study all` into
+  `variant_sigma_toward_initial/`) keeps `theta_hat` near the model's values; its numbers are
+  in the study-4 section above.
+"""
 
 
 def write_report(out: Path) -> Path:
@@ -117,9 +157,12 @@ def write_report(out: Path) -> Path:
              "Measured by `softarm study` with the defaults of MODEL.md (1 ms communication "
              "step, feedthrough ordering, 10 s runs; steady state = 2-10 s). A claim *holds* "
              "when every check listed holds, *partly* when some do.", ""]
-    for claim, verdict, evidence in claims(out):
+    found = claims(out)
+    for claim, verdict, evidence in found:
         lines += [f"## {claim}", "", f"Verdict: {verdict}", ""]
         lines += [f"- {e}" for e in evidence] + [""]
+    if any(verdict != "**holds**" for _, verdict, _ in found):
+        lines += NOTES.splitlines() + [""]
     with open(out / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     lines += ["## Metrics", "", "| " + " | ".join(rows[0].keys()) + " |",

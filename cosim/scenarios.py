@@ -11,7 +11,7 @@ Controller names (the ``controller`` column of ``metrics.csv``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from softarm.observer import gains_from_eps
 
@@ -87,10 +87,14 @@ def controller_parameters(s: Study, controller: str) -> dict:
     return params
 
 
-def system(number: int, controller: str, step: float = 1e-3, seed: int = 1) -> SystemSpec:
+def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
+           sigma_toward_initial: bool | None = None) -> SystemSpec:
     """The closed loop of ``controller`` in study ``number`` (instances: trajectory,
-    controller, plant, and in study 4 sensor and observer)."""
+    controller, plant, and in study 4 sensor and observer). ``sigma_toward_initial``
+    overrides the study's sigma-modification variant (MODEL.md)."""
     s = study(number)
+    if sigma_toward_initial is not None:
+        s = replace(s, sigma_toward_initial=sigma_toward_initial)
     if controller not in s.controllers:
         raise ValueError(f"study {number} has no controller {controller!r}: choose one of "
                          f"{', '.join(s.controllers)}")

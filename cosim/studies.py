@@ -37,6 +37,8 @@ from .master import CoSimulationError, Master, Result
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
                   "saturated_fraction", "chattering_N", "wall_s"]
 TRANSIENT_END = 2.0  # s
+#: where ``softarm study`` puts the sigma-toward-initial variant of study 4
+VARIANT_DIR = "variant_sigma_toward_initial"
 
 
 @dataclass
@@ -90,12 +92,14 @@ def metrics(number: int, controller: str, result: Result, tau_min: float = 0.0,
 
 
 def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float | None,
-            out: str | None, seed: int = 1) -> tuple[Metrics, Result]:
+            out: str | None, seed: int = 1,
+            sigma_toward_initial: bool | None = None) -> tuple[Metrics, Result]:
     """Run one closed loop (feedthrough ordering); writes its CSV when ``out`` is given.
 
     On failure the partial CSV is written too and CoSimulationError re-raised.
     """
-    system = scenarios.system(number, controller, step=step, seed=seed)
+    system = scenarios.system(number, controller, step=step, seed=seed,
+                              sigma_toward_initial=sigma_toward_initial)
     master = Master(system, fmu_dir, progress=False)
     path = Path(out) / f"study{number}_{controller}.csv" if out else None
     try:
@@ -114,9 +118,10 @@ def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float
 
 
 def _worker(args):
-    number, controller, fmu_dir, step, stop, out = args
+    number, controller, fmu_dir, step, stop, out, variant = args
     try:
-        m, result = run_one(number, controller, fmu_dir, step, stop, out)
+        m, result = run_one(number, controller, fmu_dir, step, stop, out,
+                            sigma_toward_initial=variant)
     except CoSimulationError as exc:
         return controller, None, None, str(exc)
     columns = ["time", "plant.tip[1]", "plant.tip[2]", "plant.tip[3]", "trajectory.tip_d[1]",
@@ -129,7 +134,7 @@ def _worker(args):
 def run_study(number: int, out: str | Path, step: float = 1e-3,
               controllers: list[str] | None = None, fmu_dir: str | Path = "fmus",
               stop: float | None = None, jobs: int | None = None,
-              verbose: bool = True) -> list[Metrics]:
+              verbose: bool = True, sigma_toward_initial: bool | None = None) -> list[Metrics]:
     """Run the study's controllers (in parallel processes), write CSVs, metrics and figures."""
     s = scenarios.study(number)
     chosen = list(controllers) if controllers else list(s.controllers)
@@ -141,7 +146,8 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     out.mkdir(parents=True, exist_ok=True)
     fmu_dir = ensure_built(fmu_dir)
     jobs = jobs or min(len(chosen), os.cpu_count() or 1)
-    tasks = [(number, c, str(fmu_dir), step, stop, str(out)) for c in chosen]
+    tasks = [(number, c, str(fmu_dir), step, stop, str(out), sigma_toward_initial)
+             for c in chosen]
     start = time.perf_counter()
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
@@ -210,6 +216,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fmus", default="fmus", help="FMU folder (rebuilt when stale)")
     parser.add_argument("--jobs", type=int, default=None, help="parallel processes")
     parser.add_argument("--no-report", action="store_true", help="skip the claims report")
+    parser.add_argument("--sigma-toward-initial", action="store_true",
+                        help="variant: sigma modification leaks toward the initial estimates "
+                             "instead of toward 0 (the paper's)")
 
 
 def run(args) -> int:
@@ -224,8 +233,19 @@ def run(args) -> int:
     for n in numbers:
         try:
             run_study(n, args.out, step=args.step, controllers=controllers, fmu_dir=args.fmus,
-                      stop=args.stop, jobs=args.jobs)
+                      stop=args.stop, jobs=args.jobs,
+                      sigma_toward_initial=True if args.sigma_toward_initial else None)
         except (CoSimulationError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            status = 1
+    if 4 in numbers and not args.sigma_toward_initial and (
+            controllers is None or "adaptive_sigma" in controllers):
+        # the documented variant of the claims report (MODEL.md: sigma toward theta_0)
+        try:
+            run_study(4, Path(args.out) / VARIANT_DIR, step=args.step,
+                      controllers=["adaptive_sigma"], fmu_dir=args.fmus, stop=args.stop,
+                      jobs=1, sigma_toward_initial=True)
+        except CoSimulationError as exc:
             print(f"error: {exc}", file=sys.stderr)
             status = 1
     if not args.no_report and (Path(args.out) / "metrics.csv").is_file():
