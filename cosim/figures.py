@@ -67,14 +67,18 @@ def study_figures(number: int, title: str, traces: dict, out: Path) -> list[Path
     paths.append(_save(fig, out / f"study{number}_path3d.png", plt))
 
     fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharey="row")
+    # the most chattering force first, so that it stays behind the smooth ones
+    by_chatter = sorted(traces.items(), key=lambda kv: -float(np.std(np.diff(
+        np.column_stack([_get(kv[1], f"controller.tau[{i}]") for i in (1, 2, 3)]), axis=0))))
+    colours = {c: f"C{k}" for k, c in enumerate(traces)}
     for i in range(3):
         for col, (lo, hi) in enumerate(((0.0, 0.3), (t[0], t[-1]))):
             ax = axes[i, col]
-            for controller, trace in traces.items():
+            for controller, trace in by_chatter:
                 tt = _get(trace, "time")
                 keep = (tt >= lo) & (tt <= hi)
                 ax.plot(tt[keep], _get(trace, f"controller.tau[{i + 1}]")[keep], lw=0.8,
-                        label=LABELS.get(controller, controller))
+                        color=colours[controller], label=LABELS.get(controller, controller))
             ax.grid(alpha=0.3)
             if col == 0:
                 ax.set_ylabel(f"tau[{i + 1}] (N)")
