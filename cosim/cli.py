@@ -32,6 +32,9 @@ def _run_system(args) -> int:
     out = Path(args.out)
     try:
         result = master.run(stop_time=args.stop)
+    except ValueError as exc:  # the system does not match its FMUs (names, connections)
+        print(f"error: {args.system}: {exc}", file=sys.stderr)
+        return 2
     except CoSimulationError as exc:
         path = exc.result.to_csv(out / "results.csv")
         print(f"error: {exc}\npartial results ({len(exc.result.rows)} rows) kept in {path}",
@@ -98,10 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=openloop.run)
 
     p = sub.add_parser("stability", help="linear stability analysis of a study's closed loop")
-    from . import stability
+    from . import stability_report
 
-    stability.add_arguments(p)
-    p.set_defaults(func=stability.run)
+    stability_report.add_arguments(p)
+    p.set_defaults(func=stability_report.run)
 
     p = sub.add_parser("bench", help="benchmark the model and the FMUs (prints figures)")
     bench.add_arguments(p)

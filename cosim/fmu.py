@@ -92,11 +92,11 @@ class FmuInstance:
 
     # -- variables ---------------------------------------------------------------------
     def refs(self, names: Iterable[str]) -> list[int]:
-        """Value references of variables by name (KeyError names the missing one)."""
+        """Value references of variables by name (ValueError names the missing one)."""
         out = []
         for n in names:
             if n not in self.vr:
-                raise KeyError(f"{self.name}: the FMU {self.path.name} has no variable {n!r}")
+                raise ValueError(f"{self.name}: the FMU {self.path.name} has no variable {n!r}")
             out.append(self.vr[n])
         return out
 
@@ -107,7 +107,8 @@ class FmuInstance:
         for name, value in values.items():
             kind = self.variables[name].type if name in self.variables else None
             if kind is None:
-                raise KeyError(f"{self.name}: the FMU {self.path.name} has no variable {name!r}")
+                raise ValueError(f"{self.name}: the FMU {self.path.name} has no variable "
+                                 f"{name!r}")
             refs, vals = groups["Real" if kind not in groups else kind]
             refs.append(self.vr[name])
             vals.append(value)

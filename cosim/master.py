@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
 from .fmu import DISCARD, STATUS_NAMES, FmuInstance
 from .system import Connection, SystemSpec
@@ -99,8 +99,20 @@ class Result:
         return path
 
 
+class _CallFailed(Exception):
+    """An FMI call of one instance returned an error status (raised with its context)."""
+
+    def __init__(self, status: int, call: str, instance: FmuInstance) -> None:
+        super().__init__(call)
+        self.status, self.call, self.instance = status, call, instance
+
+
 class _Block:
-    """One instance with its batched value references and preallocated ctypes buffers."""
+    """One instance with its batched value references and preallocated ctypes buffers.
+
+    Each FMI call is wrapped so that a failure says which call of which instance failed;
+    try/except costs nothing on the hot path when nothing is raised.
+    """
 
     def __init__(self, instance: FmuInstance, outputs: list[str], inputs: list[str]) -> None:
         self.instance = instance
@@ -116,16 +128,35 @@ class _Block:
 
     def read(self) -> list[float]:
         if self.outputs:
-            self.fmu.fmi2GetReal(self.fmu.component, self.out_refs, len(self.outputs),
-                                 self.out_values)
+            try:
+                self.fmu.fmi2GetReal(self.fmu.component, self.out_refs, len(self.outputs),
+                                     self.out_values)
+            except FMICallException as exc:
+                raise _CallFailed(exc.status, "fmi2GetReal", self.instance) from None
             self.cache = self.out_values[:]
         return self.cache
 
     def write(self, blocks: list[_Block]) -> None:
         if self.inputs:
             self.in_values[:] = [blocks[b].cache[o] for b, o in self.sources]
-            self.fmu.fmi2SetReal(self.fmu.component, self.in_refs, len(self.inputs),
-                                 self.in_values)
+            try:
+                self.fmu.fmi2SetReal(self.fmu.component, self.in_refs, len(self.inputs),
+                                     self.in_values)
+            except FMICallException as exc:
+                raise _CallFailed(exc.status, "fmi2SetReal", self.instance) from None
+
+    def step(self, t: float, h: float) -> None:
+        try:
+            self.fmu.fmi2DoStep(self.fmu.component, t, h, fmi2True)
+        except FMICallException as exc:
+            raise _CallFailed(exc.status, "fmi2DoStep", self.instance) from None
+
+    def call(self, name: str, fn, *args):
+        """Any other FMI call of this instance (initialization, FMU state)."""
+        try:
+            return fn(*args)
+        except FMICallException as exc:
+            raise _CallFailed(exc.status, name, self.instance) from None
 
 
 def feedthrough_order(system: SystemSpec, depends: dict[str, dict[str, set[str]]]) -> list[str]:
@@ -199,7 +230,7 @@ class Master:
         self.logging = logging
 
     # -- set-up ------------------------------------------------------------------------
-    def _instantiate(self, start: float, stop: float):
+    def _instantiate(self):
         instances: dict[str, FmuInstance] = {}
         depends: dict[str, dict[str, set[str]]] = {}
         outputs: dict[str, list[str]] = {}
@@ -237,10 +268,39 @@ class Master:
             times[-1] = stop if n_full > 0 else times[-1]
 
         wall = time.perf_counter()
-        instances, depends, outputs = self._instantiate(t0, stop)
-        order = (feedthrough_order(self.system, depends) if self.ordering == FEEDTHROUGH
-                 else [c.name for c in self.system.components])
         names = [c.name for c in self.system.components]
+        result = Result(["time"])
+        instances: dict[str, FmuInstance] = {}
+        self._time = t0
+        try:
+            instances, depends, outputs = self._instantiate()
+            result.columns += [f"{n}.{o}" for n in names for o in outputs[n]]
+            blocks, visit = self._wire(instances, depends, outputs)
+            self._initialize(blocks, visit, t0, stop)
+            loop_start = time.perf_counter()
+            self._loop(blocks, visit, times, result)
+            result.loop_time = time.perf_counter() - loop_start
+        except _CallFailed as failure:
+            result.error = self._describe_failure(failure)
+            raise CoSimulationError(result.error, result) from None
+        except KeyboardInterrupt:
+            result.error = f"interrupted at t = {self._time:.9g} s"
+            raise CoSimulationError(result.error, result) from None
+        finally:
+            result.wall_time = time.perf_counter() - wall
+            for inst in instances.values():
+                try:
+                    inst.close()
+                except Exception:  # freeing must not hide the original error
+                    pass
+        return result
+
+    def _wire(self, instances, depends, outputs):
+        """The blocks (in the system's order) with their sources, the visiting order, and
+        the blocks whose inputs must be set again after the visit (``self._rewrite``)."""
+        names = [c.name for c in self.system.components]
+        order = (feedthrough_order(self.system, depends) if self.ordering == FEEDTHROUGH
+                 else names)
         inputs: dict[str, list[str]] = {n: [] for n in names}
         for con in self.system.connections:
             inputs[con.target].append(con.input)
@@ -261,111 +321,71 @@ class Master:
             if late:
                 reread = any(set(late) & inputs for inputs in depends[name].values())
                 self._rewrite.append((b, reread))
-        result = Result(["time"] + [f"{n}.{o}" for n in names for o in outputs[n]])
-        self._current = ("fmi2Instantiate", None, 0.0)
-        try:
-            self._initialize(instances, blocks, visit, t0, stop)
-            loop_start = time.perf_counter()
-            self._loop(blocks, visit, times, result)
-            result.loop_time = time.perf_counter() - loop_start
-        except FMICallException as exc:
-            result.error = self._describe_failure(exc)
-            raise CoSimulationError(result.error, result) from None
-        except KeyboardInterrupt:
-            result.error = f"interrupted at t = {self._current[2]:.9g} s"
-            raise CoSimulationError(result.error, result) from None
-        finally:
-            result.wall_time = time.perf_counter() - wall
-            for inst in instances.values():
-                try:
-                    inst.close()
-                except Exception:  # freeing must not hide the original error
-                    pass
-        return result
+        return blocks, visit
 
-    def _call(self, call: str, inst: FmuInstance, t: float):
-        self._current = (call, inst, t)
-
-    def _describe_failure(self, exc: FMICallException) -> str:
-        call, inst, t = self._current
-        status = STATUS_NAMES[exc.status] if 0 <= exc.status < len(STATUS_NAMES) else exc.status
-        if inst is None:
-            return f"{call} failed with {status} at t = {t:.9g} s"
+    def _describe_failure(self, failure: _CallFailed) -> str:
+        status = (STATUS_NAMES[failure.status] if 0 <= failure.status < len(STATUS_NAMES)
+                  else failure.status)
+        inst, t = failure.instance, self._time
         log = inst.log_text()
-        return (f"{inst.name} ({inst.path.name}) returned {status} from {call} at t = {t:.9g} s"
-                + (f"; FMU log:\n{log}" if log else "; the FMU logged nothing"))
+        return (f"{inst.name} ({inst.path.name}) returned {status} from {failure.call} at "
+                f"t = {t:.9g} s" + (f"; FMU log:\n{log}" if log else "; the FMU logged nothing"))
 
-    def _initialize(self, instances, blocks, visit, t0, stop):
-        for comp in self.system.components:
-            inst = instances[comp.name]
-            self._call("fmi2SetupExperiment", inst, t0)
-            inst.fmu.setupExperiment(startTime=t0, stopTime=stop)
-            self._call("fmi2EnterInitializationMode", inst, t0)
-            inst.fmu.enterInitializationMode()
+    def _initialize(self, blocks, visit, t0, stop):
+        for comp, block in zip(self.system.components, blocks):
+            fmu = block.fmu
+            block.call("fmi2SetupExperiment", fmu.setupExperiment, None, t0, stop)
+            block.call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
             if comp.parameters:
-                self._call("fmi2Set (parameters)", inst, t0)
-                inst.set(comp.parameters)
+                block.call("fmi2Set (parameters)", block.instance.set, comp.parameters)
         if self.ordering == JACOBI:
-            self._jacobi_initial_exchange(blocks, t0)
+            self._jacobi_initial_exchange(blocks)
         else:
             # initial exchange in initialization mode (outputs are valid there), sources first
-            self._exchange(blocks, visit, t0)
-        for comp in self.system.components:
-            inst = instances[comp.name]
-            self._call("fmi2ExitInitializationMode", inst, t0)
-            inst.fmu.exitInitializationMode()
+            self._exchange(blocks, visit)
+        for block in blocks:
+            block.call("fmi2ExitInitializationMode", block.fmu.exitInitializationMode)
 
-    def _jacobi_initial_exchange(self, blocks, t0):
+    def _jacobi_initial_exchange(self, blocks):
         """libcosim's initialization, in initialization mode: read all outputs, then N - 1
         times set all inputs and read all outputs, then set all inputs."""
-
-        def read_all():
-            for block in blocks:
-                self._call("fmi2GetReal", block.instance, t0)
-                block.read()
-
-        def write_all():
-            for block in blocks:
-                self._call("fmi2SetReal", block.instance, t0)
-                block.write(blocks)
-
-        read_all()
+        for block in blocks:
+            block.read()
         for _ in range(len(blocks) - 1):
-            write_all()
-            read_all()
-        write_all()
+            for block in blocks:
+                block.write(blocks)
+            for block in blocks:
+                block.read()
+        for block in blocks:
+            block.write(blocks)
 
-    def _exchange(self, blocks, visit, t):
+    def _exchange(self, blocks, visit):
         if self.ordering == FEEDTHROUGH:
             for block in visit:
-                self._call("fmi2SetReal", block.instance, t)
                 block.write(blocks)
-                self._call("fmi2GetReal", block.instance, t)
                 block.read()
             # inputs fed (without feedthrough) by blocks visited later, e.g. the plant's tau
             for block, reread in self._rewrite:
-                self._call("fmi2SetReal", block.instance, t)
                 block.write(blocks)
                 if reread:  # an unconnected output depends on that input: keep the record exact
-                    self._call("fmi2GetReal", block.instance, t)
                     block.read()
         else:
             for block in blocks:
-                self._call("fmi2GetReal", block.instance, t)
                 block.read()
             for block in blocks:
-                self._call("fmi2SetReal", block.instance, t)
                 block.write(blocks)
 
     def _loop(self, blocks, visit, times, result):
         n = len(times) - 1
         bar = _Progress(times[0], times[-1]) if self.progress else None
+        rows = result.rows
         for k, t in enumerate(times):
-            self._exchange(blocks, visit, t)
+            self._time = t
+            self._exchange(blocks, visit)
             row = [t]
             for block in blocks:
                 row.extend(block.cache)
-            result.rows.append(row)
+            rows.append(row)
             if k == n:
                 break
             self._advance(blocks, visit, t, times[k + 1] - t)
@@ -377,30 +397,29 @@ class Master:
     def _advance(self, blocks, visit, t, h):
         if not self.rollback:
             for block in blocks:
-                self._call("fmi2DoStep", block.instance, t)
-                block.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+                block.step(t, h)
             return
-        saved = [b.fmu.getFMUState() for b in blocks]
+        saved = [b.call("fmi2GetFMUstate", b.fmu.getFMUState) for b in blocks]
         try:
             for halvings in range(self.max_halvings + 1):
                 pieces = 2**halvings
                 try:
                     for j in range(pieces):
                         tj = t + j * h / pieces
+                        self._time = tj
                         if j > 0:
-                            self._exchange(blocks, visit, tj)
+                            self._exchange(blocks, visit)
                         for block in blocks:
-                            self._call("fmi2DoStep", block.instance, tj)
-                            block.fmu.doStep(currentCommunicationPoint=tj,
-                                             communicationStepSize=h / pieces)
+                            block.step(tj, h / pieces)
                     return
-                except FMICallException as exc:
-                    if exc.status != DISCARD or halvings == self.max_halvings:
+                except _CallFailed as failure:
+                    if failure.status != DISCARD or halvings == self.max_halvings:
                         raise
                     for block, state in zip(blocks, saved):
-                        block.fmu.setFMUState(state)
+                        block.call("fmi2SetFMUstate", block.fmu.setFMUState, state)
                     for block in blocks:  # the restored outputs, for the substep exchange
                         block.read()
+                    self._time = t
         finally:
             for block, state in zip(blocks, saved):
                 block.fmu.freeFMUState(state)
