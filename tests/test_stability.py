@@ -1,0 +1,314 @@
+"""Linear stability analysis (cosim.stability, cosim.linear_blocks): the analytic poles, the
+sampled-data step limit against the real co-simulation, and the FMU-level linearisation."""
+
+import json
+import math
+
+import control
+import numpy as np
+import pytest
+
+from cosim import scenarios
+from cosim.cli import main
+from cosim.linear_blocks import (
+    FROZEN,
+    LOADING,
+    UNLOADING,
+    branch_rate,
+    name_map,
+    pc_name,
+)
+from cosim.ssp import write_ssp
+from cosim.stability import (
+    INTEGRATOR,
+    ORDERINGS,
+    analyse,
+    analyse_ssp,
+    analyse_system,
+    analysis_system,
+    pc_connections,
+)
+from cosim.stability_checks import fmu_check, run_check
+from cosim.stability_report import margin_row
+from softarm.controllers import KinematicController, Reference
+from softarm.dynamics import ArmDynamics
+from softarm.hysteresis import bouc_wen_rate
+from softarm.parameters import ArmParameters
+from softarm.plant import SoftArmModel
+
+PAIRS = [(n, c) for n in sorted(scenarios.STUDIES) for c in scenarios.STUDIES[n].controllers]
+
+
+@pytest.fixture(scope="module")
+def study1():
+    return {c: analyse(1, c) for c in ("kinematic", "pdfl", "passivity")}
+
+
+def block(a, name):
+    return next(b for b in a.blocks if b.name == name)
+
+
+# ---------------------------------------------------------------------------- one source
+def test_signal_names_map_one_to_one():
+    assert pc_name("q[1]") == "q_1"
+    assert pc_name("theta_hat[6]") == "theta_hat_6"
+    assert pc_name("hold") == "hold"
+    with pytest.raises(ValueError, match="both map"):
+        name_map(["q[1]", "q_1"], "test")
+    for n, c in PAIRS:
+        system = scenarios.system(n, c)
+        specs = pc_connections(system)
+        assert len(specs) == len(system.connections)
+        assert len({tuple(s) for s in specs}) == len(specs)
+
+
+def test_interconnect_wiring_is_the_systems_connections(study1):
+    a = study1["kinematic"]
+    # one entry of interconnect's connection map per system connection, nothing else
+    assert np.count_nonzero(a.closed_loop.connect_map) == len(a.system.connections)
+    a4 = analyse(4, "passivity")
+    assert np.count_nonzero(a4.closed_loop.connect_map) == len(a4.system.connections)
+
+
+def test_blocks_run_the_model_code(study1):
+    a = study1["kinematic"]
+    rng = np.random.default_rng(3)
+    x = np.concatenate([a.q_star + 1e-3 * rng.standard_normal(3), rng.standard_normal(3)])
+    tau = a.tau_star + rng.standard_normal(3)
+    plant = block(a, "plant").system
+    model = SoftArmModel(ArmParameters(hysteresis=False))
+    assert np.allclose(plant._rhs(0.0, x, tau), model.derivative(np.r_[x, 0, 0, 0], tau)[:6],
+                       rtol=1e-14, atol=0)
+    ctrl = block(a, "controller")
+    u = np.zeros(len(ctrl.inputs))
+    ref = a.block_inputs["controller"][:9]
+    u[:9], u[9:12], u[12:15] = ref, x[:3], x[3:]
+    law = KinematicController(K_kin=1e5)
+    expected = law.force(Reference(ref[:3], ref[3:6], ref[6:9]), x[:3], x[3:])
+    assert np.allclose(ctrl.system._out(0.0, [], u), expected, rtol=1e-14)
+
+
+@pytest.mark.parametrize("sigma", [0.0, 10.0])
+def test_adaptive_rate_is_the_adaptation_law(sigma):
+    """theta_hat' recovered from the FMU step equals -gamma Y^T r - sigma theta (re-typed here
+    only, as an independent check)."""
+    system = analysis_system(2, "adaptive")
+    system.component("controller").parameters.update({f"sigma[{i}]": sigma for i in (1, 2, 3)})
+    a = analyse_system(system)
+    b = block(a, "controller")
+    law = b.slave.controller
+    rng = np.random.default_rng(1)
+    u = a.block_inputs["controller"] + 1e-3 * rng.standard_normal(len(b.inputs))
+    theta = a.block_states["controller"] + 10 * rng.standard_normal(6)
+    rate = b.system._rhs(0.0, theta, u)
+    q, qd = u[9:12], u[12:15]
+    v, _, r = law.errors(Reference(u[:3], u[3:6], u[6:9]), q, qd)
+    expected = -1e5 * np.r_[q * r, v * r] - sigma * theta
+    assert np.allclose(rate, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def test_closed_loop_linearisation_equals_interconnected_block_linearisations():
+    for n, c in [(1, "pdfl"), (4, "adaptive")]:
+        a = analyse(n, c)
+        lin = control.interconnect(list(a.block_linear.values()),
+                                   connections=pc_connections(a.system), inplist=[],
+                                   outlist=[], check_unused=False)
+        # same state order (interconnect orders by block); PD+FL's Jordan blocks make the
+        # matrices, not the eigenvalues, the well-conditioned thing to compare
+        scale = np.abs(a.linear.A).max()
+        assert np.allclose(lin.A, a.linear.A, rtol=0, atol=1e-7 * scale)
+        # and the fast closed-loop assembly used by the step scans is the interconnect one
+        for o in ORDERINGS:
+            A1 = a.closed_matrix(2e-3, o)
+            A2 = a.discrete_loop(2e-3, o).A
+            assert np.allclose(np.sort_complex(np.linalg.eigvals(A1)),
+                               np.sort_complex(np.linalg.eigvals(A2)), atol=1e-10)
+
+
+def test_ssp_gives_the_same_loop(built_fmus, tmp_path):
+    system = scenarios.system(4, "pdfl")
+    path = write_ssp(system, built_fmus, tmp_path / "s4.ssp")
+    a = analyse_ssp(path)
+    b = analyse(4, "pdfl")
+    assert np.allclose(a.poles(), b.poles(), rtol=1e-9, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------- theory
+@pytest.mark.parametrize("omega", [100.0, 40.0])
+def test_pdfl_exact_model_double_root(omega):
+    """Exact model: the error dynamics are q~'' + Kd q~' + Kp q~ = 0 per actuator, a double
+    root at -omega for Kp = omega^2, Kd = 2 omega (six poles; Jordan blocks, so the computed
+    roots scatter by ~sqrt(rounding))."""
+    system = analysis_system(1, "pdfl")
+    params = system.component("controller").parameters
+    params.update({f"Kp[{i}]": omega**2 for i in (1, 2, 3)})
+    params.update({f"Kd[{i}]": 2 * omega for i in (1, 2, 3)})
+    a = analyse_system(system)
+    poles = a.poles()
+    assert poles.size == 6 and a.neutral_count == 0
+    assert np.max(np.abs(poles + omega)) < 1e-3 * omega
+    # characteristic polynomial of each actuator: (s + omega)^2 -> trace and determinant
+    assert np.isclose(np.sum(poles).real, -6 * omega, rtol=1e-9)
+    assert np.isclose(np.prod(poles).real, omega**6, rtol=1e-6)
+
+
+def test_passivity_exact_model_poles(study1):
+    """Exact model: M r' + (D + K_G) r = 0 and q~' = -Lambda q~ + r: poles at -Lambda (x3)
+    and the roots of det(M s + D + K_G) = 0, M at the set-point."""
+    a = study1["passivity"]
+    M = ArmDynamics(ArmParameters(hysteresis=False)).mass_matrix(a.q_star)
+    roots = np.linalg.eigvals(-np.linalg.solve(M, np.eye(3) * (110.0 + 10.0)))
+    expected = np.sort_complex(np.r_[[-100.0] * 3, roots].astype(complex))
+    poles = a.poles()
+    assert a.neutral_count == 0 and poles.size == 6
+    assert np.allclose(poles, expected, rtol=1e-7, atol=1e-6)
+
+
+def test_adaptive_parameter_states_near_zero_without_sigma_left_with_it():
+    system = analysis_system(2, "adaptive")
+    a = analyse_system(system)
+    poles = a.poles()
+    assert poles.size == 12
+    small = poles[np.abs(poles) < 5.0]
+    assert small.size == 6  # the six estimates: K_hat near zero, D_hat exactly zero
+    assert np.sum(np.abs(poles) < 1e-6) == 3 and a.neutral_count == 3
+    assert np.all(small.real <= 1e-6)
+    sigma = 10.0
+    system.component("controller").parameters.update({f"sigma[{i}]": sigma for i in (1, 2, 3)})
+    b = analyse_system(system)
+    p = b.poles()
+    assert b.neutral_count == 0 and b.is_stable()
+    assert np.max(p.real) < -0.99 * sigma  # all moved into the left half plane, past -sigma
+    assert np.sum(np.isclose(p, -sigma, atol=1e-6)) == 3  # D_hat decays at exactly -sigma
+
+
+def test_hysteresis_branches_and_frozen():
+    qd, h = [0.2, -0.1, 0.3], [1.0, 2.0, -0.5]
+    bw = ([23.705] * 3, [1.7267] * 3, [-42.593] * 3)
+    exact = bouc_wen_rate(qd, h, *bw)
+    load = branch_rate(qd, h, *bw, LOADING)
+    unload = branch_rate(qd, h, *bw, UNLOADING)
+    for i in range(3):  # each branch is the model's own rate where it applies
+        assert math.isclose(exact[i], load[i] if qd[i] * h[i] > 0 else unload[i], rel_tol=1e-14)
+    rows = {}
+    for mode in (LOADING, UNLOADING, FROZEN):
+        a = analyse(3, "passivity", hysteresis=mode)
+        assert len(block(a, "plant").states) == (6 if mode == FROZEN else 9)
+        assert a.neutral_count == (0 if mode == FROZEN else 3)  # h - s q is conserved
+        assert a.is_stable() and np.all(a.h_star > 0)
+        rows[mode] = margin_row(a, mode)
+    # at the operating point the Bouc-Wen slope adds 2-12 % of K: margins move by < 2 %
+    for key in ("pm", "delay", "hmax_ft", "hmax_jac"):
+        assert math.isclose(rows[LOADING][key], rows[FROZEN][key], rel_tol=0.02)
+    # at h* = 0 both branches have the slope alpha: one linear model
+    a0 = analyse(3, "passivity", h_star="zero")
+    a1 = analyse(3, "passivity", h_star="zero", hysteresis=UNLOADING)
+    assert np.allclose(a0.poles(), a1.poles(), atol=1e-9)
+
+
+@pytest.mark.parametrize("pair", PAIRS, ids=[f"{n}-{c}" for n, c in PAIRS])
+def test_every_pair_has_an_operating_point_and_margins(pair):
+    a = analyse(*pair)
+    assert np.all(np.isfinite(a.q_star)) and np.all(a.tau_star >= 0)
+    assert a.is_stable()
+    d = a.disk_margin()
+    assert 0 < d["alpha"] <= 2.0 + 1e-6
+    margins = a.margins()
+    assert len(margins) == 3 and all(m.gain_margin > 1 for m in margins)
+
+
+# ---------------------------------------------------------------------------- sampled data
+def _steps(a, h, ordering, plant_map):
+    rho = a.spectral_radius(h, ordering, plant_map)
+    return int(min(2500, max(200, 5.0 / abs(math.log(rho))))), rho
+
+
+@pytest.mark.parametrize("controller, plant_map, margin",
+                         [("kinematic", INTEGRATOR, 0.10), ("passivity", "zoh", 0.05),
+                          ("pdfl", "zoh", 0.05)])
+def test_max_step_prediction_against_the_real_cosimulation(built_fmus, study1, controller,
+                                                           plant_map, margin):
+    """Just below the predicted largest stable step the real co-simulation converges, just
+    above it diverges, for both orderings (kinematic: the plant's own integrator map, which
+    matters for its fast loop; the exact-ZOH prediction is within 10 % of it)."""
+    a = study1[controller]
+    for ordering in ORDERINGS:
+        h_pred = a.max_stable_step(ordering, plant_map=plant_map)
+        h_zoh = a.max_stable_step(ordering)
+        assert 0 < h_pred < 0.1 and math.isclose(h_pred, h_zoh, rel_tol=0.10)
+        for factor, should_converge in ((1 - margin, True), (1 + margin, False)):
+            h = factor * h_pred
+            steps, rho = _steps(a, h, ordering, plant_map)
+            run = run_check(a, h, ordering, built_fmus, steps=steps)
+            assert run.converged == should_converge, (ordering, h, rho, run)
+            assert run.diverged != should_converge
+            if not run.decayed and run.final_error < 1e-4:  # linear, above rounding: the rate
+                assert abs(run.observed_rho - rho) < 0.01, (ordering, h, rho, run)
+
+
+def test_study4_sigma_modification_is_unstable_at_the_studys_step(built_fmus):
+    """The loop with observer, hysteresis and fast adaptation (gamma = 1e6, sigma = 1e3): the
+    analysis says the 1 ms step of study 4 is too long (limit ~0.38 ms); the real
+    co-simulation agrees, and converges at 0.3 ms."""
+    a = analyse(4, "adaptive_sigma")
+    assert a.is_stable() and a.max_stable_step("feedthrough") < 0.5e-3
+    assert a.spectral_radius(1e-3, "feedthrough") > 1.2
+    fast = run_check(a, 0.3e-3, "feedthrough", built_fmus, steps=400)
+    slow = run_check(a, 1e-3, "feedthrough", built_fmus, steps=300)
+    assert fast.converged and slow.diverged
+    assert abs(fast.observed_rho - a.spectral_radius(0.3e-3, "feedthrough")) < 0.01
+
+
+def test_jacobi_halves_the_kinematic_step_limit(study1):
+    a = study1["kinematic"]
+    ft, jac = a.max_stable_step("feedthrough"), a.max_stable_step("jacobi")
+    assert jac < 0.5 * ft
+    assert a.spectral_radius(1e-3, "feedthrough") < 1 < a.spectral_radius(1e-3, "jacobi")
+
+
+# ---------------------------------------------------------------------------- FMU level
+def test_fmu_linearisation_agrees_with_the_model(built_fmus, study1):
+    """The plant FMU's one-step map (finite differences through FMU state save/restore)
+    against the ZOH of the model-level linearisation, at h = 1 ms.
+
+    Tolerance: the FMU integrates with ROS2 (second order), the ZOH map is exact. At the
+    FMU's default internal step (one ROS2 step per 1 ms) the slow eigenvalues agree to 2e-3
+    and the stiff axial mode (e^{-7.3} ~ 7e-4 exact) is damped by ROS2 to ~0.09; with 16
+    internal steps the maps agree to 1e-3 (relative, per row block), and the difference falls
+    with the square of the internal step."""
+    a = study1["kinematic"]
+    h = 1e-3
+    default = fmu_check(a, h, built_fmus)
+    slow = np.abs(default["eig_model"]) > 0.5
+    assert np.all(np.abs(default["eig_fmu"][slow] - default["eig_model"][slow]) < 2e-3)
+    assert default["max_eig_difference"] < 0.1
+    fine4 = fmu_check(a, h, built_fmus, max_step=h / 4)
+    fine16 = fmu_check(a, h, built_fmus, max_step=h / 16)
+    assert fine16["relative_difference"] < 1e-3
+    assert fine4["relative_difference"] / fine16["relative_difference"] > 8  # ~16: 2nd order
+
+
+# ---------------------------------------------------------------------------- command line
+def test_cli_json(capsys, tmp_path):
+    assert main(["stability", "--study", "1", "--controller", "kinematic", "--json",
+                 "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["operating_point_q"]) == 3
+    assert all(len(p) == 2 for p in out["poles"]) and len(out["poles"]) == 6
+    for ch in ("tau[1]", "tau[2]", "tau[3]"):
+        assert set(out["margins"][ch]) >= {"gain_margin", "phase_margin_deg", "delay_margin_s"}
+    assert 0 < out["disk_margin"]["alpha"] < 2
+    assert set(out["max_stable_step_s"]) == {"feedthrough", "jacobi"}
+    assert out["max_stable_step_s"]["jacobi"] < out["max_stable_step_s"]["feedthrough"]
+    for kind in ("bode", "nyquist", "poles"):
+        assert (tmp_path / f"study1_kinematic_{kind}.png").stat().st_size > 1000
+
+
+def test_cli_table_and_errors(capsys, tmp_path):
+    assert main(["stability", "--study", "3", "--controller", "pdfl_hc", "--no-plots",
+                 "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    for phrase in ("operating point", "disk margin", "max stable step", "loading", "frozen"):
+        assert phrase in text
+    assert main(["stability", "--study", "1", "--controller", "adaptive"]) == 2
+    assert "no controller" in capsys.readouterr().err
