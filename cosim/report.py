@@ -110,8 +110,23 @@ def claims(out: Path) -> list[tuple[str, str, list[str]]]:
              f"sigma < passivity {checks[2]}, PD+FL chatters most {checks[3]}",
              "adaptive + sigma-mod. is saturated "
              f"{100 * m['adaptive_sigma']['saturated_fraction']:.1f} % of the time"]
-            + _variant_lines(out, m)))
+            + _sampled_stability_line() + _variant_lines(out, m)))
     return found
+
+
+def _sampled_stability_line(controller: str = "adaptive_sigma") -> list[str]:
+    """The linear analysis' largest stable communication step of a study-4 loop."""
+    try:
+        from .stability import analyse
+
+        limit = analyse(4, controller).max_stable_step()
+    except Exception as exc:  # the report still stands without this line
+        return [f"(sampled-data analysis of {controller} unavailable: {exc})"]
+    return [f"linear sampled-data analysis (`softarm stability --study 4 --controller "
+            f"{controller}`): largest stable communication step {1e3 * limit:.2f} ms under "
+            "feedthrough ordering; the 1 ms run is "
+            + ("beyond it: what chatters is a limit cycle bounded by the saturation"
+               if limit < 1e-3 else "within it")]
 
 
 def _variant_lines(out: Path, m: dict) -> list[str]:
@@ -143,8 +158,11 @@ NOTES = """## Notes on what does not hold
   of `q_hat` was tried and does not change the ranking. We found no variant within the paper's
   setup that makes it hold, and did not tune one.
 - The paper's sigma modification (leak toward 0, `sigma` = 1e3 1/s with `gamma` = 1e6) pulls
-  `theta_hat` toward `-(gamma/sigma) Y^T r`, a noisy high-gain term, so its force chatters
-  and saturates. The variant that leaks toward the initial estimates
+  `theta_hat` toward `-(gamma/sigma) Y^T r`, a high-gain term. Sampled at 1 kHz with
+  zero-order hold this loop is beyond its largest stable step (line above), so its force
+  chatters in a limit cycle that the saturation bounds; at a communication step below that
+  limit (e.g. `softarm study 4 --step 2.5e-4 --controllers adaptive_sigma`) the limit cycle
+  is gone. The variant that leaks toward the initial estimates
   (`softarm study 4 --sigma-toward-initial`, run by `softarm study all` into
   `variant_sigma_toward_initial/`) keeps `theta_hat` near the model's values; its numbers are
   in the study-4 section above.
