@@ -23,7 +23,6 @@
 from __future__ import annotations
 
 import importlib.util
-import resource
 import subprocess
 import sys
 import tempfile
@@ -299,7 +298,6 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "solve_ivp_rtol": peer_rtol,
         "cosim_tip_error_vs_reference_m": float(cosim_error),
         "peak_rss_mb": peak_rss_mb(fmu_dir, stop),
-        "self_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
 
 
