@@ -101,6 +101,15 @@ def test_coriolis_force_is_c_times_qd(q):
                                rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.parametrize("q", WORKSPACE[::2])
+def test_coriolis_product_is_c_times_any_vector(q):
+    """C(q, x) y by polarisation equals the Christoffel matrix times y, and is symmetric."""
+    x, y = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
+    expected = DYN.coriolis_matrix(q, x) @ y
+    np.testing.assert_allclose(DYN.coriolis_product(q, x, y), expected, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(DYN.coriolis_product(q, y, x), expected, rtol=1e-12, atol=1e-14)
+
+
 @pytest.mark.parametrize("q", WORKSPACE)
 def test_gravity_is_the_gradient_of_the_potential(q):
     """G = dU/dq (MODEL.md's sign), by complex step of U computed from the backbone."""

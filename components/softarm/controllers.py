@@ -204,7 +204,7 @@ class AdaptivePassivityController(Controller):
         v, a, r = self.errors(ref, q, qd)
         model = self.model
         K_hat, D_hat = self.theta_hat[:3], self.theta_hat[3:]
-        return (model.mass_matrix(q) @ a + model.coriolis_matrix(q, qd) @ v + model.gravity(q)
+        return (model.mass_matrix(q) @ a + model.coriolis_product(q, qd, v) + model.gravity(q)
                 + K_hat * q + D_hat * v - self.K_G * r)
 
     def state(self) -> np.ndarray:

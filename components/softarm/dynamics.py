@@ -273,6 +273,18 @@ class ArmDynamics:
         n_L, n_u, n_w = self._coriolis_arc(L, u, w, Ld, ud, wd, self._shape_values(u * u + w * w))
         return self.A.T @ np.array([n_L, n_u, n_w])
 
+    def coriolis_product(self, q, qd, v) -> np.ndarray:
+        """C(q, qd) v (N) without forming C: the Christoffel symbols are symmetric in their
+        first two indices, so C(q, x) y is a symmetric bilinear form in (x, y) and
+        C(q, x) y = (n(x + y) - n(x - y)) / 4 with n(z) = C(q, z) z (polarisation)."""
+        L, u, w = self._arc(q)
+        shape = self._shape_values(u * u + w * w)
+        a = self._arc_rate(np.add(qd, v))
+        b = self._arc_rate(np.subtract(qd, v))
+        n_a = self._coriolis_arc(L, u, w, *a, shape)
+        n_b = self._coriolis_arc(L, u, w, *b, shape)
+        return self.A.T @ (0.25 * (np.array(n_a) - np.array(n_b)))
+
     def _coriolis_arc(self, L, u, w, Ld, ud, wd, shape):
         """n = C_s(s, sdot) sdot in arc coordinates from the 14 values of ``_shape_values``.
 
