@@ -39,6 +39,9 @@ def test_backbone_matches_the_papers_lambda_form(q):
 def test_arc_coordinates_round_trip_and_actuator_geometry():
     A, A_inv = kin.actuator_to_arc(R), kin.arc_to_actuator(R)
     np.testing.assert_allclose(A @ A_inv, np.eye(3), atol=1e-13)
+    for q in BENT[:5]:
+        s = kin.arc_coordinates(q, L0, R)
+        np.testing.assert_allclose(kin.actuator_lengths(s, L0, R), q, atol=1e-16)
     # Shortening actuator 1 alone bends the arm toward +x (theta = 0), the side of actuator 1.
     _, phi, theta = kin.bending([-0.01, 0.0, 0.0], L0, R)
     assert phi > 0 and abs(theta) < 1e-15

@@ -10,7 +10,7 @@ import pytest
 
 from cosim import scenarios
 from cosim.master import AlgebraicLoopError, CoSimulationError, Master
-from cosim.ssp import read_system, write_ssp
+from cosim.ssp import read_system, write_ssd, write_ssp
 from cosim.system import ComponentSpec, SystemSpec, connect, vector
 from softarm.controllers import PDFLController, Reference
 
@@ -166,6 +166,16 @@ def test_ssp_round_trip_and_cli_run(built_fmus, tmp_path):
     assert header[0] == "time"
     assert {"plant.tip[1]", "controller.tau[3]", "controller.theta_hat[6]",
             "trajectory.qdd_d[2]"} <= set(header)
+
+
+def test_bare_ssd_with_fmus_beside_it_runs_like_the_archive(built_fmus, tmp_path):
+    system = scenarios.system(1, "passivity")
+    system.stop_time = 0.02
+    ssd = write_ssd(system, built_fmus, tmp_path / "loop.ssd")
+    back, _ = read_system(ssd)
+    from_ssd = Master(back, built_fmus).run()
+    archive, _ = read_system(write_ssp(system, built_fmus, tmp_path / "loop.ssp"))
+    np.testing.assert_array_equal(from_ssd.data, Master(archive, built_fmus).run().data)
 
 
 def test_bad_system_files_get_clear_errors(built_fmus, tmp_path):

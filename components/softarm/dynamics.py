@@ -35,8 +35,6 @@ reference that the tests hold it to.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from . import smooth
@@ -405,8 +403,3 @@ def gravity_quadrature(q, params: ArmParameters, nodes: int = 16) -> np.ndarray:
     xi, weight = gauss_legendre(nodes)
     dP, _ = backbone_jacobians(q, xi, params.L0, params.r)
     return -params.m * params.g * (weight @ dP[:, 2, :])
-
-
-def is_finite(*values) -> bool:
-    """True when every number in the arrays/scalars given is finite."""
-    return all(math.isfinite(v) for arr in values for v in np.ravel(arr))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -74,9 +74,3 @@ class ArmParameters:
                 if v < 0:
                     found.append(f"{name}[{i + 1}] = {v} must be >= 0")
         return found
-
-    def with_(self, **changes) -> ArmParameters:
-        """A copy with some fields changed (Ixx is recomputed from m and r unless given)."""
-        if "Ixx" not in changes and ("m" in changes or "r" in changes):
-            changes["Ixx"] = None
-        return replace(self, **changes)
