@@ -15,7 +15,6 @@ time against simulated time and against the communication step, as a table and a
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import platform
 import statistics
@@ -27,7 +26,7 @@ from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
 from softarm.plant import SoftArmModel
 
-from .build import ensure_built, project_root
+from .build import ensure_built, slave_class
 from .fmu import FmuInstance
 
 TAU = [40.0, 5.0, 3.0]
@@ -43,14 +42,6 @@ def _median_us(fn, calls: int, repeats: int) -> float:
     return statistics.median(samples)
 
 
-def _plant_class():
-    path = project_root() / "components" / "fmus" / "SoftArmPlant.py"
-    spec = importlib.util.spec_from_file_location("_bench_SoftArmPlant", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.SoftArmPlant
-
-
 def bench_plant(fmu_dir: Path, calls: int = 2000, repeats: int = 7) -> dict:
     """The plant figures. A "step" is one fmi2DoStep of 1 ms; an "exchange" is what the
     master does per step: set tau, doStep, get the 12 outputs (through fmpy with the
@@ -59,7 +50,7 @@ def bench_plant(fmu_dir: Path, calls: int = 2000, repeats: int = 7) -> dict:
     x = model.initial_state()
     rhs_us = _median_us(lambda: model.derivative(x, TAU), calls, repeats)
 
-    slave = _plant_class()(instance_name="bench")
+    slave = slave_class("SoftArmPlant")(instance_name="bench")
     slave.exit_initialization_mode()
     refs_in = [v.value_reference for v in slave.vars.values() if v.name.startswith("tau[")]
     refs_out = [v.value_reference for v in slave.vars.values()

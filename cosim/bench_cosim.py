@@ -22,7 +22,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 import tempfile
@@ -32,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from . import scenarios
-from .build import build_all, project_root
+from .build import build_all, slave_class
 from .fmu import load_description
 from .master import FEEDTHROUGH, Master, feedthrough_order
 from .system import ComponentSpec, SystemSpec
@@ -41,15 +40,6 @@ HEAVIEST = (4, "adaptive_sigma")
 
 
 # -- the same classes without FMI ------------------------------------------------------
-def load_slave_class(model_name: str):
-    """The Fmi2Slave class of ``components/fmus/<model_name>.py``, imported in-process."""
-    path = project_root() / "components" / "fmus" / f"{model_name}.py"
-    spec = importlib.util.spec_from_file_location(f"_direct_{model_name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return getattr(module, model_name)
-
-
 class DirectLoop:
     """The feedthrough-ordered master's exchange and stepping, calling the slaves directly.
 
@@ -63,7 +53,7 @@ class DirectLoop:
         self.slaves, self.outputs, depends = {}, {}, {}
         for comp in system.components:
             md, _ = load_description(system.fmu_path(comp, fmu_dir))
-            cls = load_slave_class(md.coSimulation.modelIdentifier)
+            cls = slave_class(md.coSimulation.modelIdentifier)
             slave = cls(instance_name=comp.name)
             refs = {v.name: v.valueReference for v in md.modelVariables}
             kinds = {v.name: v.type for v in md.modelVariables}

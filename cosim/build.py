@@ -24,7 +24,9 @@ The build runs in-process; it removes what it imported (``<Name>``, ``softarm_<N
 from __future__ import annotations
 
 import ast
+import functools
 import importlib
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -229,6 +231,22 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
                 print(f"built {fmu}" + (" (status shim)" if shim else ""))
             built.append(fmu)
     return built
+
+
+@functools.cache
+def slave_class(model: str) -> type:
+    """The exported Fmi2Slave class of ``components/fmus/<model>.py`` (the FMU's own
+    script), imported in-process once: for running the blocks without FMI (benchmarks, the
+    linear analysis)."""
+    path = project_root() / "components" / "fmus" / f"{model}.py"
+    if not path.is_file():
+        raise FileNotFoundError(f"no FMU script {path} for the FMU model {model!r}")
+    module_name = f"_softarm_script_{model}"
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[module_name] = module
+    spec.loader.exec_module(module)
+    return getattr(module, model)
 
 
 def ensure_built(out_dir: str | os.PathLike = "fmus") -> Path:

@@ -44,10 +44,8 @@ Measurement noise is an exogenous input with nominal value 0: the Sensor block i
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import re
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,14 +55,13 @@ import numpy as np
 
 from softarm.hysteresis import bouc_wen_rate, bouc_wen_slopes
 
-from .build import project_root
+from .build import slave_class
 from .system import ComponentSpec
 
 LOADING, UNLOADING, FROZEN = "loading", "unloading", "frozen"
 HYSTERESIS_MODES = (LOADING, UNLOADING, FROZEN)
 
 _INDEXED = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\[(\d+)\]$")
-_SLAVE_CLASSES: dict[str, type] = {}
 
 
 # ---------------------------------------------------------------------------- signal names
@@ -90,21 +87,6 @@ def name_map(fmi_names: list[str], where: str) -> dict[str, str]:
 def fmu_model(comp: ComponentSpec) -> str:
     """The FMU model name of a component (``SoftArmPlant`` for ``fmus/SoftArmPlant.fmu``)."""
     return Path(comp.fmu).stem if comp.fmu.endswith(".fmu") else comp.fmu
-
-
-def slave_class(model: str) -> type:
-    """The exported class of ``components/fmus/<model>.py`` (the FMU's own script)."""
-    if model not in _SLAVE_CLASSES:
-        path = project_root() / "components" / "fmus" / f"{model}.py"
-        if not path.is_file():
-            raise FileNotFoundError(f"no FMU script {path} for the FMU model {model!r}")
-        module_name = f"_softarm_linear_{model}"
-        spec = importlib.util.spec_from_file_location(module_name, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[module_name] = module
-        spec.loader.exec_module(module)
-        _SLAVE_CLASSES[model] = getattr(module, model)
-    return _SLAVE_CLASSES[model]
 
 
 def make_slave(model: str, instance: str, parameters: dict):
