@@ -70,7 +70,7 @@ class SoftArmPlant(BlockSlave):
 
     def step(self, t, h):
         try:
-            x = self.model.advance(self._x, self.tau, h)
+            x = self.model.advance_floats(self._x.tolist(), self.tau.tolist(), h)
         except (PlantStateError, IntegrationError) as exc:
             raise StepRejected(str(exc)) from None
         self._x[:] = x  # q, qd, h at once (views); nothing changed if the step was rejected

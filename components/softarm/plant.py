@@ -55,6 +55,7 @@ class SoftArmModel:
         p = self.params
         self._K, self._D = p.K.tolist(), p.D.tolist()
         self._bw = (p.alpha_h.tolist(), p.beta_h.tolist(), p.gamma_h.tolist())
+        self._hysteresis = bool(p.hysteresis)
 
     # -- state helpers ---------------------------------------------------------------
     def initial_state(self, q0=None, qd0=None, h0=None) -> np.ndarray:
@@ -85,7 +86,7 @@ class SoftArmModel:
         f1 = t1 - D1 * v1 - K1 * q1
         f2 = t2 - D2 * v2 - K2 * q2
         f3 = t3 - D3 * v3 - K3 * q3
-        if self.params.hysteresis:
+        if self._hysteresis:
             f1, f2, f3 = f1 - h1, f2 - h2, f3 - h3
             (al1, al2, al3), (be1, be2, be3), (ga1, ga2, ga3) = self._bw
             hr1 = lane_rate(v1, h1, al1, be1, ga1)
@@ -111,7 +112,7 @@ class SoftArmModel:
         gh = GAMMA * step
         (m11, m12, m13), (_, m22, m23), (_, _, m33) = M
         (K1, K2, K3), (D1, D2, D3) = self._K, self._D
-        if self.params.hysteresis:
+        if self._hysteresis:
             _, _, _, v1, v2, v3, h1, h2, h3 = x
             (al1, al2, al3), (be1, be2, be3), (ga1, ga2, ga3) = self._bw
             s1, sh1 = lane_slopes(v1, h1, al1, be1, ga1)
@@ -153,12 +154,18 @@ class SoftArmModel:
         IntegrationError when the integrator produces a non-finite state.
         """
         tau = tau.tolist() if isinstance(tau, np.ndarray) else [float(t) for t in tau]
+        return np.array(self.advance_floats(np.asarray(x, float).tolist(), tau, interval))
+
+    def advance_floats(self, y: list[float], tau: list[float], interval: float) -> list[float]:
+        """``advance`` on plain floats: the state (9 floats) after ``interval`` s under tau
+        (3 floats, N); the FMU's hot path (no numpy conversions)."""
+        if interval <= self.max_step:
+            return self._ros2_step(y, tau, interval)
         n = substeps(interval, self.max_step)
         step = interval / n
-        y = np.asarray(x, float).tolist()
         for _ in range(n):
             y = self._ros2_step(y, tau, step)
-        return np.array(y)
+        return y
 
     def _ros2_step(self, y: list[float], tau: list[float], h: float) -> list[float]:
         """One ROS2 step of size h: ``integrator.ros2_step``'s formulas on the nine floats,
