@@ -1,4 +1,4 @@
-"""Benchmarks (figures, never assertions): ``softarm bench [--json] [--quick] [--scaling]``.
+"""Benchmarks (figures, never assertions): ``softarm bench [--json] [--quick] [--scaling] [--jit]``.
 
 Each figure is the median over repeated timing runs, taken side by side in one process:
     rhs_us                    the plant right-hand side: M, C qd, G, Bouc-Wen, the solve for qdd
@@ -7,6 +7,7 @@ Each figure is the median over repeated timing runs, taken side by side in one p
     fmi_overhead_ratio        plant_step_us / plant_step_direct_us
     plant_exchange_us         a master's whole step: setReal tau, doStep, getReal 12 outputs
     plant_exchange_direct_us  the same three calls on the class directly
+with ``--jit``, the figures of ``cosim.bench_jit`` (the plant step compiled by numba),
 and the co-simulation figures of ``cosim.bench_cosim`` (study 4's heaviest loop, its FMI
 floor, its in-process twin, the solve_ivp peer, peak memory). ``--scaling`` adds the wall
 time against simulated time and against the communication step, as a table and a PNG.
@@ -18,6 +19,7 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -109,9 +111,16 @@ def machine() -> str:
 
 def run(args) -> int:
     from .bench_cosim import bench_cosim, plot_scaling, scaling
+    from .bench_jit import bench_jit, numba_available
 
+    if args.jit and not numba_available():  # before anything is measured
+        print("softarm bench --jit: numba is not installed; install the jit extra: "
+              "python3 -m pip install -e '.[jit]'", file=sys.stderr)
+        return 2
     fmu_dir = ensure_built(Path(args.fmus))
     figures = bench_plant(fmu_dir, calls=args.calls, repeats=args.repeats)
+    if args.jit:
+        figures |= bench_jit(calls=args.calls, repeats=args.repeats)
     stop = 2.0 if args.quick else 10.0
     figures |= bench_cosim(fmu_dir, stop=stop, repeats=1 if args.quick else 3,
                            peer_horizon=0.2 if args.quick else 1.0)
@@ -127,7 +136,8 @@ def run(args) -> int:
     print(f"machine: {machine()}")
     print(f"{'figure':<34}{'value':>14}")
     for key, value in figures.items():
-        text = "-" if value is None else f"{value:>14.4g}"
+        text = ("-" if value is None else value if isinstance(value, str)
+                else f"{value:>14.4g}")
         print(f"{key:<34}{text:>14}")
     if extra:
         print("\nwall time (s) against simulated time, 1 ms step:")
@@ -150,3 +160,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scaling", action="store_true",
                         help="also time the loop against simulated time and the step")
     parser.add_argument("--out", default="out", help="folder for the scaling PNG")
+    parser.add_argument("--jit", action="store_true",
+                        help="also time the plant step compiled by numba (the jit extra), "
+                             "checked against the model")

@@ -12,6 +12,11 @@
     fmi_tax_ratio            (study4_loop - inprocess) / (floor x steps), stepping loops
                              only: 1.0 means the master adds nothing to what the FMI interface
                              itself costs
+    floor_plant_calls_us     one step's FMI calls (setReal 3 inputs, doStep, getReal 12
+                             outputs) on the plant's trivial stand-in, through fmpy
+    bare_pythonfmu_calls_us  the same calls on a do-nothing FMU built on pythonfmu's own
+                             Fmi2Slave (no softarm base class, no status shim): the two
+                             agree when the floor is pythonfmu's bridge, not this project
     solve_ivp_ratio          the monolithic peer (plant + observer integrated by
                              scipy.integrate.solve_ivp between 1 ms samples, at a tolerance
                              whose tip error against a tight reference is at most the
@@ -29,10 +34,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
 from . import scenarios
 from .build import build_all, slave_class
-from .fmu import load_description
+from .fmu import FmuInstance, load_description
 from .master import FEEDTHROUGH, Master, feedthrough_order
 from .system import ComponentSpec, SystemSpec
 
@@ -183,6 +189,63 @@ def floor_system(system: SystemSpec, fmu_dir: Path, out_dir: Path) -> SystemSpec
                       stop_time=system.stop_time, step=system.step)
 
 
+_BARE_SCRIPT = '''"""pythonfmu's own base class with the plant's interface, doing nothing."""
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class BarePlant(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        names = [(f"u{i}", Fmi2Causality.input) for i in range(3)]
+        names += [(f"y{i}", Fmi2Causality.output) for i in range(12)]
+        for name, causality in names:
+            setattr(self, name, 0.0)
+            self.register_variable(Real(name, causality=causality))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def exchange_call_us(fmu_path: Path, calls: int = 5000, repeats: int = 5) -> float:
+    """One master step's FMI calls on one FMU through fmpy (setReal of its inputs, doStep,
+    getReal of its outputs), us, median over ``repeats``."""
+    inst = FmuInstance(fmu_path, "calls", logging=False)
+    fmu = inst.fmu
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    variables = inst.description.modelVariables
+    ins = [v.name for v in variables if v.causality == "input"]
+    outs = [v.name for v in variables if v.causality == "output"]
+    in_refs = (fmi2ValueReference * len(ins))(*inst.refs(ins))
+    in_values = (fmi2Real * len(ins))()
+    out_refs = (fmi2ValueReference * len(outs))(*inst.refs(outs))
+    out_values = (fmi2Real * len(outs))()
+    component = fmu.component
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            fmu.fmi2SetReal(component, in_refs, len(ins), in_values)
+            fmu.fmi2DoStep(component, 0.0, 1e-3, fmi2True)
+            fmu.fmi2GetReal(component, out_refs, len(outs), out_values)
+        samples.append((time.perf_counter() - start) / calls * 1e6)
+    inst.close()
+    return float(np.median(samples))
+
+
+def bare_pythonfmu_fmu(out_dir: Path) -> Path:
+    """A do-nothing FMU on pythonfmu's own Fmi2Slave (no softarm base class, no status
+    shim) with the plant's interface: 3 inputs, 12 outputs."""
+    from pythonfmu.builder import FmuBuilder
+
+    script = out_dir / "BarePlant.py"
+    script.write_text(_BARE_SCRIPT)
+    return Path(FmuBuilder.build_FMU(script, dest=out_dir))
+
+
 # -- the monolithic peer ----------------------------------------------------------------
 def solve_ivp_peer(stop: float, step: float, rtol: float, seed: int = 1):
     """Study 4's heaviest loop as one plain-Python program: plant and observer states
@@ -260,6 +323,9 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
             direct_loops.append(direct.loop_time)
             floor_loops.append(Master(floor, fmu_dir, progress=False,
                                       logging=False).run().loop_time)
+        floor_plant = next(c.fmu for c in floor.components if "SoftArmPlant" in c.fmu)
+        floor_plant_calls = exchange_call_us(Path(floor_plant))
+        bare_calls = exchange_call_us(bare_pythonfmu_fmu(Path(tmp)))
     wall, loop, direct_loop, floor_loop = (float(np.median(w)) for w in
                                            (walls, loops, direct_loops, floor_loops))
     floor_us = floor_loop / steps * 1e6
@@ -284,6 +350,8 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "study4_inprocess_wall_s": direct_loop,
         "fmi_floor_us_per_step": floor_us,
         "fmi_tax_ratio": (loop - direct_loop) / floor_loop,
+        "floor_plant_calls_us": floor_plant_calls,
+        "bare_pythonfmu_calls_us": bare_calls,
         "solve_ivp_ratio": (peer_wall / cosim.loop_time) if peer_wall else float("nan"),
         "solve_ivp_rtol": peer_rtol,
         "cosim_tip_error_vs_reference_m": float(cosim_error),

@@ -44,3 +44,24 @@ def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path):
         assert feedthrough(md_real) == feedthrough(md_fake), real.name
     result = Master(floor, built_fmus, progress=False).run()
     assert len(result.rows) == 11
+
+
+def test_the_jit_port_is_the_plant_model():
+    """``softarm bench --jit`` times numba's compilation of the plant step; its gain is the
+    model's only if the compiled step is the model's step: with and without hysteresis, over
+    1 s of 1 ms steps, to rounding. A 1 % error in one stiffness is seen."""
+    from cosim.bench_jit import _K, compiled_kernels, departure
+    from softarm.parameters import ArmParameters
+    from softarm.plant import SoftArmModel
+
+    _, ros2_step = compiled_kernels()
+    for hysteresis in (True, False):
+        model = SoftArmModel(ArmParameters(hysteresis=hysteresis))
+        assert departure(ros2_step, model, (40.0, 5.0, 3.0)) < 1e-13, hysteresis
+
+    def stiffer(y, tau, h, c, series):
+        c = c.copy()
+        c[_K] *= 1.01
+        return ros2_step(y, tau, h, c, series)
+
+    assert departure(stiffer, SoftArmModel(), (40.0, 5.0, 3.0)) > 1e-4

@@ -102,12 +102,16 @@ def test_coriolis_force_is_c_times_qd(q):
 
 
 @pytest.mark.parametrize("q", WORKSPACE[::2])
-def test_coriolis_product_is_c_times_any_vector(q):
-    """C(q, x) y by polarisation equals the Christoffel matrix times y, and is symmetric."""
-    x, y = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
-    expected = DYN.coriolis_matrix(q, x) @ y
-    np.testing.assert_allclose(DYN.coriolis_product(q, x, y), expected, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(DYN.coriolis_product(q, y, x), expected, rtol=1e-12, atol=1e-14)
+def test_inverse_dynamics_is_m_a_plus_c_v_plus_g(q):
+    """The control laws' fast path against the paper's matrices (Christoffel C, quadrature
+    of M's definition), for an independent v and a (C(q, qd) v by polarisation), and for
+    v = qd (PD+FL's C qd)."""
+    qd, v, a = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3), rng.normal(0, 5, 3)
+    M, C = mass_matrix_quadrature(q, P), DYN.coriolis_matrix(q, qd)
+    for velocity in (v, qd):
+        expected = M @ a + C @ velocity + DYN.gravity(q)
+        got = DYN.inverse_dynamics(list(q), list(qd), list(velocity), list(a))
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-13)
 
 
 @pytest.mark.parametrize("q", WORKSPACE)

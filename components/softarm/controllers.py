@@ -158,8 +158,9 @@ class PDFLController(Controller):
         q_tilde, qd_tilde = q - ref.q_d, qd - ref.qd_d
         a = ref.qdd_d - self.Kd * qd_tilde - self.Kp * q_tilde
         # M a + C qd + G: the forward dynamics' own terms, evaluated once
-        tau = (self.model.mass_matrix(q) @ a + self.model.coriolis_force(q, qd)
-               + self.model.gravity(q) + p.D * qd + p.K * q)
+        tau = (np.array(self.model.inverse_dynamics(q.tolist(), qd.tolist(), qd.tolist(),
+                                                    a.tolist()))
+               + p.D * qd + p.K * q)
         if self.hysteresis_compensation:
             tau = tau + np.asarray(h, float)
         return tau
@@ -192,6 +193,10 @@ class AdaptivePassivityController(Controller):
             raise ValueError(f"theta_0 = {theta_0} must be 6 finite numbers")
         self.theta_0 = theta_0.copy()
         self.theta_hat = theta_0.copy()
+        self._gamma6 = np.concatenate([self.gamma, self.gamma])
+        self._sigma6 = np.concatenate([self.sigma, self.sigma])
+        self._leak = self.theta_0 if sigma_mode == SIGMA_TO_INITIAL else np.zeros(6)
+        self._leak_cache: tuple = (None, None, None)
 
     def errors(self, ref: Reference, q, qd):
         """(v, a, r): reference velocity (m/s), its rate (m/s^2), filtered error r (m/s)."""
@@ -202,9 +207,9 @@ class AdaptivePassivityController(Controller):
 
     def raw_force(self, ref, q, qd, h):
         v, a, r = self.errors(ref, q, qd)
-        model = self.model
         K_hat, D_hat = self.theta_hat[:3], self.theta_hat[3:]
-        return (model.mass_matrix(q) @ a + model.coriolis_product(q, qd, v) + model.gravity(q)
+        return (np.array(self.model.inverse_dynamics(q.tolist(), qd.tolist(), v.tolist(),
+                                                     a.tolist()))
                 + K_hat * q + D_hat * v - self.K_G * r)
 
     def state(self) -> np.ndarray:
@@ -218,17 +223,20 @@ class AdaptivePassivityController(Controller):
         theta' = -gamma Y^T r - sigma (theta - theta_leak) is linear with constant forcing."""
         q, qd = np.asarray(q, float), np.asarray(qd, float)
         v, _, r = self.errors(ref, q, qd)
-        gamma = np.concatenate([self.gamma, self.gamma])
-        drive = -gamma * np.concatenate([q * r, v * r])  # -gamma Y^T r
-        sigma = np.concatenate([self.sigma, self.sigma])
-        leak = self.theta_0 if self.sigma_mode == SIGMA_TO_INITIAL else np.zeros(6)
-        theta = self.theta_hat
-        with np.errstate(divide="ignore", invalid="ignore"):
-            decay = np.exp(-sigma * interval)
-            # (1 - e^{-sigma h}) / sigma, which tends to h as sigma -> 0
-            gain = np.where(sigma * interval > 1e-12, -np.expm1(-sigma * interval) / sigma,
-                            interval)
-        self.theta_hat = decay * theta + gain * (drive + sigma * leak)
+        drive = -self._gamma6 * np.concatenate([q * r, v * r])  # -gamma Y^T r
+        decay, gain = self._leak_factors(interval)
+        self.theta_hat = decay * self.theta_hat + gain * (drive + self._sigma6 * self._leak)
+
+    def _leak_factors(self, interval: float) -> tuple[np.ndarray, np.ndarray]:
+        """(e^{-sigma h}, (1 - e^{-sigma h}) / sigma) per estimate; the second tends to h as
+        sigma -> 0. Kept for the last interval: the master's step is constant."""
+        if self._leak_cache[0] != interval:
+            sh = self._sigma6 * interval
+            decay = np.exp(-sh)
+            gain = np.array([-math.expm1(-x) / s if x > 1e-12 else interval
+                             for x, s in zip(sh.tolist(), self._sigma6.tolist())])
+            self._leak_cache = (interval, decay, gain)
+        return self._leak_cache[1], self._leak_cache[2]
 
 
 class PassivityController(AdaptivePassivityController):

@@ -271,17 +271,42 @@ class ArmDynamics:
         n_L, n_u, n_w = self._coriolis_arc(L, u, w, Ld, ud, wd, self._shape_values(u * u + w * w))
         return self.A.T @ np.array([n_L, n_u, n_w])
 
-    def coriolis_product(self, q, qd, v) -> np.ndarray:
-        """C(q, qd) v (N) without forming C: the Christoffel symbols are symmetric in their
-        first two indices, so C(q, x) y is a symmetric bilinear form in (x, y) and
-        C(q, x) y = (n(x + y) - n(x - y)) / 4 with n(z) = C(q, z) z (polarisation)."""
-        L, u, w = self._arc(q)
+    def inverse_dynamics(self, q, qd, v, a) -> list[float]:
+        """M(q) a + C(q, qd) v + G(q) (N), as plain floats: the model-based part of the
+        control laws (PD+FL: v = qd; passivity: v the reference velocity), with one
+        evaluation of the shape integrals instead of three matrix methods.
+
+        In arc coordinates (module doc) M_s a_s = (e a_L + d b.a_b, d b a_L + a a_b +
+        c b (b.a_b)), G_s = -m g (u0, 2 L u0' b), and C_s v_s by polarisation: the
+        Christoffel symbols are symmetric in their first two indices, so C(q, x) y is a
+        symmetric bilinear form and C(q, x) y = (n(x + y) - n(x - y)) / 4 with
+        n(z) = C(q, z) z (``_coriolis_arc``). The actuator forces are A^T of the sum.
+        """
+        q1, q2, q3 = q
+        r = self._r
+        L = self._L0 + (q1 + q2 + q3) / 3.0
+        u = (q2 + q3 - 2.0 * q1) / (3.0 * r)
+        w = SQRT3 * (q3 - q2) / (3.0 * r)
         shape = self._shape_values(u * u + w * w)
-        a = self._arc_rate(np.add(qd, v))
-        b = self._arc_rate(np.subtract(qd, v))
-        n_a = self._coriolis_arc(L, u, w, *a, shape)
-        n_b = self._coriolis_arc(L, u, w, *b, shape)
-        return self.A.T @ (0.25 * (np.array(n_a) - np.array(n_b)))
+        e0, d0, av, cv, aw, cw, u0, _, _, _, _, _, _, u0_p = shape
+        m, mg = self._m, self._mg
+        mL = m * L
+        e, d = m * e0, mL * d0
+        a_, c = mL * L * av + self._ixx * aw, mL * L * cv + self._ixx * cw
+        aL, au, aw_ = self._arc_rate(a)
+        b_a = u * au + w * aw_
+        along = d * aL + c * b_a
+        plus = self._arc_rate([x + y for x, y in zip(qd, v)])
+        minus = self._arc_rate([x - y for x, y in zip(qd, v)])
+        nL_p, nu_p, nw_p = self._coriolis_arc(L, u, w, *plus, shape)
+        nL_m, nu_m, nw_m = self._coriolis_arc(L, u, w, *minus, shape)
+        grav_b = -2.0 * mg * L * u0_p
+        f_L = e * aL + d * b_a + 0.25 * (nL_p - nL_m) - mg * u0
+        f_u = along * u + a_ * au + 0.25 * (nu_p - nu_m) + grav_b * u
+        f_w = along * w + a_ * aw_ + 0.25 * (nw_p - nw_m) + grav_b * w
+        # f = A^T f_s, A's rows (1, 1, 1)/3, (-2, 1, 1)/(3 r), (0, -sqrt3, sqrt3)/(3 r)
+        base, bend, cross = f_L / 3.0, f_u / (3.0 * r), SQRT3 * f_w / (3.0 * r)
+        return [base - 2.0 * bend, base + bend - cross, base + bend + cross]
 
     def _coriolis_arc(self, L, u, w, Ld, ud, wd, shape):
         """n = C_s(s, sdot) sdot in arc coordinates from the 14 values of ``_shape_values``.

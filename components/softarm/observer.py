@@ -12,7 +12,9 @@ obeys e'' + g1 e' + g2 e = 0: a double pole at -1/eps (MODEL.md defaults: eps = 
 uncertain model, 10 ms for the exact one). Gains obey g2 >> g1 >> 1 for small eps.
 
 The observer state is integrated by ROS2 (as the plant) with W = the stiff part of its
-Jacobian, so gains of a few thousand 1/s stay stable at millisecond steps.
+Jacobian, so gains of a few thousand 1/s stay stable at millisecond steps. As in the plant,
+the six states are plain floats and Theta0 is ``ArmDynamics._forward``: numpy's per-call
+overhead would cost more than the arithmetic.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import math
 import numpy as np
 
 from .dynamics import ArmDynamics
-from .integrator import GAMMA, ros2_step, substeps
+from .integrator import GAMMA, inverse3_symmetric, ros2_step, substeps
 from .parameters import ArmParameters
 
 DEFAULT_EPS = 2e-3
@@ -33,6 +35,10 @@ def gains_from_eps(eps: float) -> tuple[float, float]:
     if not (math.isfinite(eps) and eps > 0):
         raise ValueError(f"eps = {eps} must be a finite number > 0")
     return 2.0 / eps, 1.0 / eps**2
+
+
+def _floats(values) -> list[float]:
+    return values.tolist() if isinstance(values, np.ndarray) else [float(v) for v in values]
 
 
 class HighGainObserver:
@@ -57,6 +63,8 @@ class HighGainObserver:
         q0 = np.zeros(3) if q0 is None else np.asarray(q0, float)
         qd0 = np.zeros(3) if qd0 is None else np.asarray(qd0, float)
         self.x_hat = np.concatenate([q0, qd0])
+        p = self.model.params
+        self._K, self._D = p.K.tolist(), p.D.tolist()
 
     @property
     def q_hat(self) -> np.ndarray:
@@ -66,30 +74,59 @@ class HighGainObserver:
     def qd_hat(self) -> np.ndarray:
         return self.x_hat[3:].copy()
 
-    def derivative(self, x_hat, y, tau, h=None) -> np.ndarray:
+    def derivative(self, x_hat, y, tau, h=None) -> list[float]:
         """d x_hat / dt for measurement y (m), force tau (N) and hysteresis force h (N)."""
-        q, qd = x_hat[:3], x_hat[3:]
-        p = self.model.params
-        force = np.asarray(tau, float) - p.D * qd - p.K * q
-        if self.use_hysteresis:
-            force = force - np.asarray(h, float)
-        innovation = np.asarray(y, float) - q
-        qdd = self.model.accelerations(q, qd, force)
-        return np.concatenate([qd + self.g1 * innovation, qdd + self.g2 * innovation])
+        return self._derivative(_floats(x_hat), _floats(y), _floats(tau),
+                                None if h is None else _floats(h))[0]
 
-    def _w_solver(self, x_hat, step: float):
+    def _derivative(self, x, y, tau, h, with_mass: bool = False):
+        """``derivative`` on plain floats, and the mass matrix (nested lists) if asked."""
+        q1, q2, q3, v1, v2, v3 = x
+        (K1, K2, K3), (D1, D2, D3) = self._K, self._D
+        f1 = tau[0] - D1 * v1 - K1 * q1
+        f2 = tau[1] - D2 * v2 - K2 * q2
+        f3 = tau[2] - D3 * v3 - K3 * q3
+        if self.use_hysteresis:
+            f1, f2, f3 = f1 - h[0], f2 - h[1], f3 - h[2]
+        e1, e2, e3 = y[0] - q1, y[1] - q2, y[2] - q3
+        qdd1, qdd2, qdd3, M = self.model._forward(q1, q2, q3, v1, v2, v3, f1, f2, f3,
+                                                  with_mass)
+        g1, g2 = self.g1, self.g2
+        return [v1 + g1 * e1, v2 + g1 * e2, v3 + g1 * e3,
+                qdd1 + g2 * e1, qdd2 + g2 * e2, qdd3 + g2 * e3], M
+
+    def _w_solver(self, step: float, M):
+        """v -> (I - GAMMA step W)^-1 v for the stiff part W of the Jacobian,
+        W = [[-g1 I, I], [-(g2 I + M^-1 K), -M^-1 D]] (the Coriolis and gravity
+        derivatives left out). Eliminating kq = c (rq + gh kv), c = 1 / (1 + gh g1), leaves
+
+            ((1 + gh^2 c g2) M + gh D + gh^2 c K) kv = M (rv - gh c g2 rq) - gh c K rq,
+
+        gh = GAMMA step; M is the mass matrix at the start of the step, nested lists."""
         gh = GAMMA * step
-        M = self.model.mass_matrix(x_hat[:3])
-        p = self.model.params
         c = 1.0 / (1.0 + gh * self.g1)
-        stiffness = self.g2 * M + np.diag(p.K)
-        W = M + gh * np.diag(p.D) + gh * gh * c * stiffness
-        W_inv = np.linalg.inv(W)
+        gc = gh * c
+        gcg2 = gc * self.g2
+        scale = 1.0 + gh * gcg2
+        (m11, m12, m13), (_, m22, m23), (_, _, m33) = M
+        (K1, K2, K3), (D1, D2, D3) = self._K, self._D
+        w11, w12, w13, w22, w23, w33 = inverse3_symmetric(
+            scale * m11 + gh * D1 + gh * gc * K1, scale * m12, scale * m13,
+            scale * m22 + gh * D2 + gh * gc * K2, scale * m23,
+            scale * m33 + gh * D3 + gh * gc * K3)
+        gk1, gk2, gk3 = gc * K1, gc * K2, gc * K3
 
         def solve(r):
-            rq, rv = r[:3], r[3:]
-            kv = W_inv @ (M @ rv - gh * c * (stiffness @ rq))
-            return np.concatenate([c * (rq + gh * kv), kv])
+            rq1, rq2, rq3, rv1, rv2, rv3 = r
+            p1, p2, p3 = rv1 - gcg2 * rq1, rv2 - gcg2 * rq2, rv3 - gcg2 * rq3
+            b1 = m11 * p1 + m12 * p2 + m13 * p3 - gk1 * rq1
+            b2 = m12 * p1 + m22 * p2 + m23 * p3 - gk2 * rq2
+            b3 = m13 * p1 + m23 * p2 + m33 * p3 - gk3 * rq3
+            kv1 = w11 * b1 + w12 * b2 + w13 * b3
+            kv2 = w12 * b1 + w22 * b2 + w23 * b3
+            kv3 = w13 * b1 + w23 * b2 + w33 * b3
+            return [c * (rq1 + gh * kv1), c * (rq2 + gh * kv2), c * (rq3 + gh * kv3),
+                    kv1, kv2, kv3]
 
         return solve
 
@@ -97,14 +134,17 @@ class HighGainObserver:
         """Integrate the estimate over ``interval`` s with y, tau, h held (ZOH)."""
         n = substeps(interval, self.max_step)
         step = interval / n
+        y, tau = _floats(y), _floats(tau)
+        h = _floats(h) if self.use_hysteresis else None
 
         def f(x):
-            return self.derivative(x, y, tau, h)
+            return self._derivative(x, y, tau, h)[0]
 
-        x = self.x_hat
+        x = self.x_hat.tolist()
         for _ in range(n):
-            x = ros2_step(f, self._w_solver(x, step), x, step)
-        self.x_hat = x
+            f0, M = self._derivative(x, y, tau, h, True)  # stage 1 shares M with W
+            x = ros2_step(f, self._w_solver(step, M), x, step, f0)
+        self.x_hat = np.array(x)
 
     def state(self) -> np.ndarray:
         return self.x_hat.copy()

@@ -25,7 +25,7 @@ import numpy as np
 
 from .dynamics import ArmDynamics
 from .hysteresis import lane_rate, lane_slopes
-from .integrator import GAMMA, IntegrationError, substeps
+from .integrator import GAMMA, IntegrationError, inverse3_symmetric, substeps
 from .kinematics import inverse_kinematics, tip_position
 from .parameters import INITIAL_TIP, ArmParameters
 
@@ -126,7 +126,7 @@ class SoftArmModel:
             n1 = n2 = n3 = 1.0
             s1 = s2 = s3 = 0.0
         gh2 = gh * gh
-        w11, w12, w13, w22, w23, w33 = _inverse3_symmetric(
+        w11, w12, w13, w22, w23, w33 = inverse3_symmetric(
             m11 + gh * D1 + gh2 * (K1 + s1 * n1), m12, m13,
             m22 + gh * D2 + gh2 * (K2 + s2 * n2), m23,
             m33 + gh * D3 + gh2 * (K3 + s3 * n3))
@@ -190,20 +190,6 @@ def _axpy(a: float, x: list[float], y: list[float]) -> list[float]:
     y1, y2, y3, y4, y5, y6, y7, y8, y9 = y
     return [a * x1 + y1, a * x2 + y2, a * x3 + y3, a * x4 + y4, a * x5 + y5,
             a * x6 + y6, a * x7 + y7, a * x8 + y8, a * x9 + y9]
-
-
-def _inverse3_symmetric(a11, a12, a13, a22, a23, a33):
-    """Upper triangle (11, 12, 13, 22, 23, 33) of the inverse of a symmetric 3 x 3 matrix
-    (adjugate / determinant)."""
-    c11 = a22 * a33 - a23 * a23
-    c12 = a13 * a23 - a12 * a33
-    c13 = a12 * a23 - a13 * a22
-    det = a11 * c11 + a12 * c12 + a13 * c13
-    if det == 0 or not math.isfinite(det):
-        raise IntegrationError(f"singular iteration matrix (det = {det})")
-    inv = 1.0 / det
-    return (c11 * inv, c12 * inv, c13 * inv, (a11 * a33 - a13 * a13) * inv,
-            (a12 * a13 - a11 * a23) * inv, (a11 * a22 - a12 * a12) * inv)
 
 
 __all__ = ["SoftArmModel", "PlantStateError", "IntegrationError", "DEFAULT_MAX_STEP"]
