@@ -77,8 +77,11 @@ class DirectLoop:
         self.inputs = {c.name: [] for c in system.components}
         for con in system.connections:
             self.inputs[con.target].append(con)
+        # as Master._wire: blocks without feedthrough are written once, after the visit
+        self.feedthrough = {n: any(depends[n].values()) for n in self.order}
         self.late = [n for n in self.order
-                     if any(position[c.source] > position[n] for c in self.inputs[n])]
+                     if (self.inputs[n] and not self.feedthrough[n])
+                     or any(position[c.source] > position[n] for c in self.inputs[n])]
         self.cache = {n: [0.0] * len(self.outputs[n]) for n in self.slaves}
         self.out_refs = {n: [self.slaves[n][1][o] for o in self.outputs[n]] for n in self.slaves}
         self.in_refs = {n: [self.slaves[n][1][c.input] for c in self.inputs[n]]
@@ -95,16 +98,20 @@ class DirectLoop:
         if self.out_refs[name]:
             self.cache[name] = self.slaves[name][0].get_real(self.out_refs[name])
 
+    def _exchange(self):
+        for n in self.order:
+            if self.feedthrough[n]:
+                self._write(n)
+            self._read(n)
+        for n in self.late:
+            self._write(n)
+
     def run(self, stop: float, step: float) -> np.ndarray:
         """Rows (time, every output) like the master's; ``loop_time`` (s) is kept."""
         for slave, _ in self.slaves.values():
             slave.setup_experiment(0.0, stop)
             slave.enter_initialization_mode()
-        for n in self.order:
-            self._write(n)
-            self._read(n)
-        for n in self.late:
-            self._write(n)
+        self._exchange()
         for slave, _ in self.slaves.values():
             slave.exit_initialization_mode()
         steps = int(round(stop / step))
@@ -113,11 +120,7 @@ class DirectLoop:
         start = time.perf_counter()
         for k in range(steps + 1):
             t = k * step
-            for n in self.order:
-                self._write(n)
-                self._read(n)
-            for n in self.late:
-                self._write(n)
+            self._exchange()
             rows.append([t] + [v for n in names for v in self.cache[n]])
             if k == steps:
                 break
@@ -290,11 +293,23 @@ def solve_ivp_peer(stop: float, step: float, rtol: float, seed: int = 1):
     return np.array(tips)
 
 
+_PEAK_RSS_KB = """
+import resource
+from pathlib import Path
+try:  # this process's own peak: VmHWM is reset at exec, ru_maxrss is not (Linux keeps the
+    # spawning parent's peak in it, which made the benchmark's own memory count here)
+    status = Path("/proc/self/status").read_text()
+    print(next(line.split()[1] for line in status.splitlines() if line.startswith("VmHWM")))
+except (OSError, StopIteration):
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
 def peak_rss_mb(fmu_dir: Path, stop: float) -> float:
     """Peak RSS (MB) of a child process running the heaviest study-4 loop."""
-    code = ("import resource, sys; from cosim.studies import run_one; "
-            f"run_one({HEAVIEST[0]}, '{HEAVIEST[1]}', r'{fmu_dir}', 1e-3, {stop}, None); "
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    code = ("from cosim.studies import run_one; "
+            f"run_one({HEAVIEST[0]}, '{HEAVIEST[1]}', r'{fmu_dir}', 1e-3, {stop}, None)\n"
+            + _PEAK_RSS_KB)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return int(out.stdout.strip().splitlines()[-1]) / 1024.0
 

@@ -125,6 +125,7 @@ class _Block:
         self.in_values = (fmi2Real * len(inputs))()
         self.sources: list[tuple[int, int]] = []  # per input: (block index, output position)
         self.cache: list[float] = [0.0] * len(outputs)
+        self.feedthrough = True  # some output depends on an input (set by Master._wire)
 
     def read(self) -> list[float]:
         if self.outputs:
@@ -316,9 +317,14 @@ class Master:
         position = {id(b): i for i, b in enumerate(visit)}
         self._rewrite = []
         for name, b in zip(order, visit):
+            # A block none of whose outputs depends on an input is only written once, after
+            # the visit, when all its sources are current: one fmi2SetReal per step saved.
+            b.feedthrough = any(depends[name].values())
             late = [u for u, (src, _) in zip(b.inputs, b.sources)
                     if position[id(blocks[src])] > position[id(b)]]
-            if late:
+            if b.inputs and not b.feedthrough:
+                self._rewrite.append((b, False))
+            elif late:
                 reread = any(set(late) & inputs for inputs in depends[name].values())
                 self._rewrite.append((b, reread))
         return blocks, visit
@@ -362,9 +368,11 @@ class Master:
     def _exchange(self, blocks, visit):
         if self.ordering == FEEDTHROUGH:
             for block in visit:
-                block.write(blocks)
+                if block.feedthrough:
+                    block.write(blocks)
                 block.read()
-            # inputs fed (without feedthrough) by blocks visited later, e.g. the plant's tau
+            # the blocks without feedthrough (e.g. the plant), and the inputs of the others
+            # fed by blocks visited later
             for block, reread in self._rewrite:
                 block.write(blocks)
                 if reread:  # an unconnected output depends on that input: keep the record exact

@@ -176,13 +176,15 @@ class _Jet:
         self.v, self.d1, self.d2 = v, d1, d2
 
     def __add__(self, o):
-        o = o if isinstance(o, _Jet) else _Jet(o)
+        if type(o) is not _Jet:
+            return _Jet(self.v + o, self.d1, self.d2)
         return _Jet(self.v + o.v, self.d1 + o.d1, self.d2 + o.d2)
 
     __radd__ = __add__
 
     def __mul__(self, o):
-        o = o if isinstance(o, _Jet) else _Jet(o)
+        if type(o) is not _Jet:  # a constant
+            return _Jet(self.v * o, self.d1 * o, self.d2 * o)
         return _Jet(
             self.v * o.v,
             self.d1 * o.v + self.v * o.d1,
@@ -224,10 +226,16 @@ def inverse_kinematics_rates(tip, tip_rate, tip_accel, L0: float, r: float):
     velocity (m/s) and acceleration (m/s^2) at one instant."""
     jets = [_Jet(float(p), float(v), float(a)) for p, v, a in zip(tip, tip_rate, tip_accel)]
     L, u, w = _arc_of_tip(*jets)
-    A_inv = arc_to_actuator(r)
-    s = np.array([[L.v - L0, u.v, w.v], [L.d1, u.d1, w.d1], [L.d2, u.d2, w.d2]])
-    q, qd, qdd = s @ A_inv.T
-    return q, qd, qdd
+    return (np.array(_lengths(L.v - L0, u.v, w.v, r)), np.array(_lengths(L.d1, u.d1, w.d1, r)),
+            np.array(_lengths(L.d2, u.d2, w.d2, r)))
+
+
+_DIRECTIONS = tuple(tuple(d) for d in ACTUATOR_DIRECTIONS.tolist())
+
+
+def _lengths(dL: float, u: float, w: float, r: float) -> list[float]:
+    """l_i = dL - r b . d_i on plain floats (``actuator_lengths`` without the matrix)."""
+    return [dL - r * (u * dx + w * dy) for dx, dy in _DIRECTIONS]
 
 
 def inverse_kinematics(tip, L0: float, r: float) -> np.ndarray:

@@ -124,6 +124,13 @@ def dcosc2(z):
     return cosc4(z) - 0.5 * sinc3(z)
 
 
+_ATANC_POWERS = np.arange(40.0)
+_ATANC_SERIES = np.zeros((3, 40))
+_ATANC_SERIES[0] = (-1.0) ** _ATANC_POWERS / (2 * _ATANC_POWERS + 1)
+_ATANC_SERIES[1, :-1] = (_ATANC_SERIES[0] * _ATANC_POWERS)[1:]
+_ATANC_SERIES[2, :-2] = (_ATANC_SERIES[0] * _ATANC_POWERS * (_ATANC_POWERS - 1))[2:]
+
+
 def atanc(tau):
     """atan(t)/t with t = sqrt(tau), tau >= 0, and its first two tau-derivatives.
 
@@ -132,15 +139,11 @@ def atanc(tau):
     A' = (1/(1+tau) - A)/(2 tau) and A'' = -(1/(1+tau)**2 + 3 A')/(2 tau) beyond.
     """
     if tau < 0.25:
-        n = np.arange(40)
-        c = (-1.0) ** n / (2 * n + 1)
-        powers = tau ** n
-        value = float(c @ powers)
-        d1 = float((c[1:] * n[1:]) @ powers[:-1])
-        d2 = float((c[2:] * n[2:] * (n[2:] - 1)) @ powers[:-2])
+        # rows: the series of A, A', A'' (each shifted to the power of tau it multiplies)
+        value, d1, d2 = (_ATANC_SERIES @ np.power(tau, _ATANC_POWERS)).tolist()
         return value, d1, d2
-    t = np.sqrt(tau)
-    value = float(np.arctan(t) / t)
+    t = math.sqrt(tau)
+    value = math.atan(t) / t
     d1 = (1.0 / (1.0 + tau) - value) / (2.0 * tau)
     d2 = -(1.0 / (1.0 + tau) ** 2 + 3.0 * d1) / (2.0 * tau)
     return value, d1, d2

@@ -47,14 +47,17 @@ class TipPath:
 
     def tip(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tip position (m), velocity (m/s) and acceleration (m/s^2) at time t (s)."""
+        return tuple(np.array(v) for v in self._tip_floats(t))
+
+    def _tip_floats(self, t: float) -> tuple[list[float], list[float], list[float]]:
         if self.mode == HOLD:
-            return np.array(self.hold_tip, float), np.zeros(3), np.zeros(3)
+            return [float(v) for v in self.hold_tip], [0.0] * 3, [0.0] * 3
         R, w = self.radius, self.rate
         s, c = math.sin(w * t), math.cos(w * t)
-        centre = np.asarray(self.centre, float)
-        return (centre + [R * s, R * c, 0.0], np.array([R * w * c, -R * w * s, 0.0]),
-                np.array([-R * w * w * s, -R * w * w * c, 0.0]))
+        cx, cy, cz = self.centre
+        return ([cx + R * s, cy + R * c, cz], [R * w * c, -R * w * s, 0.0],
+                [-R * w * w * s, -R * w * w * c, 0.0])
 
     def reference(self, t: float, L0: float, r: float) -> Reference:
         """q_d, qd_d, qdd_d at time t for an arm of nominal length L0 and radius r (m)."""
-        return Reference(*inverse_kinematics_rates(*self.tip(t), L0, r))
+        return Reference(*inverse_kinematics_rates(*self._tip_floats(t), L0, r))
