@@ -17,6 +17,8 @@
     bare_pythonfmu_calls_us  the same calls on a do-nothing FMU built on pythonfmu's own
                              Fmi2Slave (no softarm base class, no status shim): the two
                              agree when the floor is pythonfmu's bridge, not this project
+    bare_c_calls_us          the same calls on a do-nothing C FMU (``bare_fmu.c``): what fmpy
+                             and ctypes cost without a Python bridge behind the FMU
     solve_ivp_ratio          the monolithic peer (plant + observer integrated by
                              scipy.integrate.solve_ivp between 1 ms samples, at a tolerance
                              whose tip error against a tight reference is at most the
@@ -31,13 +33,14 @@ import subprocess
 import sys
 import tempfile
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
 from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
 from . import scenarios
-from .build import build_all, slave_class
+from .build import build_all, c_compiler, slave_class
 from .fmu import FmuInstance, load_description
 from .master import FEEDTHROUGH, Master, feedthrough_order
 from .system import ComponentSpec, SystemSpec
@@ -194,17 +197,19 @@ def floor_system(system: SystemSpec, fmu_dir: Path, out_dir: Path) -> SystemSpec
 
 _BARE_SCRIPT = '''"""pythonfmu's own base class with the plant's interface, doing nothing."""
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Real
 
 
 class BarePlant(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        names = [(f"u{i}", Fmi2Causality.input) for i in range(3)]
-        names += [(f"y{i}", Fmi2Causality.output) for i in range(12)]
-        for name, causality in names:
-            setattr(self, name, 0.0)
-            self.register_variable(Real(name, causality=causality))
+        for i in range(3):
+            setattr(self, f"u{i}", 0.0)
+            self.register_variable(Real(f"u{i}", causality=Fmi2Causality.input))
+        for i in range(12):
+            setattr(self, f"y{i}", 0.0)
+            self.register_variable(Real(f"y{i}", causality=Fmi2Causality.output,
+                                        initial=Fmi2Initial.exact))
 
     def do_step(self, current_time, step_size):
         return True
@@ -247,6 +252,50 @@ def bare_pythonfmu_fmu(out_dir: Path) -> Path:
     script = out_dir / "BarePlant.py"
     script.write_text(_BARE_SCRIPT)
     return Path(FmuBuilder.build_FMU(script, dest=out_dir))
+
+
+BARE_C_SOURCE = Path(__file__).with_name("bare_fmu.c")
+
+_BARE_C_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="BareC" guid="{{softarm-bare-c}}"
+  description="do-nothing C FMU with the plant's interface (benchmark)"
+  variableNamingConvention="flat" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="BareC" canHandleVariableCommunicationStepSize="true"/>
+  <ModelVariables>
+{variables}
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>
+{outputs}
+    </Outputs>
+    <InitialUnknowns>
+{outputs}
+    </InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def bare_c_fmu(out_dir: Path) -> Path | None:
+    """``bare_fmu.c`` as an FMU (3 inputs, 12 outputs, no work), or None without a C
+    compiler or off 64-bit Linux."""
+    cc = c_compiler()
+    if cc is None or not sys.platform.startswith("linux") or sys.maxsize <= 2**32:
+        return None
+    binary = out_dir / "BareC.so"
+    subprocess.run([cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(binary),
+                    str(BARE_C_SOURCE)], check=True, capture_output=True)
+    variables = [f'    <ScalarVariable name="u{i}" valueReference="{i}" causality="input">'
+                 '<Real start="0"/></ScalarVariable>' for i in range(3)]
+    variables += [f'    <ScalarVariable name="y{i}" valueReference="{3 + i}" '
+                  'causality="output"><Real/></ScalarVariable>' for i in range(12)]
+    outputs = [f'      <Unknown index="{4 + i}" dependencies=""/>' for i in range(12)]
+    fmu = out_dir / "BareC.fmu"
+    with zipfile.ZipFile(fmu, "w") as archive:
+        archive.writestr("modelDescription.xml", _BARE_C_DESCRIPTION.format(
+            variables="\n".join(variables), outputs="\n".join(outputs)))
+        archive.write(binary, "binaries/linux64/BareC.so")
+    return fmu
 
 
 # -- the monolithic peer ----------------------------------------------------------------
@@ -341,6 +390,8 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         floor_plant = next(c.fmu for c in floor.components if "SoftArmPlant" in c.fmu)
         floor_plant_calls = exchange_call_us(Path(floor_plant))
         bare_calls = exchange_call_us(bare_pythonfmu_fmu(Path(tmp)))
+        bare_c = bare_c_fmu(Path(tmp))
+        bare_c_calls = exchange_call_us(bare_c) if bare_c else None
     wall, loop, direct_loop, floor_loop = (float(np.median(w)) for w in
                                            (walls, loops, direct_loops, floor_loops))
     floor_us = floor_loop / steps * 1e6
@@ -367,6 +418,7 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "fmi_tax_ratio": (loop - direct_loop) / floor_loop,
         "floor_plant_calls_us": floor_plant_calls,
         "bare_pythonfmu_calls_us": bare_calls,
+        "bare_c_calls_us": bare_c_calls,
         "solve_ivp_ratio": (peer_wall / cosim.loop_time) if peer_wall else float("nan"),
         "solve_ivp_rtol": peer_rtol,
         "cosim_tip_error_vs_reference_m": float(cosim_error),

@@ -102,11 +102,16 @@ def rewrite_imports(source: str, new_name: str, old_name: str = PACKAGE) -> str:
     return data.decode()
 
 
+def c_compiler() -> str | None:
+    """The C compiler: $CC, else cc or gcc on the PATH; None when there is none."""
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
 def compile_shim(out_dir: Path) -> Path | None:
     """Compile the status shim for this platform; None where unsupported or no compiler."""
     if not sys.platform.startswith("linux") or sys.maxsize <= 2**32:
         return None
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    cc = c_compiler()
     if cc is None:
         print("warning: no C compiler: FMUs are built without the status shim "
               "(fmi2Error is then only logged)", file=sys.stderr)

@@ -55,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .build import c_compiler
 from .ssp import PARAMETER_SET
 from .system import vector
 
@@ -396,7 +397,7 @@ TRACE_SOURCE = Path(__file__).with_name("fmi_trace.c")
 
 def _trace_library(out_dir: Path) -> Path:
     """Compile the FMI call tracer (fmi_trace.c) into ``out_dir``."""
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    cc = c_compiler()
     if cc is None:
         raise CrossToolError("no C compiler (cc) to build the FMI call tracer")
     target = out_dir / "fmi_trace.so"

@@ -65,3 +65,23 @@ def test_the_jit_port_is_the_plant_model():
         return ros2_step(y, tau, h, c, series)
 
     assert departure(stiffer, SoftArmModel(), (40.0, 5.0, 3.0)) > 1e-4
+
+
+def test_bare_fmus_have_the_plants_interface(built_fmus, tmp_path):
+    """The floor's two references (pythonfmu's own base class, and C with no Python bridge)
+    are valid FMUs with as many inputs and outputs as the plant, so their call costs compare
+    with the plant's."""
+    from fmpy.validation import validate_fmu
+
+    from cosim.bench_cosim import bare_c_fmu, bare_pythonfmu_fmu, exchange_call_us
+
+    plant = read_model_description(str(built_fmus / "SoftArmPlant.fmu"))
+
+    def counts(md):
+        return [sum(v.causality == c and v.type == "Real" for v in md.modelVariables)
+                for c in ("input", "output")]
+
+    for fmu in (bare_pythonfmu_fmu(tmp_path), bare_c_fmu(tmp_path)):
+        assert validate_fmu(str(fmu)) == [], fmu.name
+        assert counts(read_model_description(str(fmu))) == counts(plant) == [3, 12]
+        assert exchange_call_us(fmu, calls=10, repeats=1) > 0  # every call returned OK
