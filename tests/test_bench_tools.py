@@ -85,3 +85,21 @@ def test_bare_fmus_have_the_plants_interface(built_fmus, tmp_path):
         assert validate_fmu(str(fmu)) == [], fmu.name
         assert counts(read_model_description(str(fmu))) == counts(plant) == [3, 12]
         assert exchange_call_us(fmu, calls=10, repeats=1) > 0  # every call returned OK
+
+
+def test_bench_jit_without_numba_says_so_before_measuring(monkeypatch, capsys, tmp_path):
+    """No numba: exit status 2 and the install command, before any FMU is built or timed."""
+    import argparse
+
+    import cosim.bench_jit
+    from cosim import bench
+
+    monkeypatch.setattr(cosim.bench_jit, "numba_available", lambda: False)
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    args = parser.parse_args(["--jit", "--fmus", str(tmp_path / "none")])
+    assert bench.run(args) == 2
+    assert capsys.readouterr().err == (
+        "softarm bench --jit: numba is not installed; install the jit extra: "
+        "python3 -m pip install -e '.[jit]'\n")
+    assert not (tmp_path / "none").exists()
