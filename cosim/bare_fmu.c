@@ -5,21 +5,8 @@
  * bridge (pythonfmu) sits behind it.
  */
 #include <stdlib.h>
-#include <string.h>
 
-#define EXPORT __attribute__((visibility("default")))
-
-typedef void *fmi2Component;
-typedef void *fmi2FMUstate;
-typedef unsigned int fmi2ValueReference;
-typedef double fmi2Real;
-typedef int fmi2Integer;
-typedef int fmi2Boolean;
-typedef char fmi2Char;
-typedef const fmi2Char *fmi2String;
-typedef char fmi2Byte;
-typedef int fmi2Status;
-enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal };
+#include "fmi2_types.h"
 
 #define N_VARIABLES 15
 
@@ -30,7 +17,7 @@ typedef struct {
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
 EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
 
-EXPORT fmi2Component fmi2Instantiate(fmi2String name, int type, fmi2String guid,
+EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                                      fmi2String resources, const void *callbacks,
                                      fmi2Boolean visible, fmi2Boolean logging)
 {
@@ -109,8 +96,8 @@ ERROR_STUB(fmi2SetRealInputDerivatives, fmi2Component c, const fmi2ValueReferenc
 ERROR_STUB(fmi2GetRealOutputDerivatives, fmi2Component c, const fmi2ValueReference vr[],
            size_t n, const fmi2Integer order[], fmi2Real v[])
 ERROR_STUB(fmi2CancelStep, fmi2Component c)
-ERROR_STUB(fmi2GetStatus, fmi2Component c, int kind, fmi2Status *v)
-ERROR_STUB(fmi2GetRealStatus, fmi2Component c, int kind, fmi2Real *v)
-ERROR_STUB(fmi2GetIntegerStatus, fmi2Component c, int kind, fmi2Integer *v)
-ERROR_STUB(fmi2GetBooleanStatus, fmi2Component c, int kind, fmi2Boolean *v)
-ERROR_STUB(fmi2GetStringStatus, fmi2Component c, int kind, fmi2String *v)
+ERROR_STUB(fmi2GetStatus, fmi2Component c, fmi2StatusKind kind, fmi2Status *v)
+ERROR_STUB(fmi2GetRealStatus, fmi2Component c, fmi2StatusKind kind, fmi2Real *v)
+ERROR_STUB(fmi2GetIntegerStatus, fmi2Component c, fmi2StatusKind kind, fmi2Integer *v)
+ERROR_STUB(fmi2GetBooleanStatus, fmi2Component c, fmi2StatusKind kind, fmi2Boolean *v)
+ERROR_STUB(fmi2GetStringStatus, fmi2Component c, fmi2StatusKind kind, fmi2String *v)

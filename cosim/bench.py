@@ -34,7 +34,8 @@ from .fmu import FmuInstance
 TAU = [40.0, 5.0, 3.0]
 
 
-def _median_us(fn, calls: int, repeats: int) -> float:
+def median_us(fn, calls: int, repeats: int) -> float:
+    """Median over ``repeats`` timing runs of the mean time of one ``fn()`` call, us."""
     samples = []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -50,7 +51,7 @@ def bench_plant(fmu_dir: Path, calls: int = 2000, repeats: int = 7) -> dict:
     master's preallocated ctypes buffers, or calling the class's methods directly)."""
     model = SoftArmModel()
     x = model.initial_state()
-    rhs_us = _median_us(lambda: model.derivative(x, TAU), calls, repeats)
+    rhs_us = median_us(lambda: model.derivative(x, TAU), calls, repeats)
 
     slave = slave_class("SoftArmPlant")(instance_name="bench")
     slave.exit_initialization_mode()
@@ -69,8 +70,8 @@ def bench_plant(fmu_dir: Path, calls: int = 2000, repeats: int = 7) -> dict:
         direct_step()
         slave.get_real(refs_out)
 
-    direct_step_us = _median_us(direct_step, calls, repeats)
-    direct_exchange_us = _median_us(direct_exchange, calls, repeats)
+    direct_step_us = median_us(direct_step, calls, repeats)
+    direct_exchange_us = median_us(direct_exchange, calls, repeats)
 
     inst = FmuInstance(fmu_dir / "SoftArmPlant.fmu", "bench", logging=False)
     fmu = inst.fmu
@@ -94,8 +95,8 @@ def bench_plant(fmu_dir: Path, calls: int = 2000, repeats: int = 7) -> dict:
         fmpy_step()
         fmu.fmi2GetReal(fmu.component, out_refs, len(outputs), out_values)
 
-    step_us = _median_us(fmpy_step, calls, repeats)
-    exchange_us = _median_us(fmpy_exchange, calls, repeats)
+    step_us = median_us(fmpy_step, calls, repeats)
+    exchange_us = median_us(fmpy_exchange, calls, repeats)
     inst.close()
     return {"rhs_us": rhs_us, "plant_step_us": step_us, "plant_step_direct_us": direct_step_us,
             "fmi_overhead_ratio": step_us / direct_step_us,

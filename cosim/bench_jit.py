@@ -35,6 +35,8 @@ from softarm.integrator import GAMMA
 from softarm.kinematics import SQRT3
 from softarm.plant import SoftArmModel
 
+from .bench import median_us
+
 # indices into the constants vector built by ``constants``
 _L0, _R, _M, _IXX, _MG, _K, _D, _AL, _BE, _GA, _HYST, _BD, _BO = (
     0, 1, 2, 3, 4, 5, 8, 11, 14, 17, 20, 21, 22)
@@ -179,16 +181,6 @@ def _kernels(njit):
     return derivative, ros2_step
 
 
-def _median_us(fn, calls: int, repeats: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        samples.append((time.perf_counter() - start) / calls * 1e6)
-    return float(np.median(samples))
-
-
 def compiled_kernels():
     """(derivative, ros2_step) compiled by numba; ImportError without numba."""
     import numba
@@ -239,10 +231,10 @@ def bench_jit(calls: int = 2000, repeats: int = 7, tau=(40.0, 5.0, 3.0)) -> dict
 
     x_list = y0.tolist()
     mass = np.empty((3, 3))
-    rhs_py = _median_us(lambda: model._derivative(x_list, tau_list), calls, repeats)
-    rhs_jit = _median_us(lambda: derivative(y0, tau_array, c, series, mass), calls, repeats)
-    step_py = _median_us(lambda: model._ros2_step(x_list, tau_list, 1e-3), calls, repeats)
-    step_jit = _median_us(lambda: ros2_step(y0, tau_array, 1e-3, c, series), calls, repeats)
+    rhs_py = median_us(lambda: model._derivative(x_list, tau_list), calls, repeats)
+    rhs_jit = median_us(lambda: derivative(y0, tau_array, c, series, mass), calls, repeats)
+    step_py = median_us(lambda: model._ros2_step(x_list, tau_list, 1e-3), calls, repeats)
+    step_jit = median_us(lambda: ros2_step(y0, tau_array, 1e-3, c, series), calls, repeats)
     return {
         "jit_numba_version": numba.__version__,
         "jit_rhs_us": rhs_jit,

@@ -24,20 +24,7 @@
 #define REAL_LIBRARY "libpythonfmu-export.so"
 #endif
 
-#define EXPORT __attribute__((visibility("default")))
-
-typedef void *fmi2Component;
-typedef void *fmi2FMUstate;
-typedef unsigned int fmi2ValueReference;
-typedef double fmi2Real;
-typedef int fmi2Integer;
-typedef int fmi2Boolean;
-typedef int fmi2Status;
-typedef int fmi2Type;
-typedef int fmi2StatusKind;
-typedef char fmi2Byte;
-typedef const char *fmi2String;
-enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal };
+#include "fmi2_types.h"
 
 typedef struct {
     void (*logger)(void *env, fmi2String instance, fmi2Status status, fmi2String category,
