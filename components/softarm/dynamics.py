@@ -296,10 +296,11 @@ class ArmDynamics:
         aL, au, aw_ = self._arc_rate(a)
         b_a = u * au + w * aw_
         along = d * aL + c * b_a
-        plus = self._arc_rate([x + y for x, y in zip(qd, v)])
-        minus = self._arc_rate([x - y for x, y in zip(qd, v)])
-        nL_p, nu_p, nw_p = self._coriolis_arc(L, u, w, *plus, shape)
-        nL_m, nu_m, nw_m = self._coriolis_arc(L, u, w, *minus, shape)
+        # the arc rates of qd +- v, by linearity of s = s0 + A q
+        xL, xu, xw = self._arc_rate(qd)
+        yL, yu, yw = self._arc_rate(v)
+        nL_p, nu_p, nw_p = self._coriolis_arc(L, u, w, xL + yL, xu + yu, xw + yw, shape)
+        nL_m, nu_m, nw_m = self._coriolis_arc(L, u, w, xL - yL, xu - yu, xw - yw, shape)
         grav_b = -2.0 * mg * L * u0_p
         f_L = e * aL + d * b_a + 0.25 * (nL_p - nL_m) - mg * u0
         f_u = along * u + a_ * au + 0.25 * (nu_p - nu_m) + grav_b * u
