@@ -195,6 +195,26 @@ def test_observer_error_decays_at_the_rate_of_its_gains():
     assert errors[-1] < 1e-5 * errors[0]
 
 
+def test_observer_w_solver_inverts_its_stiff_jacobian():
+    """The observer's hand-eliminated solve is (I - GAMMA h W)^-1 for the W its docstring
+    names, W = [[-g1 I, I], [-(g2 I + M^-1 K), -M^-1 D]], built here as a matrix."""
+    from softarm.integrator import GAMMA
+
+    observer = HighGainObserver(model_params=UNCERTAIN, g1=1e3, g2=2.5e5)
+    x = np.concatenate([SoftArmModel().initial_state()[:3] + 1e-3, [0.1, -0.2, 0.05]])
+    step = 1e-3
+    _, M = observer._derivative(x.tolist(), x[:3].tolist(), [40.0, 5.0, 3.0], None, True)
+    M = np.array(M)
+    M_inv, I3 = np.linalg.inv(M), np.eye(3)
+    W = np.block([[-observer.g1 * I3, I3],
+                  [-(observer.g2 * I3 + M_inv @ np.diag(UNCERTAIN.K)),
+                   -M_inv @ np.diag(UNCERTAIN.D)]])
+    r = np.random.default_rng(7).normal(size=6)
+    expected = np.linalg.solve(np.eye(6) - GAMMA * step * W, r)
+    np.testing.assert_allclose(observer._w_solver(step, M.tolist())(r.tolist()), expected,
+                               rtol=1e-10, atol=1e-14)
+
+
 def test_saturation_is_respected_exactly():
     sat = Saturation(tau_min=[0.0, 1.0, 2.0], tau_max=[10.0, 11.0, 12.0])
     ctrl = KinematicController(K_kin=1e5, saturation=sat)
