@@ -193,10 +193,7 @@ class AdaptivePassivityController(Controller):
             raise ValueError(f"theta_0 = {theta_0} must be 6 finite numbers")
         self.theta_0 = theta_0.copy()
         self.theta_hat = theta_0.copy()
-        self._gamma6 = np.concatenate([self.gamma, self.gamma])
-        self._sigma6 = np.concatenate([self.sigma, self.sigma])
-        self._leak = self.theta_0 if sigma_mode == SIGMA_TO_INITIAL else np.zeros(6)
-        self._leak_cache: tuple = (None, None, None)
+        self._leak_cache: tuple = (None, None, None, None)
 
     def errors(self, ref: Reference, q, qd):
         """(v, a, r): reference velocity (m/s), its rate (m/s^2), filtered error r (m/s)."""
@@ -223,20 +220,22 @@ class AdaptivePassivityController(Controller):
         theta' = -gamma Y^T r - sigma (theta - theta_leak) is linear with constant forcing."""
         q, qd = np.asarray(q, float), np.asarray(qd, float)
         v, _, r = self.errors(ref, q, qd)
-        drive = -self._gamma6 * np.concatenate([q * r, v * r])  # -gamma Y^T r
-        decay, gain = self._leak_factors(interval)
-        self.theta_hat = decay * self.theta_hat + gain * (drive + self._sigma6 * self._leak)
+        drive = -np.concatenate([self.gamma * q * r, self.gamma * v * r])  # -gamma Y^T r
+        sigma, decay, gain = self._leak_factors(interval)
+        leak = self.theta_0 if self.sigma_mode == SIGMA_TO_INITIAL else 0.0
+        self.theta_hat = decay * self.theta_hat + gain * (drive + sigma * leak)
 
-    def _leak_factors(self, interval: float) -> tuple[np.ndarray, np.ndarray]:
-        """(e^{-sigma h}, (1 - e^{-sigma h}) / sigma) per estimate; the second tends to h as
-        sigma -> 0. Kept for the last interval: the master's step is constant."""
-        if self._leak_cache[0] != interval:
-            sh = self._sigma6 * interval
-            decay = np.exp(-sh)
-            gain = np.array([-math.expm1(-x) / s if x > 1e-12 else interval
-                             for x, s in zip(sh.tolist(), self._sigma6.tolist())])
-            self._leak_cache = (interval, decay, gain)
-        return self._leak_cache[1], self._leak_cache[2]
+    def _leak_factors(self, interval: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(sigma, e^{-sigma h}, (1 - e^{-sigma h}) / sigma) per estimate; the last tends to
+        h as sigma -> 0. Kept while h and sigma stay the same (the master's step is constant)."""
+        key = (interval, self.sigma.tobytes())
+        if self._leak_cache[0] != key:
+            sigma = np.concatenate([self.sigma, self.sigma])
+            decay = np.exp(-sigma * interval)
+            gain = np.array([-math.expm1(-s * interval) / s if s * interval > 1e-12 else interval
+                             for s in sigma.tolist()])
+            self._leak_cache = (key, sigma, decay, gain)
+        return self._leak_cache[1:]
 
 
 class PassivityController(AdaptivePassivityController):
