@@ -24,7 +24,9 @@
                              whose tip error against a tight reference is at most the
                              co-simulation's) wall time / the co-simulation's stepping loop,
                              over the same horizon (default 1 s: the peer is slow)
-    peak_rss_mb              peak resident memory of ``softarm study 4`` for that loop
+    peak_rss_mb              peak resident memory of ``softarm study 4`` for that loop, in
+                             a child process
+Each is the median over ``repeats`` runs (the ratios' two sides timed in the same rounds).
 """
 
 from __future__ import annotations
@@ -401,14 +403,20 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
     cosim = Master(short, fmu_dir, progress=False, logging=False).run()
     reference = solve_ivp_peer(peer_horizon, short.step, rtol=1e-10)
     cosim_error = np.abs(cosim.signal("plant", "tip", 3) - reference).max()
-    peer_rtol, peer_wall = None, None
+    peer_rtol, peer_walls, cosim_loops = None, [], [cosim.loop_time]
     for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8):
         start = time.perf_counter()
         tips = solve_ivp_peer(peer_horizon, short.step, rtol=rtol)
         elapsed = time.perf_counter() - start
         if np.abs(tips - reference).max() <= cosim_error:
-            peer_rtol, peer_wall = rtol, elapsed
+            peer_rtol, peer_walls = rtol, [elapsed]
             break
+    # the ratio's two sides, side by side, median of ``repeats``
+    for _ in range(repeats - 1 if peer_rtol else 0):
+        cosim_loops.append(Master(short, fmu_dir, progress=False, logging=False).run().loop_time)
+        start = time.perf_counter()
+        solve_ivp_peer(peer_horizon, short.step, rtol=peer_rtol)
+        peer_walls.append(time.perf_counter() - start)
     return {
         "study4_wall_s": wall,
         "study4_rtf": stop / wall,
@@ -419,10 +427,11 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "floor_plant_calls_us": floor_plant_calls,
         "bare_pythonfmu_calls_us": bare_calls,
         "bare_c_calls_us": bare_c_calls,
-        "solve_ivp_ratio": (peer_wall / cosim.loop_time) if peer_wall else float("nan"),
+        "solve_ivp_ratio": (float(np.median(peer_walls)) / float(np.median(cosim_loops))
+                            if peer_walls else float("nan")),
         "solve_ivp_rtol": peer_rtol,
         "cosim_tip_error_vs_reference_m": float(cosim_error),
-        "peak_rss_mb": peak_rss_mb(fmu_dir, stop),
+        "peak_rss_mb": float(np.median([peak_rss_mb(fmu_dir, stop) for _ in range(repeats)])),
     }
 
 
