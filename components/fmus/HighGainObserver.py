@@ -55,7 +55,7 @@ class HighGainObserver(BlockSlave):
     def step(self, t, h):
         try:
             self.observer.advance(self.y, self.tau, h, self.h)
-        except (PlantStateError, IntegrationError, ValueError) as exc:
+        except (PlantStateError, IntegrationError) as exc:
             raise StepRejected(str(exc)) from None
 
     def internal_state(self):

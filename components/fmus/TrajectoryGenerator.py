@@ -49,9 +49,9 @@ class TrajectoryGenerator(BlockSlave):
         self.time = self.start_time
 
     def compute_outputs(self):
-        ref = self.path.reference(self.time, self.L0, self.r)
+        ref, tip = self.path.reference_and_tip(self.time, self.L0, self.r)
         self.q_d[:], self.qd_d[:], self.qdd_d[:] = ref.q_d, ref.qd_d, ref.qdd_d
-        self.tip_d[:] = self.path.tip(self.time)[0]
+        self.tip_d[:] = tip
 
     def step(self, t, h):
         self.time = t + h

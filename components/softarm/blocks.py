@@ -11,12 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from .controllers import Controller, Reference, Saturation
-from .fmi import BlockSlave, StepRejected
-from .parameters import INITIAL_TIP, ArmParameters
-from .plant import PlantStateError
+from .fmi import BlockSlave
+from .parameters import ArmParameters
 
 DEFAULTS = ArmParameters()
-REFERENCE_INPUTS = ("q_d", "qd_d", "qdd_d")
 
 
 def declare_model_parameters(block: BlockSlave, prefix: str = "", stiffness_name="K",
@@ -109,11 +107,7 @@ class ControllerBlock(BlockSlave):
                                             self.hysteresis_input())
 
     def step(self, t, h):
-        try:
-            self.controller.advance(self.reference(), self.q, self.qd, h,
-                                    self.hysteresis_input())
-        except PlantStateError as exc:  # the controller's model left its domain
-            raise StepRejected(str(exc)) from None
+        self.controller.advance(self.reference(), self.q, self.qd, h, self.hysteresis_input())
 
     def internal_state(self):
         return {"controller": self.controller.state()}
@@ -122,5 +116,4 @@ class ControllerBlock(BlockSlave):
         self.controller.set_state(state["controller"])
 
 
-__all__ = ["ControllerBlock", "declare_model_parameters", "model_parameters", "DEFAULTS",
-           "INITIAL_TIP", "StepRejected"]
+__all__ = ["ControllerBlock", "declare_model_parameters", "model_parameters", "DEFAULTS"]

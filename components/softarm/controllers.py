@@ -85,9 +85,6 @@ class Controller:
     ``set_state`` and ``advance``. ``model`` is the controller's own dynamics.
     """
 
-    #: Which inputs the output depends on (for FMI ModelStructure).
-    uses_hysteresis = False
-
     def __init__(self, model_params: ArmParameters | None = None,
                  saturation: Saturation | None = None) -> None:
         self.model = ArmDynamics(model_params or ArmParameters())
@@ -151,15 +148,13 @@ class PDFLController(Controller):
         super().__init__(**kwargs)
         self.Kp, self.Kd = _positive("Kp", Kp), _positive("Kd", Kd)
         self.hysteresis_compensation = bool(hysteresis_compensation)
-        self.uses_hysteresis = self.hysteresis_compensation
 
     def raw_force(self, ref, q, qd, h):
         p = self.model.params
         q_tilde, qd_tilde = q - ref.q_d, qd - ref.qd_d
         a = ref.qdd_d - self.Kd * qd_tilde - self.Kp * q_tilde
         # M a + C qd + G: the forward dynamics' own terms, evaluated once
-        tau = (np.array(self.model.inverse_dynamics(q.tolist(), qd.tolist(), qd.tolist(),
-                                                    a.tolist()))
+        tau = (np.array(self.model.inverse_dynamics(q.tolist(), qd.tolist(), None, a.tolist()))
                + p.D * qd + p.K * q)
         if self.hysteresis_compensation:
             tau = tau + np.asarray(h, float)
@@ -243,3 +238,6 @@ class PassivityController(AdaptivePassivityController):
 
     def __init__(self, Lambda=100.0, K_G=10.0, **kwargs) -> None:
         super().__init__(Lambda=Lambda, K_G=K_G, gamma=0.0, sigma=0.0, **kwargs)
+
+    # gamma = sigma = 0: the adaptation's exact flow is the identity, so skip its arithmetic
+    advance = Controller.advance

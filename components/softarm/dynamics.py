@@ -27,18 +27,21 @@ over beyond.
 
 The forward dynamics then needs no 3x3 matrix algebra: the Coriolis vector follows from the
 Lagrangian in closed form, and M_s has a 2x2-plus-scalar structure that is inverted by hand.
-``forward`` is the plant's hot path (two calls per integration step): it works on plain
-Python floats, because with three coordinates numpy's per-call overhead (about 1 us here)
-costs far more than the arithmetic. The matrix-valued methods above it are the readable
-reference that the tests hold it to.
+``_forward`` is the hot path of the plant and the observer (two calls per integration
+step), ``inverse_dynamics`` that of the control laws: they work on plain Python floats,
+because with three coordinates numpy's per-call overhead (about 1 us here) costs far more
+than the arithmetic. The matrix-valued methods above them are the readable reference that
+the tests hold them to.
 """
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import smooth
-from .kinematics import SQRT3, actuator_to_arc, arc_to_actuator, backbone_jacobians
+from .kinematics import SQRT3, actuator_to_arc, backbone_jacobians
 from .parameters import ArmParameters
 
 # Each shape integral: sum of coefficient * S**k * int_0^1 xi**p * (product of kernels at
@@ -90,6 +93,19 @@ def _shape_series(terms: int = _SERIES_TERMS) -> np.ndarray:
                 product = np.convolve(product, _kernel_series(kernel, terms))[:terms]
             out[row, k : k + terms] += coef * product / (p + 2 * n + 1)
     return out
+
+
+@functools.cache
+def _series_matrix() -> tuple[np.ndarray, np.ndarray]:
+    """(rows: the 7 integrals' polynomial coefficients then their 7 S-derivatives, powers):
+    one np.dot against S**powers evaluates all 14. Parameter-free, so built once."""
+    series = _shape_series()[:, :_SERIES_KEPT]
+    powers = np.arange(_SERIES_KEPT)
+    derivative = np.zeros_like(series)
+    derivative[:, :-1] = series[:, 1:] * powers[1:]
+    matrix = np.ascontiguousarray(np.vstack([series, derivative]))
+    matrix.flags.writeable = False
+    return matrix, powers.astype(float)
 
 
 def gauss_legendre(nodes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -150,15 +166,8 @@ class ArmDynamics:
         self.params = params or ArmParameters()
         p = self.params
         self.A = actuator_to_arc(p.r)
-        self.A_inv = arc_to_actuator(p.r)
-        series = _shape_series()[:, :_SERIES_KEPT]
-        powers = np.arange(_SERIES_KEPT)
-        derivative = np.zeros_like(series)
-        derivative[:, :-1] = series[:, 1:] * powers[1:]
-        # rows: the 7 integrals, then their 7 S-derivatives; one np.dot evaluates all 14
-        self._series = np.ascontiguousarray(np.vstack([series, derivative]))
-        self._powers = powers.astype(float)
-        self._power_buffer = np.empty(powers.size)
+        self._series, self._powers = _series_matrix()
+        self._power_buffer = np.empty(self._powers.size)
         self._value_buffer = np.empty(2 * len(SHAPE_NAMES))
         self._series_max_S = SERIES_MAX_PHI**2
         # plain-float copies of the parameters for the hot path (ArmParameters is frozen)
@@ -273,8 +282,8 @@ class ArmDynamics:
 
     def inverse_dynamics(self, q, qd, v, a) -> list[float]:
         """M(q) a + C(q, qd) v + G(q) (N), as plain floats: the model-based part of the
-        control laws (PD+FL: v = qd; passivity: v the reference velocity), with one
-        evaluation of the shape integrals instead of three matrix methods.
+        control laws (PD+FL: v = None, meaning qd; passivity: v the reference velocity),
+        with one evaluation of the shape integrals instead of three matrix methods.
 
         In arc coordinates (module doc) M_s a_s = (e a_L + d b.a_b, d b a_L + a a_b +
         c b (b.a_b)), G_s = -m g (u0, 2 L u0' b), and C_s v_s by polarisation: the
@@ -296,15 +305,18 @@ class ArmDynamics:
         aL, au, aw_ = self._arc_rate(a)
         b_a = u * au + w * aw_
         along = d * aL + c * b_a
-        # the arc rates of qd +- v, by linearity of s = s0 + A q
         xL, xu, xw = self._arc_rate(qd)
-        yL, yu, yw = self._arc_rate(v)
-        nL_p, nu_p, nw_p = self._coriolis_arc(L, u, w, xL + yL, xu + yu, xw + yw, shape)
-        nL_m, nu_m, nw_m = self._coriolis_arc(L, u, w, xL - yL, xu - yu, xw - yw, shape)
+        if v is None:  # C(q, qd) qd = n(qd): one evaluation
+            n_L, n_u, n_w = self._coriolis_arc(L, u, w, xL, xu, xw, shape)
+        else:  # the arc rates of qd +- v, by linearity of s = s0 + A q
+            yL, yu, yw = self._arc_rate(v)
+            nL_p, nu_p, nw_p = self._coriolis_arc(L, u, w, xL + yL, xu + yu, xw + yw, shape)
+            nL_m, nu_m, nw_m = self._coriolis_arc(L, u, w, xL - yL, xu - yu, xw - yw, shape)
+            n_L, n_u, n_w = 0.25 * (nL_p - nL_m), 0.25 * (nu_p - nu_m), 0.25 * (nw_p - nw_m)
         grav_b = -2.0 * mg * L * u0_p
-        f_L = e * aL + d * b_a + 0.25 * (nL_p - nL_m) - mg * u0
-        f_u = along * u + a_ * au + 0.25 * (nu_p - nu_m) + grav_b * u
-        f_w = along * w + a_ * aw_ + 0.25 * (nw_p - nw_m) + grav_b * w
+        f_L = e * aL + d * b_a + n_L - mg * u0
+        f_u = along * u + a_ * au + n_u + grav_b * u
+        f_w = along * w + a_ * aw_ + n_w + grav_b * w
         # f = A^T f_s, A's rows (1, 1, 1)/3, (-2, 1, 1)/(3 r), (0, -sqrt3, sqrt3)/(3 r)
         base, bend, cross = f_L / 3.0, f_u / (3.0 * r), SQRT3 * f_w / (3.0 * r)
         return [base - 2.0 * bend, base + bend - cross, base + bend + cross]
@@ -335,22 +347,16 @@ class ArmDynamics:
     def accelerations(self, q, qd, force) -> np.ndarray:
         """qdd (m/s^2) solving M qdd + C qd + G = force, for a generalized force (N) that
         already holds tau - D qd - K q - H."""
-        return np.array(self.forward(q, qd, force)[0])
-
-    def forward(self, q, qd, force, with_mass: bool = False):
-        """The forward dynamics as plain lists: (qdd, M or None).
-
-        ``with_mass`` also returns M(q) as nested lists, sharing the shape integrals (the
-        integrator needs both at the start of each step). Raises ValueError when L <= 0.
-        """
         q1, q2, q3 = q.tolist() if isinstance(q, np.ndarray) else q
         v1, v2, v3 = qd.tolist() if isinstance(qd, np.ndarray) else qd
         f1, f2, f3 = force.tolist() if isinstance(force, np.ndarray) else force
-        *qdd, M = self._forward(q1, q2, q3, v1, v2, v3, f1, f2, f3, with_mass)
-        return qdd, M
+        return np.array(self._forward(q1, q2, q3, v1, v2, v3, f1, f2, f3, False)[:3])
 
     def _forward(self, q1, q2, q3, v1, v2, v3, f1, f2, f3, with_mass):
-        """``forward`` on nine floats, returning (qdd1, qdd2, qdd3, M or None)."""
+        """The forward dynamics on nine floats (q, qd, force as in ``accelerations``):
+        (qdd1, qdd2, qdd3, M or None); ``with_mass`` also returns M(q) as nested lists,
+        sharing the shape integrals (the integrators need both at the start of a step).
+        Raises ValueError when L <= 0."""
         r, m = self._r, self._m
         # arc coordinates s = (L, u, w) and rates, as in _arc
         L = self._L0 + (q1 + q2 + q3) / 3.0

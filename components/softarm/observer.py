@@ -26,6 +26,7 @@ import numpy as np
 from .dynamics import ArmDynamics
 from .integrator import GAMMA, inverse3_symmetric, ros2_step, substeps
 from .parameters import ArmParameters
+from .plant import PlantStateError
 
 DEFAULT_EPS = 2e-3
 
@@ -89,8 +90,11 @@ class HighGainObserver:
         if self.use_hysteresis:
             f1, f2, f3 = f1 - h[0], f2 - h[1], f3 - h[2]
         e1, e2, e3 = y[0] - q1, y[1] - q2, y[2] - q3
-        qdd1, qdd2, qdd3, M = self.model._forward(q1, q2, q3, v1, v2, v3, f1, f2, f3,
-                                                  with_mass)
+        try:
+            qdd1, qdd2, qdd3, M = self.model._forward(q1, q2, q3, v1, v2, v3, f1, f2, f3,
+                                                      with_mass)
+        except ValueError as exc:  # the estimate left the model's domain (L <= 0)
+            raise PlantStateError(str(exc)) from None
         g1, g2 = self.g1, self.g2
         return [v1 + g1 * e1, v2 + g1 * e2, v3 + g1 * e3,
                 qdd1 + g2 * e1, qdd2 + g2 * e2, qdd3 + g2 * e3], M

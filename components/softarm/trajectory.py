@@ -60,4 +60,9 @@ class TipPath:
 
     def reference(self, t: float, L0: float, r: float) -> Reference:
         """q_d, qd_d, qdd_d at time t for an arm of nominal length L0 and radius r (m)."""
-        return Reference(*inverse_kinematics_rates(*self._tip_floats(t), L0, r))
+        return self.reference_and_tip(t, L0, r)[0]
+
+    def reference_and_tip(self, t: float, L0: float, r: float) -> tuple[Reference, list[float]]:
+        """``reference`` and the tip position (m) it comes from, from one evaluation."""
+        tip, rate, accel = self._tip_floats(t)
+        return Reference(*inverse_kinematics_rates(tip, rate, accel, L0, r)), tip
