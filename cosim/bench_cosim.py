@@ -44,7 +44,7 @@ from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 from . import scenarios
 from .build import build_all, c_compiler, slave_class
 from .fmu import FmuInstance, load_description
-from .master import FEEDTHROUGH, Master, feedthrough_order
+from .master import FEEDTHROUGH, Master, exchange_plan, real_interface
 from .system import ComponentSpec, SystemSpec
 
 HEAVIEST = (4, "adaptive_sigma")
@@ -54,9 +54,9 @@ HEAVIEST = (4, "adaptive_sigma")
 class DirectLoop:
     """The feedthrough-ordered master's exchange and stepping, calling the slaves directly.
 
-    It visits the blocks in the same order and makes the same get/set/step calls as
-    :class:`cosim.master.Master` with ordering "feedthrough", so its results are the
-    co-simulation's, bit for bit (tested), minus the FMI layer.
+    It follows the master's own plan (``exchange_plan``) and makes the same get/set/step
+    calls as :class:`cosim.master.Master` with ordering "feedthrough", so its results are
+    the co-simulation's, bit for bit (tested), minus the FMI layer.
     """
 
     def __init__(self, system: SystemSpec, fmu_dir: Path) -> None:
@@ -72,21 +72,12 @@ class DirectLoop:
                 setter = {"Real": slave.set_real, "Integer": slave.set_integer,
                           "Boolean": slave.set_boolean}[kinds[name]]
                 setter([refs[name]], [value])
-            outs = [u.variable.name for u in md.outputs if u.variable.type == "Real"]
-            depends[comp.name] = {u.variable.name: {d.name for d in u.dependencies}
-                                  for u in md.outputs if u.variable.type == "Real"}
+            self.outputs[comp.name], depends[comp.name] = real_interface(md)
             self.slaves[comp.name] = (slave, refs)
-            self.outputs[comp.name] = outs
-        self.order = feedthrough_order(system, depends)
-        position = {n: i for i, n in enumerate(self.order)}
+        self.order, self.feedthrough, self.rewrite = exchange_plan(system, depends)
         self.inputs = {c.name: [] for c in system.components}
         for con in system.connections:
             self.inputs[con.target].append(con)
-        # as Master._wire: blocks without feedthrough are written once, after the visit
-        self.feedthrough = {n: any(depends[n].values()) for n in self.order}
-        self.late = [n for n in self.order
-                     if (self.inputs[n] and not self.feedthrough[n])
-                     or any(position[c.source] > position[n] for c in self.inputs[n])]
         self.cache = {n: [0.0] * len(self.outputs[n]) for n in self.slaves}
         self.out_refs = {n: [self.slaves[n][1][o] for o in self.outputs[n]] for n in self.slaves}
         self.in_refs = {n: [self.slaves[n][1][c.input] for c in self.inputs[n]]
@@ -108,8 +99,10 @@ class DirectLoop:
             if self.feedthrough[n]:
                 self._write(n)
             self._read(n)
-        for n in self.late:
+        for n, reread in self.rewrite:
             self._write(n)
+            if reread:
+                self._read(n)
 
     def run(self, stop: float, step: float) -> np.ndarray:
         """Rows (time, every output) like the master's; ``loop_time`` (s) is kept."""

@@ -200,6 +200,46 @@ def feedthrough_order(system: SystemSpec, depends: dict[str, dict[str, set[str]]
     return order
 
 
+def real_interface(md) -> tuple[list[str], dict[str, set[str]]]:
+    """A model description's Real outputs and, for each, the Real inputs it depends on
+    (all of them when the ModelStructure lists no dependencies)."""
+    real_inputs = [v.name for v in md.modelVariables
+                   if v.causality == "input" and v.type == "Real"]
+    depends = {}
+    for u in md.outputs:
+        if u.variable.type == "Real":
+            depends[u.variable.name] = (set(real_inputs) if u.dependencies is None
+                                        else {d.name for d in u.dependencies})
+    return list(depends), depends
+
+
+def exchange_plan(system: SystemSpec, depends: dict[str, dict[str, set[str]]]
+                  ) -> tuple[list[str], dict[str, bool], list[tuple[str, bool]]]:
+    """How the feedthrough ordering exchanges values at a communication point:
+    (visiting order, feedthrough per component, the components to write after the visit
+    with whether to read them again).
+
+    The visit writes then reads each component with feedthrough (some output depends on an
+    input) and only reads the others; after it, the components without feedthrough get all
+    their inputs, once, and those with inputs fed by components visited later get them
+    again, re-read when an (unconnected) output depends on such an input.
+    """
+    order = feedthrough_order(system, depends)
+    position = {n: i for i, n in enumerate(order)}
+    inputs: dict[str, list] = {n: [] for n in order}
+    for con in system.connections:
+        inputs[con.target].append(con)
+    feedthrough = {n: any(depends[n].values()) for n in order}
+    rewrite = []
+    for name in order:
+        late = {c.input for c in inputs[name] if position[c.source] > position[name]}
+        if inputs[name] and not feedthrough[name]:
+            rewrite.append((name, False))
+        elif late:
+            rewrite.append((name, any(late & used for used in depends[name].values())))
+    return order, feedthrough, rewrite
+
+
 class Master:
     """Run a :class:`SystemSpec` with fixed communication steps.
 
@@ -239,17 +279,7 @@ class Master:
             inst = FmuInstance(self.system.fmu_path(comp, self.fmu_dir), comp.name,
                                logging=self.logging)
             instances[comp.name] = inst
-            md = inst.description
-            real_inputs = [v.name for v in md.modelVariables
-                           if v.causality == "input" and v.type == "Real"]
-            deps = {}
-            for u in md.outputs:
-                if u.variable.type != "Real":
-                    continue
-                deps[u.variable.name] = (set(real_inputs) if u.dependencies is None
-                                         else {d.name for d in u.dependencies})
-            depends[comp.name] = deps
-            outputs[comp.name] = list(deps)
+            outputs[comp.name], depends[comp.name] = real_interface(inst.description)
         return instances, depends, outputs
 
     def run(self, stop_time: float | None = None, start_time: float | None = None) -> Result:
@@ -298,10 +328,8 @@ class Master:
 
     def _wire(self, instances, depends, outputs):
         """The blocks (in the system's order) with their sources, the visiting order, and
-        the blocks whose inputs must be set again after the visit (``self._rewrite``)."""
+        the blocks written after the visit (``self._rewrite``, see ``exchange_plan``)."""
         names = [c.name for c in self.system.components]
-        order = (feedthrough_order(self.system, depends) if self.ordering == FEEDTHROUGH
-                 else names)
         inputs: dict[str, list[str]] = {n: [] for n in names}
         for con in self.system.connections:
             inputs[con.target].append(con.input)
@@ -313,21 +341,14 @@ class Master:
                                  f"{con.source}")
             blocks[index[con.target]].sources.append(
                 (index[con.source], outputs[con.source].index(con.output)))
-        visit = [blocks[index[n]] for n in order]
-        position = {id(b): i for i, b in enumerate(visit)}
-        self._rewrite = []
-        for name, b in zip(order, visit):
-            # A block none of whose outputs depends on an input is only written once, after
-            # the visit, when all its sources are current: one fmi2SetReal per step saved.
-            b.feedthrough = any(depends[name].values())
-            late = [u for u, (src, _) in zip(b.inputs, b.sources)
-                    if position[id(blocks[src])] > position[id(b)]]
-            if b.inputs and not b.feedthrough:
-                self._rewrite.append((b, False))
-            elif late:
-                reread = any(set(late) & inputs for inputs in depends[name].values())
-                self._rewrite.append((b, reread))
-        return blocks, visit
+        if self.ordering != FEEDTHROUGH:
+            self._rewrite = []
+            return blocks, blocks
+        order, feedthrough, rewrite = exchange_plan(self.system, depends)
+        for name in order:
+            blocks[index[name]].feedthrough = feedthrough[name]
+        self._rewrite = [(blocks[index[n]], reread) for n, reread in rewrite]
+        return blocks, [blocks[index[n]] for n in order]
 
     def _describe_failure(self, failure: _CallFailed) -> str:
         status = (STATUS_NAMES[failure.status] if 0 <= failure.status < len(STATUS_NAMES)
@@ -344,26 +365,12 @@ class Master:
             block.call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
             if comp.parameters:
                 block.call("fmi2Set (parameters)", block.instance.set, comp.parameters)
-        if self.ordering == JACOBI:
-            self._jacobi_initial_exchange(blocks)
-        else:
-            # initial exchange in initialization mode (outputs are valid there), sources first
+        # in initialization mode (outputs are valid there): feedthrough, sources first, once;
+        # Jacobi as libcosim does, N exchanges (read all, write all) for N blocks
+        for _ in range(len(blocks) if self.ordering == JACOBI else 1):
             self._exchange(blocks, visit)
         for block in blocks:
             block.call("fmi2ExitInitializationMode", block.fmu.exitInitializationMode)
-
-    def _jacobi_initial_exchange(self, blocks):
-        """libcosim's initialization, in initialization mode: read all outputs, then N - 1
-        times set all inputs and read all outputs, then set all inputs."""
-        for block in blocks:
-            block.read()
-        for _ in range(len(blocks) - 1):
-            for block in blocks:
-                block.write(blocks)
-            for block in blocks:
-                block.read()
-        for block in blocks:
-            block.write(blocks)
 
     def _exchange(self, blocks, visit):
         if self.ordering == FEEDTHROUGH:
@@ -458,4 +465,5 @@ class _Progress:
 
 
 __all__ = ["Master", "Result", "CoSimulationError", "AlgebraicLoopError", "feedthrough_order",
+           "exchange_plan", "real_interface",
            "FEEDTHROUGH", "JACOBI"]
