@@ -26,13 +26,13 @@ def _run_system(args) -> int:
         system, _ = read_system(args.system)
         master = Master(system, args.fmus, ordering=args.ordering, step=args.step,
                         rollback=args.rollback)
-    except (SSPError, ValueError, FileNotFoundError) as exc:
+    except (SSPError, ValueError) as exc:
         print(f"error: {args.system}: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
     try:
         result = master.run(stop_time=args.stop)
-    except ValueError as exc:  # the system does not match its FMUs (names, connections)
+    except (ValueError, FileNotFoundError) as exc:  # the system does not match its FMUs
         print(f"error: {args.system}: {exc}", file=sys.stderr)
         return 2
     except CoSimulationError as exc:

@@ -288,9 +288,12 @@ class Master:
         stop = self.system.stop_time if stop_time is None else stop_time
         if not stop > t0:
             raise ValueError(f"stop time {stop} must be after the start time {t0}")
+        names = {c.name for c in self.system.components}
         for con in self.system.connections:
             for end in (con.source, con.target):
-                self.system.component(end)
+                if end not in names:
+                    raise ValueError(f"connection {con}: system {self.system.name!r} has no "
+                                     f"component {end!r}")
         n_full = math.floor((stop - t0) / self.step * (1 + 1e-12))
         times = [t0 + k * self.step for k in range(n_full + 1)]
         if stop - times[-1] > 1e-9 * self.step:

@@ -2,6 +2,7 @@
 failures, reproducibility, and the CLI around it."""
 
 import csv
+import shutil
 import subprocess
 import sys
 
@@ -11,7 +12,7 @@ import pytest
 from cosim import scenarios
 from cosim.master import AlgebraicLoopError, CoSimulationError, Master
 from cosim.ssp import read_system, write_ssd, write_ssp
-from cosim.system import ComponentSpec, SystemSpec, connect, vector
+from cosim.system import ComponentSpec, Connection, SystemSpec, connect, vector
 from softarm.controllers import PDFLController, Reference
 
 X0 = [1.0, -2.0, 0.5]
@@ -187,3 +188,17 @@ def test_bad_system_files_get_clear_errors(built_fmus, tmp_path):
     missing = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(tmp_path / "x.ssp")],
                              capture_output=True, text=True)
     assert missing.returncode == 2 and "system file not found" in missing.stderr
+    # an .ssd whose FMU is not beside it, and a connection to a component that is not there
+    system = scenarios.system(1, "passivity")
+    gone = tmp_path / "gone"
+    shutil.copytree(built_fmus, gone)
+    ssd = write_ssd(system, gone, gone / "loop.ssd")
+    (gone / "SoftArmPlant.fmu").unlink()
+    gone = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(ssd)],
+                          capture_output=True, text=True)
+    assert gone.returncode == 2 and "FMU not found" in gone.stderr, gone.stderr
+    assert "Traceback" not in gone.stderr
+    system.connections.append(Connection("plant", "q[1]", "nobody", "u"))
+    with pytest.raises(ValueError, match="plant.q\\[1\\] -> nobody.u: system .* has no "
+                                         "component 'nobody'"):
+        Master(system, built_fmus).run()
