@@ -82,6 +82,13 @@ class Result:
             raise KeyError(f"no recorded signal {name!r}")
         return self.data[:, self.columns.index(name)]
 
+    def table(self, names: list[str]) -> np.ndarray:
+        """The (n, len(names)) array of the named columns, built in one pass."""
+        missing = [n for n in names if n not in self.columns]
+        if missing:
+            raise KeyError(f"no recorded signal {missing[0]!r}")
+        return self.data[:, [self.columns.index(n) for n in names]]
+
     def signal(self, instance: str, variable: str, size: int | None = None) -> np.ndarray:
         """A scalar signal, or the (n, size) array of ``variable[1..size]``."""
         if size is None:

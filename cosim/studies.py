@@ -33,6 +33,7 @@ import numpy as np
 from . import scenarios
 from .build import ensure_built
 from .master import CoSimulationError, Master, Result
+from .system import vector
 
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
                   "saturated_fraction", "chattering_N", "wall_s"]
@@ -51,12 +52,11 @@ class Metrics:
     saturated_fraction: float
     chattering_N: float
     wall_s: float
-    overshoot_m: float = float("nan")  # not in metrics.csv; see ``overshoot``
 
 
 def tip_error(result: Result) -> np.ndarray:
     """|tip - tip_d| (m) at every sample."""
-    tip, tip_d = result.signal("plant", "tip", 3), result.signal("trajectory", "tip_d", 3)
+    tip, tip_d = np.hsplit(result.table([*vector("plant.tip"), *vector("trajectory.tip_d")]), 2)
     return np.linalg.norm(tip - tip_d, axis=1)
 
 
@@ -71,9 +71,11 @@ def overshoot(t: np.ndarray, tip: np.ndarray, tip_d: np.ndarray) -> float:
 
 def metrics(number: int, controller: str, result: Result, tau_min: float = 0.0,
             tau_max: float = 500.0) -> Metrics:
-    t = result.column("time")
-    error = tip_error(result)
-    tau = result.signal("controller", "tau", 3)
+    """The metrics.csv row of one run; ``result`` carries the ``tip_error`` column that
+    ``run_one`` appends."""
+    t, error, tau = np.hsplit(result.table(["time", "tip_error", *vector("controller.tau")]),
+                              [1, 2])
+    t, error = t[:, 0], error[:, 0]
     transient, steady = t < TRANSIENT_END, t >= TRANSIENT_END
     at_bound = (tau <= tau_min + 1e-9) | (tau >= tau_max - 1e-9)
 
@@ -86,9 +88,7 @@ def metrics(number: int, controller: str, result: Result, tau_min: float = 0.0,
         max_abs_tau_N=float(np.abs(tau).max()),
         saturated_fraction=float(np.mean(at_bound.any(axis=1))),
         chattering_N=rms(np.diff(tau, axis=0)),
-        wall_s=result.wall_time,
-        overshoot_m=overshoot(t, result.signal("plant", "tip", 3),
-                              result.signal("trajectory", "tip_d", 3)))
+        wall_s=result.wall_time)
 
 
 def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float | None,
@@ -124,11 +124,9 @@ def _worker(args):
                             sigma_toward_initial=variant)
     except CoSimulationError as exc:
         return controller, None, None, str(exc)
-    columns = ["time", "plant.tip[1]", "plant.tip[2]", "plant.tip[3]", "trajectory.tip_d[1]",
-               "trajectory.tip_d[2]", "trajectory.tip_d[3]", "controller.tau[1]",
-               "controller.tau[2]", "controller.tau[3]", "tip_error"]
-    data = np.column_stack([result.column(c) for c in columns])
-    return controller, m, (columns, data), None
+    columns = ["time", *vector("plant.tip"), *vector("trajectory.tip_d"),
+               *vector("controller.tau"), "tip_error"]
+    return controller, m, (columns, result.table(columns)), None
 
 
 def run_study(number: int, out: str | Path, step: float = 1e-3,
