@@ -7,8 +7,10 @@
     study4_loop_s            the stepping loop alone (no instantiation)
     study4_inprocess_wall_s  the same FMU classes called directly, in the master's order
                              (``DirectLoop``), without FMI: its stepping loop
-    fmi_floor_us_per_step    the same system made of trivial pythonfmu FMUs (same variables,
-                             same declared dependencies, no computation), per step
+    fmi_floor_us_per_step    the same system made of trivial pythonfmu FMUs (same variables;
+                             each output vector depends on whole input vectors where the
+                             real one depends on any of their elements, so the master's
+                             plan is the same; no computation), per step
     fmi_tax_ratio            (study4_loop - inprocess) / (floor x steps), stepping loops
                              only: 1.0 means the master adds nothing to what the FMI interface
                              itself costs
@@ -42,7 +44,8 @@ import numpy as np
 from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
 from . import scenarios
-from .build import build_all, c_compiler, slave_class
+from .bench import median_us
+from .build import build_all, c_compiler, compile_library, linux64, slave_class
 from .fmu import FmuInstance, load_description
 from .master import FEEDTHROUGH, Master, exchange_plan, real_interface
 from .system import ComponentSpec, SystemSpec
@@ -176,7 +179,8 @@ def floor_script(fmu_path: Path, cls: str) -> str:
 
 def floor_system(system: SystemSpec, fmu_dir: Path, out_dir: Path) -> SystemSpec:
     """The system with every component replaced by its trivial stand-in (built here)."""
-    scripts = Path(tempfile.mkdtemp(prefix="floor_scripts_"))
+    scripts = out_dir / "floor_scripts"
+    scripts.mkdir(parents=True, exist_ok=True)
     components = []
     for comp in system.components:
         md, _ = load_description(system.fmu_path(comp, fmu_dir))
@@ -227,16 +231,15 @@ def exchange_call_us(fmu_path: Path, calls: int = 5000, repeats: int = 5) -> flo
     out_refs = (fmi2ValueReference * len(outs))(*inst.refs(outs))
     out_values = (fmi2Real * len(outs))()
     component = fmu.component
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fmu.fmi2SetReal(component, in_refs, len(ins), in_values)
-            fmu.fmi2DoStep(component, 0.0, 1e-3, fmi2True)
-            fmu.fmi2GetReal(component, out_refs, len(outs), out_values)
-        samples.append((time.perf_counter() - start) / calls * 1e6)
+
+    def exchange():
+        fmu.fmi2SetReal(component, in_refs, len(ins), in_values)
+        fmu.fmi2DoStep(component, 0.0, 1e-3, fmi2True)
+        fmu.fmi2GetReal(component, out_refs, len(outs), out_values)
+
+    us = median_us(exchange, calls, repeats)
     inst.close()
-    return float(np.median(samples))
+    return us
 
 
 def bare_pythonfmu_fmu(out_dir: Path) -> Path:
@@ -275,11 +278,9 @@ def bare_c_fmu(out_dir: Path) -> Path | None:
     """``bare_fmu.c`` as an FMU (3 inputs, 12 outputs, no work), or None without a C
     compiler or off 64-bit Linux."""
     cc = c_compiler()
-    if cc is None or not sys.platform.startswith("linux") or sys.maxsize <= 2**32:
+    if cc is None or not linux64():
         return None
-    binary = out_dir / "BareC.so"
-    subprocess.run([cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-o", str(binary),
-                    str(BARE_C_SOURCE)], check=True, capture_output=True)
+    binary = compile_library(BARE_C_SOURCE, out_dir / "BareC.so", cc, ["-fvisibility=hidden"])
     variables = [f'    <ScalarVariable name="u{i}" valueReference="{i}" causality="input">'
                  '<Real start="0"/></ScalarVariable>' for i in range(3)]
     variables += [f'    <ScalarVariable name="y{i}" valueReference="{3 + i}" '

@@ -35,19 +35,26 @@ from softarm.integrator import GAMMA
 from softarm.kinematics import SQRT3
 from softarm.plant import SoftArmModel
 
-from .bench import median_us
+from .bench import TAU, median_us
 
-# indices into the constants vector built by ``constants``
-_L0, _R, _M, _IXX, _MG, _K, _D, _AL, _BE, _GA, _HYST, _BD, _BO = (
-    0, 1, 2, 3, 4, 5, 8, 11, 14, 17, 20, 21, 22)
+#: the constants vector of the compiled kernels: (name, length) in order
+_LAYOUT = (("L0", 1), ("r", 1), ("m", 1), ("Ixx", 1), ("mg", 1), ("K", 3), ("D", 3),
+           ("alpha_h", 3), ("beta_h", 3), ("gamma_h", 3), ("hysteresis", 1), ("bend_diag", 1),
+           ("bend_off", 1))
+_OFFSET = dict(zip([n for n, _ in _LAYOUT], np.cumsum([0] + [k for _, k in _LAYOUT]).tolist()))
+_L0, _R, _M, _IXX, _MG, _K, _D, _AL, _BE, _GA, _HYST, _BD, _BO = _OFFSET.values()
 
 
 def constants(model: SoftArmModel) -> np.ndarray:
-    """The model's parameters as one float vector for the compiled kernels."""
+    """The model's parameters as one float vector for the compiled kernels (``_LAYOUT``)."""
     d, p = model.dynamics, model.params
-    return np.concatenate([
-        [d._L0, d._r, d._m, d._ixx, d._mg], p.K, p.D, p.alpha_h, p.beta_h, p.gamma_h,
-        [1.0 if p.hysteresis else 0.0, d._bend_diag, d._bend_off]]).astype(float)
+    values = {"L0": d._L0, "r": d._r, "m": d._m, "Ixx": d._ixx, "mg": d._mg, "K": p.K,
+              "D": p.D, "alpha_h": p.alpha_h, "beta_h": p.beta_h, "gamma_h": p.gamma_h,
+              "hysteresis": 1.0 if p.hysteresis else 0.0, "bend_diag": d._bend_diag,
+              "bend_off": d._bend_off}
+    vector = np.concatenate([np.broadcast_to(np.asarray(values[n], float), (k,))
+                             for n, k in _LAYOUT])
+    return vector
 
 
 def _kernels(njit):
@@ -188,15 +195,19 @@ def compiled_kernels():
     return _kernels(numba.njit)
 
 
-def departure(ros2_step, model: SoftArmModel, tau, steps: int = 1000,
+def _inputs(model: SoftArmModel, tau):
+    """(constants, series, tau as floats, tau as an array, initial state) of the kernels."""
+    tau_list = [float(t) for t in tau]
+    return (constants(model), model.dynamics._series, tau_list, np.array(tau_list),
+            model.initial_state())
+
+
+def departure(ros2_step, model: SoftArmModel, tau=TAU, steps: int = 1000,
               h: float = 1e-3) -> float:
     """Largest difference of ``ros2_step``'s trajectory from ``model._ros2_step``'s over
     ``steps`` steps of h from the model's initial state, each state component relative to
     its range over the trajectory (velocities and hysteresis forces cross zero)."""
-    c, series = constants(model), model.dynamics._series
-    tau_list = [float(t) for t in tau]
-    tau_array = np.array(tau_list)
-    y0 = model.initial_state()
+    c, series, tau_list, tau_array, y0 = _inputs(model, tau)
     y_py, y_jit, py_rows, jit_rows = y0.tolist(), y0.copy(), [], []
     for _ in range(steps):
         y_py = model._ros2_step(y_py, tau_list, h)
@@ -209,16 +220,13 @@ def departure(ros2_step, model: SoftArmModel, tau, steps: int = 1000,
     return float((np.abs(jit_rows - py_rows).max(axis=0) / scale).max())
 
 
-def bench_jit(calls: int = 2000, repeats: int = 7, tau=(40.0, 5.0, 3.0)) -> dict:
+def bench_jit(calls: int = 2000, repeats: int = 7, tau=TAU) -> dict:
     """The JIT figures (module doc). Raises ImportError without numba and RuntimeError when
     the compiled step departs from the model by more than 1e-12."""
     import numba
 
     model = SoftArmModel()
-    c, series = constants(model), model.dynamics._series
-    tau_list = [float(t) for t in tau]
-    tau_array = np.array(tau_list)
-    y0 = model.initial_state()
+    c, series, tau_list, tau_array, y0 = _inputs(model, tau)
     start = time.perf_counter()
     derivative, ros2_step = compiled_kernels()
     ros2_step(y0, tau_array, 1e-3, c, series)

@@ -107,26 +107,35 @@ def c_compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
 
 
+def linux64() -> bool:
+    """The platform of the FMUs' Linux binaries (binaries/linux64)."""
+    return sys.platform.startswith("linux") and sys.maxsize > 2**32
+
+
+def compile_library(source: Path, target: Path, cc: str, flags: Iterable[str] = ()) -> Path:
+    """``cc -shared -fPIC -O2 flags -o target source -ldl -pthread``; BuildError with the
+    compiler's messages when it fails."""
+    result = subprocess.run([cc, "-shared", "-fPIC", "-O2", *flags, "-o", str(target),
+                             str(source), "-ldl", "-pthread"], capture_output=True, text=True)
+    if result.returncode != 0:
+        raise BuildError(f"compiling {source.name} failed:\n{result.stderr}")
+    return target
+
+
 def compile_shim(out_dir: Path) -> Path | None:
     """Compile the status shim for this platform; None where unsupported or no compiler."""
-    if not sys.platform.startswith("linux") or sys.maxsize <= 2**32:
+    if not linux64():
         return None
     cc = c_compiler()
     if cc is None:
         print("warning: no C compiler: FMUs are built without the status shim "
               "(fmi2Error is then only logged)", file=sys.stderr)
         return None
-    target = out_dir / "shim.so"
-    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden",
-           f"-DREAL_LIBRARY=\"{REAL_LIBRARY}\""]
+    flags = ["-fvisibility=hidden", f"-DREAL_LIBRARY=\"{REAL_LIBRARY}\""]
     libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
     if libdir and soname and (Path(libdir) / soname).exists():
-        cmd.append(f"-DSOFTARM_LIBPYTHON=\"{Path(libdir) / soname}\"")
-    cmd += ["-o", str(target), str(SHIM_SOURCE), "-ldl", "-pthread"]
-    result = subprocess.run(cmd, capture_output=True, text=True)
-    if result.returncode != 0:
-        raise BuildError(f"compiling the status shim failed:\n{result.stderr}")
-    return target
+        flags.append(f"-DSOFTARM_LIBPYTHON=\"{Path(libdir) / soname}\"")
+    return compile_library(SHIM_SOURCE, out_dir / "shim.so", cc, flags)
 
 
 def _install_shim(fmu: Path, name: str, shim: Path) -> None:

@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import c_compiler
+from .build import BuildError, c_compiler, compile_library
 from .ssp import PARAMETER_SET
 from .system import vector
 
@@ -400,13 +400,10 @@ def _trace_library(out_dir: Path) -> Path:
     cc = c_compiler()
     if cc is None:
         raise CrossToolError("no C compiler (cc) to build the FMI call tracer")
-    target = out_dir / "fmi_trace.so"
-    result = subprocess.run([cc, "-shared", "-fPIC", "-O2", "-o", str(target),
-                             str(TRACE_SOURCE), "-ldl", "-pthread"],
-                            capture_output=True, text=True)
-    if result.returncode != 0:
-        raise CrossToolError(f"compiling {TRACE_SOURCE.name} failed:\n{result.stderr}")
-    return target
+    try:
+        return compile_library(TRACE_SOURCE, out_dir / "fmi_trace.so", cc)
+    except BuildError as exc:
+        raise CrossToolError(str(exc)) from None
 
 
 def run_ecos_cli(ssp: str | os.PathLike, steps: int, h: float,

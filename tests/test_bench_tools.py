@@ -2,6 +2,7 @@
 co-simulation's work, and the FMI floor has the real system's interface."""
 
 import numpy as np
+import pytest
 from fmpy import read_model_description
 
 from cosim import scenarios
@@ -57,14 +58,14 @@ def test_the_jit_port_is_the_plant_model():
     _, ros2_step = compiled_kernels()
     for hysteresis in (True, False):
         model = SoftArmModel(ArmParameters(hysteresis=hysteresis))
-        assert departure(ros2_step, model, (40.0, 5.0, 3.0)) < 1e-13, hysteresis
+        assert departure(ros2_step, model) < 1e-13, hysteresis
 
     def stiffer(y, tau, h, c, series):
         c = c.copy()
         c[_K] *= 1.01
         return ros2_step(y, tau, h, c, series)
 
-    assert departure(stiffer, SoftArmModel(), (40.0, 5.0, 3.0)) > 1e-4
+    assert departure(stiffer, SoftArmModel()) > 1e-4
 
 
 def test_bare_fmus_have_the_plants_interface(built_fmus, tmp_path):
@@ -81,10 +82,13 @@ def test_bare_fmus_have_the_plants_interface(built_fmus, tmp_path):
         return [sum(v.causality == c and v.type == "Real" for v in md.modelVariables)
                 for c in ("input", "output")]
 
-    for fmu in (bare_pythonfmu_fmu(tmp_path), bare_c_fmu(tmp_path)):
+    bare_c = bare_c_fmu(tmp_path)
+    if bare_c is None:
+        pytest.skip("no C compiler, or not 64-bit Linux: no bare C FMU")
+    for fmu in (bare_pythonfmu_fmu(tmp_path), bare_c):
         assert validate_fmu(str(fmu)) == [], fmu.name
         assert counts(read_model_description(str(fmu))) == counts(plant) == [3, 12]
-        assert exchange_call_us(fmu, calls=10, repeats=1) > 0  # every call returned OK
+        exchange_call_us(fmu, calls=10, repeats=1)  # fmpy raises unless every call is OK
 
 
 def test_bench_jit_without_numba_says_so_before_measuring(monkeypatch, capsys, tmp_path):

@@ -18,6 +18,7 @@ import pytest
 from fmpy.ssp.ssd import read_ssd
 
 from cosim import crosstool, scenarios
+from cosim.build import c_compiler
 from cosim.ssp import NS, PARAMETER_SET, read_system, write_ssp
 from cosim.system import ComponentSpec, SystemSpec, connect, vector
 
@@ -38,7 +39,7 @@ def require(tool):
         if not sysconfig.get_config_var("Py_ENABLE_SHARED"):
             pytest.skip("this Python has no shared libpython: pythonfmu FMUs cannot run in a "
                         "C++ host such as the ecos CLI")
-        if shutil.which("cc") is None and shutil.which("gcc") is None:
+        if c_compiler() is None:
             pytest.skip("no C compiler: the FMUs lack the status shim that loads libpython in "
                         "a C++ host, and the FMI call tracer cannot be built")
 
