@@ -1,5 +1,5 @@
 /* The FMI 2.0 types and the export attribute shared by this project's C files (the FMUs'
- * status shim and the benchmark's bare FMU). */
+ * status shim, the FMI call tracer and the benchmark's bare FMU). */
 #ifndef SOFTARM_FMI2_TYPES_H
 #define SOFTARM_FMI2_TYPES_H
 

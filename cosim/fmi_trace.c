@@ -27,15 +27,16 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "fmi2_types.h"
+
 #define MAX_LIBRARIES 64
 #define MAX_INSTANCES 256
 
-typedef void *fmi2Component;
-typedef int (*exit_fn)(fmi2Component);
-typedef int (*step_fn)(fmi2Component, double, double, int);
-typedef int (*get_fn)(fmi2Component, const unsigned int *, size_t, double *);
-typedef fmi2Component (*instantiate_fn)(const char *, int, const char *, const char *,
-                                        const void *, int, int);
+typedef fmi2Status (*exit_fn)(fmi2Component);
+typedef fmi2Status (*step_fn)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean);
+typedef fmi2Status (*get_fn)(fmi2Component, const fmi2ValueReference *, size_t, fmi2Real *);
+typedef fmi2Component (*instantiate_fn)(fmi2String, fmi2Type, fmi2String, fmi2String,
+                                        const void *, fmi2Boolean, fmi2Boolean);
 
 static struct {
     void *handle;
