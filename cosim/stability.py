@@ -504,30 +504,45 @@ class StabilityAnalysis:
     def loop(self) -> control.StateSpace:
         return self.loop_transfer()
 
+    def _memo(self, key, compute):
+        """``compute()`` once per key (the summary and the hysteresis comparison both ask)."""
+        if key not in self._cache:
+            self._cache[key] = compute()
+        return self._cache[key]
+
     def margins(self, discrete_step: float | None = None,
                 ordering: str = FEEDTHROUGH) -> list[Margins]:
-        L = self.loop_transfer(discrete_step, ordering)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return [channel_margins(L, i) for i in range(L.ninputs)]
+        def compute():
+            L = self.loop_transfer(discrete_step, ordering)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return [channel_margins(L, i) for i in range(L.ninputs)]
+
+        return self._memo(("margins", discrete_step, ordering), compute)
 
     def disk_margin(self, omega=OMEGA) -> dict:
         """Balanced (skew 0) MIMO disk margin: alpha, and the gain (dB) and phase (deg) ranges
         it guarantees for simultaneous perturbations of all channels."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            dm, dgm, dpm = control.disk_margins(self.loop, omega, skew=0.0)
-        return {"alpha": float(dm), "gain_db": float(dgm), "phase_deg": float(dpm)}
+        def compute():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                dm, dgm, dpm = control.disk_margins(self.loop, omega, skew=0.0)
+            return {"alpha": float(dm), "gain_db": float(dgm), "phase_deg": float(dpm)}
+
+        return dict(self._memo(("disk_margin", np.asarray(omega).tobytes()), compute))
 
     def sensitivity_peak(self, omega=OMEGA) -> tuple[float, float]:
         """(max over omega of the largest singular value of S = (I + L)^-1, omega at the max)."""
-        L = self.loop
-        resp = L(1j * omega)  # (out, in, freq)
-        eye = np.eye(L.noutputs)
-        peaks = [np.linalg.svd(np.linalg.inv(eye + resp[:, :, k]), compute_uv=False)[0]
-                 for k in range(omega.size)]
-        k = int(np.argmax(peaks))
-        return float(peaks[k]), float(omega[k])
+        def compute():
+            L = self.loop
+            resp = L(1j * omega)  # (out, in, freq)
+            eye = np.eye(L.noutputs)
+            peaks = [np.linalg.svd(np.linalg.inv(eye + resp[:, :, k]), compute_uv=False)[0]
+                     for k in range(omega.size)]
+            k = int(np.argmax(peaks))
+            return float(peaks[k]), float(omega[k])
+
+        return self._memo(("sensitivity_peak", np.asarray(omega).tobytes()), compute)
 
     # -- summary -----------------------------------------------------------------------------
     def summary(self, step: float | None = None) -> dict:

@@ -14,7 +14,6 @@ import copy
 import math
 import pickle
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -156,11 +155,9 @@ def observed_max_step(a: StabilityAnalysis, ordering: str, fmu_dir, lo: float, h
 
 def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
                             max_step: float | None = None, eps_q: float = 1e-7,
-                            eps_qd: float = 1e-5, eps_h: float = 1e-5, eps_tau: float = 1e-3,
-                            one_sided: int = 0):
+                            eps_qd: float = 1e-5, eps_h: float = 1e-5, eps_tau: float = 1e-3):
     """(Phi, Gamma): the plant FMU's one-step map x_{k+1} = F(x_k, tau_k) differentiated at
-    the operating point, by central differences (or one-sided, ``one_sided`` = +1 / -1, to
-    select a Bouc-Wen branch) of one ``fmi2DoStep`` of ``step`` s.
+    the operating point, by central differences of one ``fmi2DoStep`` of ``step`` s.
 
     Each evaluation restores the saved FMU state (fmi2SetFMUstate): the state at the operating
     point is serialised (fmi2SerializeFMUstate; the project's FMUs serialise a pickle of
@@ -182,7 +179,7 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
     params.update(dict(zip(vector("h0"), h0)))
     if max_step is not None:
         params["max_step"] = max_step
-    inst = FmuInstance(comp_path(a.system, comp, fmu_dir), "plant_fd", logging=False)
+    inst = FmuInstance(a.system.fmu_path(comp, fmu_dir), "plant_fd", logging=False)
     try:
         fmu = inst.fmu
         fmu.setupExperiment(startTime=0.0)
@@ -214,9 +211,6 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
         Phi, Gam = np.zeros((n, n)), np.zeros((n, 3))
 
         def diff(dx, dtau, e):
-            if one_sided:
-                return (step_from(one_sided * dx, one_sided * dtau)
-                        - step_from(0 * dx, 0 * dtau)) / e
             return (step_from(dx, dtau) - step_from(-dx, -dtau)) / (2 * e)
 
         for j in range(n):
@@ -234,25 +228,20 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
     return Phi, Gam
 
 
-def comp_path(system: SystemSpec, comp, fmu_dir) -> Path:
-    return system.fmu_path(comp, fmu_dir)
-
-
 def model_plant_step(a: StabilityAnalysis, step: float) -> tuple[np.ndarray, np.ndarray]:
     """(Ad, Bd): ZOH discretisation of the model-level plant linearisation (all states)."""
     d = zoh(a.block_linear[a.plant], step)
     return d.A, d.B
 
 
-def fmu_check(a: StabilityAnalysis, step: float, fmu_dir, max_step: float | None = None,
-              one_sided: int = 0) -> dict:
+def fmu_check(a: StabilityAnalysis, step: float, fmu_dir, max_step: float | None = None
+              ) -> dict:
     """Agreement of the FMU's finite-difference step map with the model-level ZOH map.
 
     Reported: the largest element-wise difference of [Phi Gamma] relative to the largest
     element of its row block (q, qd, h rows scaled separately), the eigenvalues of both
     one-step matrices, and the largest eigenvalue difference."""
-    Phi, Gam = fmu_plant_step_jacobian(a, step, fmu_dir, max_step=max_step,
-                                       one_sided=one_sided)
+    Phi, Gam = fmu_plant_step_jacobian(a, step, fmu_dir, max_step=max_step)
     Ad, Bd = model_plant_step(a, step)
     fmu_m, mod_m = np.hstack([Phi, Gam]), np.hstack([Ad, Bd])
     rel = []
