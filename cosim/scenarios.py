@@ -87,6 +87,13 @@ def controller_parameters(s: Study, controller: str) -> dict:
     return params
 
 
+def check_controller(s: Study, controller: str) -> None:
+    """ValueError naming the study and its controllers unless ``controller`` is one."""
+    if controller not in s.controllers:
+        raise ValueError(f"study {s.number} has no controller {controller!r}: choose one of "
+                         f"{', '.join(s.controllers)}")
+
+
 def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
            sigma_toward_initial: bool | None = None) -> SystemSpec:
     """The closed loop of ``controller`` in study ``number`` (instances: trajectory,
@@ -95,9 +102,7 @@ def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
     s = study(number)
     if sigma_toward_initial is not None:
         s = replace(s, sigma_toward_initial=sigma_toward_initial)
-    if controller not in s.controllers:
-        raise ValueError(f"study {number} has no controller {controller!r}: choose one of "
-                         f"{', '.join(s.controllers)}")
+    check_controller(s, controller)
     fmu = CONTROLLER_FMUS[controller]
     components = [
         ComponentSpec("trajectory", "TrajectoryGenerator"),

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from softarm.controllers import Saturation
+
 from . import scenarios
 from .build import ensure_built
 from .master import CoSimulationError, Master, Result
@@ -38,6 +40,8 @@ from .system import vector
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
                   "saturated_fraction", "chattering_N", "wall_s"]
 TRANSIENT_END = 2.0  # s
+#: the controllers' force bounds (the saturated fraction counts samples at them)
+DEFAULT_BOUNDS = Saturation()
 #: where ``softarm study`` puts the sigma-toward-initial variant of study 4
 VARIANT_DIR = "variant_sigma_toward_initial"
 
@@ -69,15 +73,15 @@ def overshoot(t: np.ndarray, tip: np.ndarray, tip_d: np.ndarray) -> float:
     return float(max(0.0, ((tip - tip_d)[window] * approach).max()))
 
 
-def metrics(number: int, controller: str, result: Result, tau_min: float = 0.0,
-            tau_max: float = 500.0) -> Metrics:
+def metrics(number: int, controller: str, result: Result,
+            bounds: Saturation = DEFAULT_BOUNDS) -> Metrics:
     """The metrics.csv row of one run; ``result`` carries the ``tip_error`` column that
     ``run_one`` appends."""
     t, error, tau = np.hsplit(result.table(["time", "tip_error", *vector("controller.tau")]),
                               [1, 2])
     t, error = t[:, 0], error[:, 0]
     transient, steady = t < TRANSIENT_END, t >= TRANSIENT_END
-    at_bound = (tau <= tau_min + 1e-9) | (tau >= tau_max - 1e-9)
+    at_bound = (tau <= bounds.tau_min + 1e-9) | (tau >= bounds.tau_max - 1e-9)
 
     def rms(x):
         return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
@@ -137,9 +141,7 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     s = scenarios.study(number)
     chosen = list(controllers) if controllers else list(s.controllers)
     for c in chosen:
-        if c not in s.controllers:
-            raise ValueError(f"study {number} has no controller {c!r}: choose from "
-                             f"{', '.join(s.controllers)}")
+        scenarios.check_controller(s, c)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     fmu_dir = ensure_built(fmu_dir)
