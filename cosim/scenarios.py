@@ -61,6 +61,23 @@ STUDIES = {
 OBSERVER_EPS, IDEAL_OBSERVER_EPS = 2e-3, 10e-3
 
 
+#: The FMUs that integrate a stiff state and take the integration parameters (method, rtol,
+#: atol, max_step; see softarm.integrator).
+INTEGRATING_FMUS = ("SoftArmPlant", "HighGainObserver")
+
+
+def with_integration(system: SystemSpec, **settings: float | int) -> SystemSpec:
+    """A copy of ``system`` whose plant and observer take the integration ``settings``
+    (e.g. ``rtol=1e-7, atol=1e-10``, or ``method=2`` for fixed ROS2 substeps)."""
+    unknown = set(settings) - {"method", "rtol", "atol", "max_step"}
+    if unknown:
+        raise ValueError(f"unknown integration settings {sorted(unknown)}: use method, rtol, "
+                         "atol, max_step")
+    components = [replace(c, parameters=c.parameters | settings)
+                  if c.fmu in INTEGRATING_FMUS else c for c in system.components]
+    return replace(system, components=components)
+
+
 def study(number: int) -> Study:
     if number not in STUDIES:
         raise ValueError(f"study {number} does not exist: choose one of {sorted(STUDIES)}")

@@ -57,13 +57,13 @@ def test_initial_outputs_are_the_papers_start_during_initialization(plant):
 def test_fmu_reproduces_the_plain_model(plant):
     plant.fmu.exitInitializationMode()
     model = SoftArmModel()
-    x = model.initial_state()
+    x, h_next = model.initial_state().tolist(), model.max_step
     h = 1e-3
     for k in range(200):
         tau = [40 + 10 * np.sin(30 * k * h), 5.0, 3.0 + k * 0.05]
         plant.set(dict(zip(TAU, tau)))
         plant.fmu.doStep(k * h, h)
-        x = model.advance(x, tau, h)
+        x, h_next, _, _ = model.advance_floats(x, tau, h, h_next)  # the controller carried on
     np.testing.assert_array_equal(plant.get(STATE), x)
     np.testing.assert_array_equal(plant.get(TIP), tip_position(x[:3], 0.15, 0.0125))
 

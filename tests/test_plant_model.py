@@ -1,10 +1,12 @@
-"""The plant model and its ROS2 integrator: order, stiff stability, equilibrium, domain errors."""
+"""The plant model and its integrators: order, stiff stability, equilibrium, domain errors.
+
+The error-controlled default against whole reference trajectories: tests/test_accuracy.py."""
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from softarm.integrator import ORDER
+from softarm.integrator import METHOD_ROS2, ORDER
 from softarm.parameters import ArmParameters
 from softarm.plant import PlantStateError, SoftArmModel
 
@@ -25,18 +27,19 @@ def run(model, x0, tau, T, interval):
 
 
 @pytest.mark.parametrize("hysteresis", [False, True])
-def test_integrator_converges_at_its_documented_order(hysteresis):
+def test_ros2_converges_at_its_documented_order(hysteresis):
+    """The fixed-step method (method = 2): order 2 in the substep."""
     params = ArmParameters(hysteresis=hysteresis)
     model = SoftArmModel(params)
     x0 = model.initial_state()
     T = 0.2
     exact = reference(model, x0, TAU, T)
     steps = [4e-3, 2e-3, 1e-3, 5e-4]
-    errors = [np.abs(run(SoftArmModel(params, max_step=h), x0, TAU, T, 4e-3)[:3] - exact[:3]).max()
-              for h in steps]
+    errors = [np.abs(run(SoftArmModel(params, max_step=h, method=METHOD_ROS2), x0, TAU, T,
+                         4e-3)[:3] - exact[:3]).max() for h in steps]
     orders = np.diff(np.log(errors)) / np.diff(np.log(steps))
     assert np.all(orders > ORDER - 0.3), orders
-    assert errors[2] < 1e-6  # m, at the default 1 ms step (strong transient from rest)
+    assert errors[2] < 1e-6  # m, at 1 ms substeps (strong transient from rest)
 
 
 @pytest.mark.parametrize("interval", [1e-4, 1e-3, 1e-2])

@@ -2,7 +2,11 @@
 
 import numpy as np
 
-from softarm.blocks import declare_model_parameters, model_parameters
+from softarm.blocks import (
+    declare_integration_parameters,
+    declare_model_parameters,
+    model_parameters,
+)
 from softarm.fmi import BlockSlave, StepRejected
 from softarm.integrator import IntegrationError
 from softarm.kinematics import inverse_kinematics
@@ -29,7 +33,7 @@ class HighGainObserver(BlockSlave):
         self.parameter("g2", _G2, "1/s2", "gain on y - q_hat in qd_hat' (default 1/eps^2)")
         self.boolean_parameter("use_hysteresis", False,
                                "the nominal model subtracts the input h (study 4's ideal case)")
-        self.parameter("max_step", 1e-3, "s", "largest internal ROS2 step")
+        declare_integration_parameters(self, 1e-3, "m and m/s")
         self.parameter("q_hat0", _Q0, "m", "initial estimate of q")
         self.parameter("qd_hat0", np.zeros(3), "m/s", "initial estimate of qd")
         self.output("q_hat", _Q0, "m", "estimated actuator lengths", depends_on=["q_hat0[i]"])
@@ -40,7 +44,8 @@ class HighGainObserver(BlockSlave):
     def make_observer(self) -> Law:
         return Law(model_params=model_parameters(self), g1=self.g1, g2=self.g2,
                    use_hysteresis=self.use_hysteresis, max_step=self.max_step,
-                   q0=self.q_hat0.copy(), qd0=self.qd_hat0.copy())
+                   q0=self.q_hat0.copy(), qd0=self.qd_hat0.copy(), method=self.method,
+                   rtol=self.rtol, atol=self.atol)
 
     def validate_parameters(self):
         self.make_observer()
@@ -59,7 +64,7 @@ class HighGainObserver(BlockSlave):
             raise StepRejected(str(exc)) from None
 
     def internal_state(self):
-        return {"x_hat": self.observer.state()}
+        return {"x_hat": self.observer.state(), "h_next": self.observer.h_next}
 
     def restore_internal_state(self, state):
-        self.observer.set_state(state["x_hat"])
+        self.observer.set_state(state["x_hat"], state["h_next"])

@@ -1,9 +1,11 @@
-"""FMU of the soft arm plant: Lagrangian dynamics + Bouc-Wen hysteresis, stepped by ROS2."""
+"""FMU of the soft arm plant: Lagrangian dynamics + Bouc-Wen hysteresis, stepped by a stiff
+Rosenbrock-W method (ROS34PW2 under error control by default)."""
 
 import numpy as np
 
+from softarm.blocks import declare_integration_parameters
 from softarm.fmi import BlockSlave, StepRejected
-from softarm.integrator import ORDER, IntegrationError
+from softarm.integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS34PW2, IntegrationError
 from softarm.kinematics import inverse_kinematics, tip_position
 from softarm.parameters import INITIAL_TIP, ArmParameters
 from softarm.plant import DEFAULT_MAX_STEP, PlantStateError, SoftArmModel
@@ -34,8 +36,7 @@ class SoftArmPlant(BlockSlave):
         self.parameter("q0", _Q0, "m", "initial actuator lengths (default: the paper's start)")
         self.parameter("qd0", np.zeros(3), "m/s", "initial actuator rates")
         self.parameter("h0", np.zeros(3), "N", "initial hysteresis forces")
-        self.parameter("max_step", DEFAULT_MAX_STEP, "s",
-                       f"largest internal ROS2 step (accuracy; order {ORDER})")
+        declare_integration_parameters(self, DEFAULT_MAX_STEP, "m, m/s and N")
         self.output("q", _Q0, "m", "actuator length changes", depends_on=["q0[i]"])
         self.output("qd", np.zeros(3), "m/s", "actuator rates", depends_on=["qd0[i]"])
         self.output("h", np.zeros(3), "N", "hysteresis forces", depends_on=["h0[i]"])
@@ -48,6 +49,8 @@ class SoftArmPlant(BlockSlave):
         # array that is updated in place, which views are.
         self._x = np.concatenate([self.q, self.qd, self.h])
         self.q, self.qd, self.h = self._x[0:3], self._x[3:6], self._x[6:9]
+        self._h_next = DEFAULT_MAX_STEP  # the step-size controller's proposal (s): state
+        self.steps_accepted = self.steps_rejected = 0  # diagnostics (not part of the state)
 
     def _params(self) -> ArmParameters:
         return ArmParameters(
@@ -57,20 +60,32 @@ class SoftArmPlant(BlockSlave):
 
     def validate_parameters(self):
         params = self._params()  # raises ValueError naming the first bad parameter
-        self.model = SoftArmModel(params, max_step=self.max_step)
+        self.model = SoftArmModel(params, max_step=self.max_step, method=self.method,
+                                  rtol=self.rtol, atol=self.atol)
         L = self.model.dynamics._arc(self.q0.tolist())[0]
         if not L > 0:
             raise ValueError(f"q0 = {self.q0.tolist()} gives arc length L = {L} m, must be > 0")
 
     def initialize(self):
         self.q[:], self.qd[:], self.h[:] = self.q0, self.qd0, self.h0
+        self._h_next = self.max_step
 
     def compute_outputs(self):
         self.tip = tip_position(self.q, self.L0, self.r)  # a fresh array: no copy needed
 
     def step(self, t, h):
         try:
-            x = self.model.advance_floats(self._x.tolist(), self.tau.tolist(), h)
+            done = self.model.advance_floats(self._x.tolist(), self.tau.tolist(), h,
+                                             self._h_next)
         except (PlantStateError, IntegrationError) as exc:
             raise StepRejected(str(exc)) from None
-        self._x[:] = x  # q, qd, h at once (views); nothing changed if the step was rejected
+        self._x[:] = done.y  # q, qd, h at once (views); nothing changed if rejected
+        self._h_next = done.h_next
+        self.steps_accepted += done.accepted
+        self.steps_rejected += done.rejected
+
+    def internal_state(self):
+        return {"h_next": self._h_next}
+
+    def restore_internal_state(self, state):
+        self._h_next = state["h_next"]

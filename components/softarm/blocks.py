@@ -12,6 +12,7 @@ import numpy as np
 
 from .controllers import Controller, Reference, Saturation
 from .fmi import BlockSlave
+from .integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS34PW2, METHODS
 from .parameters import ArmParameters
 
 DEFAULTS = ArmParameters()
@@ -28,6 +29,21 @@ def declare_model_parameters(block: BlockSlave, prefix: str = "", stiffness_name
     block.parameter("r", p.r, "m", f"actuator radius of {whose}")
     block.parameter("Ixx", p.Ixx, "kg.m2", f"slice inertia of {whose}")
     block.parameter("g", p.g, "m/s2", f"z component of gravity in {whose}")
+
+
+def declare_integration_parameters(block: BlockSlave, max_step: float, state_units: str
+                                   ) -> None:
+    """``method``, ``rtol``, ``atol`` and ``max_step`` of a block that integrates a stiff
+    state (the plant, the observer): see ``softarm.integrator``."""
+    block.integer_parameter("method", METHOD_ROS34PW2, "integrator: " + "; ".join(
+        f"{k} = {v}" for k, v in METHODS.items()))
+    block.parameter("rtol", DEFAULT_RTOL, "1",
+                    "relative tolerance of each internal step's local error (ROS34PW2)")
+    block.parameter("atol", DEFAULT_ATOL, "",
+                    f"absolute tolerance of each internal step's local error, in each state's "
+                    f"own unit ({state_units}) (ROS34PW2)")
+    block.parameter("max_step", max_step, "s",
+                    "largest internal step (ROS34PW2: a cap; ROS2: the fixed substep)")
 
 
 def model_parameters(block: BlockSlave, stiffness_name="K", damping_name="D",

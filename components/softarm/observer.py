@@ -11,8 +11,9 @@ hysteresis force h. With g1 = 2/eps, g2 = 1/eps^2 the estimation error of an exa
 obeys e'' + g1 e' + g2 e = 0: a double pole at -1/eps (MODEL.md defaults: eps = 2 ms on the
 uncertain model, 10 ms for the exact one). Gains obey g2 >> g1 >> 1 for small eps.
 
-The observer state is integrated by ROS2 (as the plant) with W = the stiff part of its
-Jacobian, so gains of a few thousand 1/s stay stable at millisecond steps. As in the plant,
+The observer state is integrated as the plant's (ROS34PW2 under error control by default,
+or ROS2 in fixed substeps; see ``integrator``) with W = the stiff part of its Jacobian, so
+gains of a few thousand 1/s stay stable at millisecond steps. As in the plant,
 the six states are plain floats and Theta0 is ``ArmDynamics._forward``: numpy's per-call
 overhead would cost more than the arithmetic.
 """
@@ -24,9 +25,21 @@ import math
 import numpy as np
 
 from .dynamics import ArmDynamics
-from .integrator import GAMMA, inverse3_symmetric, ros2_step, substeps
+from .integrator import (
+    DEFAULT_ATOL,
+    DEFAULT_RTOL,
+    GAMMA,
+    GAMMA_W,
+    METHOD_ROS2,
+    METHOD_ROS34PW2,
+    advance_adaptive,
+    inverse3_symmetric,
+    ros2_step,
+    ros34pw2_step,
+    substeps,
+)
 from .parameters import ArmParameters
-from .plant import PlantStateError
+from .plant import PlantStateError, check_integration_settings
 
 DEFAULT_EPS = 2e-3
 
@@ -44,11 +57,16 @@ def _floats(values) -> list[float]:
 
 class HighGainObserver:
     """Args: model_params (nominal model), g1 (1/s), g2 (1/s^2), use_hysteresis (subtract
-    the measured h in Theta0), max_step (s, ROS2 substep), q0 and qd0 initial estimates."""
+    the measured h in Theta0), q0 and qd0 initial estimates, and the integration settings
+    as the plant's (``SoftArmModel``): max_step (s), method, rtol (1), atol (m, m/s).
+
+    The estimate ``x_hat`` and the step-size controller's proposal ``h_next`` (s) are the
+    observer's state."""
 
     def __init__(self, model_params: ArmParameters | None = None, g1: float | None = None,
                  g2: float | None = None, use_hysteresis: bool = False,
-                 max_step: float = 1e-3, q0=None, qd0=None) -> None:
+                 max_step: float = 1e-3, q0=None, qd0=None, method: int = METHOD_ROS34PW2,
+                 rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> None:
         default_g1, default_g2 = gains_from_eps(DEFAULT_EPS)
         self.g1 = default_g1 if g1 is None else float(g1)
         self.g2 = default_g2 if g2 is None else float(g2)
@@ -56,11 +74,12 @@ class HighGainObserver:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v} must be a finite number > 0")
-        if not (math.isfinite(max_step) and max_step > 0):
-            raise ValueError(f"max_step = {max_step} must be a finite number > 0")
+        check_integration_settings(method, rtol, atol, max_step)
         self.model = ArmDynamics(model_params or ArmParameters(hysteresis=False))
         self.use_hysteresis = bool(use_hysteresis)
-        self.max_step = max_step
+        self.max_step, self.method, self.rtol, self.atol = max_step, method, rtol, atol
+        self.h_next = max_step
+        self.steps_accepted = self.steps_rejected = 0  # diagnostics (not part of the state)
         q0 = np.zeros(3) if q0 is None else np.asarray(q0, float)
         qd0 = np.zeros(3) if qd0 is None else np.asarray(qd0, float)
         self.x_hat = np.concatenate([q0, qd0])
@@ -99,15 +118,15 @@ class HighGainObserver:
         return [v1 + g1 * e1, v2 + g1 * e2, v3 + g1 * e3,
                 qdd1 + g2 * e1, qdd2 + g2 * e2, qdd3 + g2 * e3], M
 
-    def _w_solver(self, step: float, M):
-        """v -> (I - GAMMA step W)^-1 v for the stiff part W of the Jacobian,
+    def _w_solver(self, gh: float, M):
+        """v -> (I - gh W)^-1 v for the stiff part W of the Jacobian (gh = the method's
+        gamma times the step),
         W = [[-g1 I, I], [-(g2 I + M^-1 K), -M^-1 D]] (the Coriolis and gravity
         derivatives left out). Eliminating kq = c (rq + gh kv), c = 1 / (1 + gh g1), leaves
 
-            ((1 + gh^2 c g2) M + gh D + gh^2 c K) kv = M (rv - gh c g2 rq) - gh c K rq,
+            ((1 + gh^2 c g2) M + gh D + gh^2 c K) kv = M (rv - gh c g2 rq) - gh c K rq;
 
-        gh = GAMMA step; M is the mass matrix at the start of the step, nested lists."""
-        gh = GAMMA * step
+        M is the mass matrix at the start of the step, nested lists."""
         c = 1.0 / (1.0 + gh * self.g1)
         gc = gh * c
         gcg2 = gc * self.g2
@@ -136,8 +155,6 @@ class HighGainObserver:
 
     def advance(self, y, tau, interval: float, h=None) -> None:
         """Integrate the estimate over ``interval`` s with y, tau, h held (ZOH)."""
-        n = substeps(interval, self.max_step)
-        step = interval / n
         y, tau = _floats(y), _floats(tau)
         h = _floats(h) if self.use_hysteresis else None
 
@@ -145,13 +162,30 @@ class HighGainObserver:
             return self._derivative(x, y, tau, h)[0]
 
         x = self.x_hat.tolist()
-        for _ in range(n):
-            f0, M = self._derivative(x, y, tau, h, True)  # stage 1 shares M with W
-            x = ros2_step(f, self._w_solver(step, M), x, step, f0)
+        if self.method == METHOD_ROS2:
+            n = substeps(interval, self.max_step)
+            step = interval / n
+            for _ in range(n):
+                f0, M = self._derivative(x, y, tau, h, True)  # stage 1 shares M with W
+                x = ros2_step(f, self._w_solver(GAMMA * step, M), x, step, f0)
+            accepted, rejected = n, 0
+        else:
+            def step(x, dt):
+                f0, M = self._derivative(x, y, tau, h, True)
+                return ros34pw2_step(f, self._w_solver(GAMMA_W * dt, M), x, dt, f0)
+
+            x, self.h_next, accepted, rejected = advance_adaptive(
+                step, x, interval, self.h_next, self.rtol, self.atol, self.max_step)
         self.x_hat = np.array(x)
+        self.steps_accepted += accepted
+        self.steps_rejected += rejected
 
     def state(self) -> np.ndarray:
+        """The estimate x_hat = (q_hat, qd_hat) (m, m/s)."""
         return self.x_hat.copy()
 
-    def set_state(self, state) -> None:
+    def set_state(self, state, h_next: float | None = None) -> None:
+        """Restore x_hat and, when given, the step-size controller's proposal (s)."""
         self.x_hat = np.array(state, float)
+        if h_next is not None:
+            self.h_next = float(h_next)

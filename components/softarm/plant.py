@@ -1,12 +1,14 @@
-"""The soft arm plant as a first-order system, x = (q, qd, h), stepped by ROS2.
+"""The soft arm plant as a first-order system, x = (q, qd, h), stepped by a Rosenbrock-W method.
 
     q'  = qd
     qd' = M(q)^-1 (tau - C(q, qd) qd - D qd - K q - G(q) - H)      (paper Eq. 9)
     h'  = Bouc-Wen rate (hysteresis), or 0 when hysteresis is off
 
 ``SoftArmModel.advance`` integrates over one communication interval with tau held
-constant (zero-order hold), in equal ROS2 substeps of at most ``max_step`` seconds.
-The W-matrix of ROS2 is the stiff part of the Jacobian at the start of each substep:
+constant (zero-order hold): by default with ROS34PW2 under error control (``rtol``,
+``atol``, steps of at most ``max_step``), or with ``method=METHOD_ROS2`` in equal ROS2
+substeps of at most ``max_step`` seconds (see ``integrator``).
+The W-matrix is the stiff part of the Jacobian at the start of each step:
 the elastic, damping and hysteresis couplings with the mass matrix frozen
 (d qd'/dq ~ -M^-1 K, d qd'/dqd ~ -M^-1 D, and the Bouc-Wen slopes). The Coriolis and
 gravity derivatives are left out; ROS2 keeps second order for any W.
@@ -20,16 +22,31 @@ times less in CPython.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from .dynamics import ArmDynamics
 from .hysteresis import lane_rate, lane_slopes
-from .integrator import GAMMA, IntegrationError, inverse3_symmetric, substeps
+from .integrator import (
+    DEFAULT_ATOL,
+    DEFAULT_RTOL,
+    GAMMA,
+    GAMMA_W,
+    METHOD_ROS2,
+    METHOD_ROS34PW2,
+    METHODS,
+    IntegrationError,
+    advance_adaptive,
+    inverse3_symmetric,
+    ros34pw2_step,
+    substeps,
+)
 from .kinematics import inverse_kinematics, tip_position
 from .parameters import INITIAL_TIP, ArmParameters
 
-#: Default largest internal step (s): one substep per 1 ms communication step.
+#: Default largest internal step (s): the cap of the error-controlled steps, and ROS2's
+#: substep (one per 1 ms communication step).
 DEFAULT_MAX_STEP = 1e-3
 
 
@@ -37,21 +54,45 @@ class PlantStateError(RuntimeError):
     """The plant reached a state the model cannot represent (e.g. arc length <= 0)."""
 
 
+class Advanced(NamedTuple):
+    """Result of one communication interval: the state, the step-size controller's proposal
+    for the next interval (s; ``max_step`` for ROS2) and the internal steps taken."""
+
+    y: list[float]
+    h_next: float
+    accepted: int
+    rejected: int
+
+
+def check_integration_settings(method: int, rtol: float, atol: float, max_step: float) -> None:
+    """ValueError naming the first invalid integration parameter (the FMUs' messages)."""
+    if method not in METHODS:
+        choices = ", ".join(f"{k} ({v})" for k, v in METHODS.items())
+        raise ValueError(f"method = {method} is not one of {choices}")
+    for name, value in (("max_step", max_step), ("rtol", rtol), ("atol", atol)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} = {value} must be a finite number > 0")
+
+
 class SoftArmModel:
     """The plant model with fixed parameters; stateless (the state x is passed in).
 
     Args:
         params: physical parameters (defaults: the paper's).
-        max_step: largest internal ROS2 step, s; the accuracy knob (global error O(max_step^2)).
+        max_step: largest internal step, s (ROS2: the substep, global error O(max_step^2)).
+        method: ``integrator.METHOD_ROS34PW2`` (default, error-controlled) or ``METHOD_ROS2``.
+        rtol: relative tolerance of the local error per step (ROS34PW2), dimensionless.
+        atol: absolute tolerance of the local error per step, in each state's own unit
+            (m for q, m/s for qd, N for h).
     """
 
     def __init__(self, params: ArmParameters | None = None,
-                 max_step: float = DEFAULT_MAX_STEP) -> None:
-        if not (math.isfinite(max_step) and max_step > 0):
-            raise ValueError(f"max_step = {max_step} must be a finite number > 0")
+                 max_step: float = DEFAULT_MAX_STEP, method: int = METHOD_ROS34PW2,
+                 rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> None:
+        check_integration_settings(method, rtol, atol, max_step)
         self.params = params or ArmParameters()
         self.dynamics = ArmDynamics(self.params)
-        self.max_step = max_step
+        self.max_step, self.method, self.rtol, self.atol = max_step, method, rtol, atol
         p = self.params
         self._K, self._D = p.K.tolist(), p.D.tolist()
         self._bw = (p.alpha_h.tolist(), p.beta_h.tolist(), p.gamma_h.tolist())
@@ -101,15 +142,15 @@ class SoftArmModel:
             raise PlantStateError(str(exc)) from None
         return [v1, v2, v3, qdd1, qdd2, qdd3, hr1, hr2, hr3], M
 
-    def _w_solver(self, x, step: float, M):
-        """v -> (I - GAMMA step W)^-1 v on lists, for the stiff part W of the Jacobian at x
-        (see module doc); M is the mass matrix at x as nested lists.
+    def _w_solver(self, x, gh: float, M):
+        """v -> (I - gh W)^-1 v on lists (gh = the method's gamma times the step), for the
+        stiff part W of the Jacobian at x (see module doc); M is the mass matrix at x as
+        nested lists.
 
         With kq = rq + gh kv and kh = (rh + gh s_qd kv) / den (den = 1 - gh s_h), the
-        velocity block is (M + gh D + gh^2 K + gh^2 s_qd / den) kv = M rv - gh K rq - gh rh / den,
-        gh = GAMMA step. Without hysteresis s_qd = s_h = 0, so kh = rh (which is then 0).
+        velocity block is (M + gh D + gh^2 K + gh^2 s_qd / den) kv = M rv - gh K rq - gh rh / den.
+        Without hysteresis s_qd = s_h = 0, so kh = rh (which is then 0).
         """
-        gh = GAMMA * step
         (m11, m12, m13), (_, m22, m23), (_, _, m33) = M
         (K1, K2, K3), (D1, D2, D3) = self._K, self._D
         if self._hysteresis:
@@ -148,24 +189,36 @@ class SoftArmModel:
         return solve
 
     def advance(self, x, tau, interval: float) -> np.ndarray:
-        """State after ``interval`` seconds with tau (N) held constant.
+        """State after ``interval`` seconds with tau (N) held constant, the step-size
+        controller starting afresh at ``max_step``.
 
         Raises PlantStateError when the state leaves the model's domain and
-        IntegrationError when the integrator produces a non-finite state.
+        IntegrationError when the integrator fails (non-finite state, work bound).
         """
         tau = tau.tolist() if isinstance(tau, np.ndarray) else [float(t) for t in tau]
-        return np.array(self.advance_floats(np.asarray(x, float).tolist(), tau, interval))
+        return np.array(self.advance_floats(np.asarray(x, float).tolist(), tau, interval).y)
 
-    def advance_floats(self, y: list[float], tau: list[float], interval: float) -> list[float]:
-        """``advance`` on plain floats: the state (9 floats) after ``interval`` s under tau
-        (3 floats, N); the FMU's hot path (no numpy conversions)."""
-        if interval <= self.max_step:
-            return self._ros2_step(y, tau, interval)
-        n = substeps(interval, self.max_step)
-        step = interval / n
-        for _ in range(n):
-            y = self._ros2_step(y, tau, step)
-        return y
+    def advance_floats(self, y: list[float], tau: list[float], interval: float,
+                       h_start: float = math.inf) -> Advanced:
+        """``advance`` on plain floats, the FMU's hot path: the state (9 floats) after
+        ``interval`` s under tau (3 floats, N), with the first try at ``h_start`` s (the
+        previous interval's ``h_next``; capped at ``max_step``)."""
+        if self.method == METHOD_ROS2:
+            n = substeps(interval, self.max_step)
+            step = interval / n
+            for _ in range(n):
+                y = self._ros2_step(y, tau, step)
+            return Advanced(y, self.max_step, n, 0)
+        y, h_next, accepted, rejected = advance_adaptive(
+            lambda x, h: self._ros34pw2_step(x, tau, h), y, interval, h_start, self.rtol,
+            self.atol, self.max_step)
+        return Advanced(y, h_next, accepted, rejected)
+
+    def _ros34pw2_step(self, y: list[float], tau: list[float], h: float):
+        """One ROS34PW2 step of size h: (y_new, err) (``integrator.ros34pw2_step``)."""
+        f0, M = self._derivative(y, tau, True)  # stage 1 shares the shape integrals with W
+        return ros34pw2_step(lambda x: self._derivative(x, tau)[0],
+                             self._w_solver(y, GAMMA_W * h, M), y, h, f0)
 
     def _ros2_step(self, y: list[float], tau: list[float], h: float) -> list[float]:
         """One ROS2 step of size h: ``integrator.ros2_step``'s formulas on the nine floats,
@@ -173,7 +226,7 @@ class SoftArmModel:
             k1 = solve(f(y)),  k2 = solve(f(y + h k1) - 2 k1),  y + 1.5 h k1 + 0.5 h k2.
         """
         f0, M = self._derivative(y, tau, True)  # stage 1 shares the shape integrals with W
-        solve = self._w_solver(y, h, M)
+        solve = self._w_solver(y, GAMMA * h, M)
         k1 = solve(f0)
         k2 = solve(_axpy(-2.0, k1, self._derivative(_axpy(h, k1, y), tau)[0]))
         y_new = _axpy(0.5 * h, k2, _axpy(1.5 * h, k1, y))
@@ -192,4 +245,5 @@ def _axpy(a: float, x: list[float], y: list[float]) -> list[float]:
             a * x6 + y6, a * x7 + y7, a * x8 + y8, a * x9 + y9]
 
 
-__all__ = ["SoftArmModel", "PlantStateError", "IntegrationError", "DEFAULT_MAX_STEP"]
+__all__ = ["SoftArmModel", "PlantStateError", "IntegrationError", "DEFAULT_MAX_STEP", "Advanced",
+           "check_integration_settings"]
