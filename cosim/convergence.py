@@ -60,7 +60,7 @@ def steady_rms(number: int, controller: str, fmu_dir: str, stop: float | None = 
 
 
 def parse_setting(text: str) -> dict[str, float | int]:
-    """A named setting of ``SETTINGS`` or ``key=value[;key=value]`` (e.g. ``rtol=1e-4;atol=1e-7``)."""
+    """A named setting of ``SETTINGS``, or ``key=value;key=value`` (``rtol=1e-4;atol=1e-7``)."""
     if text in SETTINGS:
         return SETTINGS[text]
     try:
@@ -98,17 +98,17 @@ def table(results: list[Cell]) -> str:
              "|---|---|" + "---|" * (len(names) + 2)]
     for n, c in dict.fromkeys((r.study, r.controller) for r in results):
         row = [by[n, c, s].rms_steady_m for s in names]
-        tight = by.get((n, c, "tight"))
-
-        def change(setting):
-            cell = by.get((n, c, setting))
-            if tight is None or cell is None:
-                return "-"
-            return f"{(cell.rms_steady_m / tight.rms_steady_m - 1) * 100:+.2f} %"
-
+        changes = [_change(by.get((n, c, s)), by.get((n, c, "tight")))
+                   for s in ("default", "ros2_fixed_1ms")]
         lines.append(f"| {n} | {c} | " + " | ".join(f"{v * 1e3:.4f}" for v in row)
-                     + f" | {change('default')} | {change('ros2_fixed_1ms')} |")
+                     + f" | {changes[0]} | {changes[1]} |")
     return "\n".join(lines)
+
+
+def _change(cell: Cell | None, tight: Cell | None) -> str:
+    if tight is None or cell is None:
+        return "-"
+    return f"{(cell.rms_steady_m / tight.rms_steady_m - 1) * 100:+.2f} %"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -54,7 +54,7 @@ def zoh_reference(derivative, x0, inputs, steps: int, H: float = H) -> np.ndarra
     x, out = np.asarray(x0, float), []
     for k in range(steps):
         held = inputs(k * H)
-        x = solve_ivp(lambda t, y: derivative(y, *held), (0, H), x, method="Radau",
+        x = solve_ivp(lambda t, y, held=held: derivative(y, *held), (0, H), x, method="Radau",
                       rtol=1e-10, atol=1e-12).y[:, -1]
         out.append(x)
     return np.array(out)

@@ -5,7 +5,7 @@ import numpy as np
 
 from softarm.blocks import declare_integration_parameters
 from softarm.fmi import BlockSlave, StepRejected
-from softarm.integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS34PW2, IntegrationError
+from softarm.integrator import IntegrationError
 from softarm.kinematics import inverse_kinematics, tip_position
 from softarm.parameters import INITIAL_TIP, ArmParameters
 from softarm.plant import DEFAULT_MAX_STEP, PlantStateError, SoftArmModel
