@@ -2,7 +2,12 @@
 
 Each figure is the median over repeated timing runs, taken side by side in one process:
     rhs_us                    the plant right-hand side: M, C qd, G, Bouc-Wen, the solve for qdd
-    plant_step_us             one fmi2DoStep of 1 ms of the plant FMU through fmpy
+    plant_step_us             one fmi2DoStep of 1 ms of the plant FMU through fmpy, at the
+                              defaults (ROS34PW2 under error control), on a moving arm
+    plant_step_fixed_us       the same with method = 2 (ROS2 in fixed 1 ms substeps, the
+                              defaults before the error control), timed beside it
+    plant_step_cost_ratio     plant_step_us / plant_step_fixed_us
+    plant_steps_per_interval  internal steps (accepted, rejected) per 1 ms doStep in that run
     plant_step_direct_us      the same do_step calling the SoftArmPlant class directly
     fmi_overhead_ratio        plant_step_us / plant_step_direct_us
     plant_exchange_us         a master's whole step: setReal tau, doStep, getReal 12 outputs
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import statistics
 import sys
@@ -26,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
+from softarm.integrator import METHOD_ROS2
 from softarm.plant import SoftArmModel
 
 from .build import ensure_built, slave_class
@@ -58,49 +65,97 @@ def bench_plant(fmu_dir: Path, calls: int = 2000, repeats: int = 7) -> dict:
     refs_in = [v.value_reference for v in slave.vars.values() if v.name.startswith("tau[")]
     refs_out = [v.value_reference for v in slave.vars.values()
                 if v.causality.name == "output"]
-    clock = {"t": 0.0}
-    slave.set_real(refs_in, TAU)
+    clock = {"t": 0.0, "k": 0}
 
     def direct_step():
+        if clock["k"] % 10 == 0:  # as _FmpyPlant.step
+            slave.set_real(refs_in, moving_tau(clock["t"]))
         slave.do_step(clock["t"], 1e-3)
         clock["t"] += 1e-3
+        clock["k"] += 1
 
     def direct_exchange():
-        slave.set_real(refs_in, TAU)
-        direct_step()
+        slave.set_real(refs_in, moving_tau(clock["t"]))
+        slave.do_step(clock["t"], 1e-3)
+        clock["t"] += 1e-3
         slave.get_real(refs_out)
 
     direct_step_us = median_us(direct_step, calls, repeats)
     direct_exchange_us = median_us(direct_exchange, calls, repeats)
 
-    inst = FmuInstance(fmu_dir / "SoftArmPlant.fmu", "bench", logging=False)
-    fmu = inst.fmu
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    tau_refs = (fmi2ValueReference * 3)(*inst.refs(["tau[1]", "tau[2]", "tau[3]"]))
-    tau_values = (fmi2Real * 3)(*TAU)
-    outputs = [v.name for v in inst.description.modelVariables if v.causality == "output"]
-    out_refs = (fmi2ValueReference * len(outputs))(*inst.refs(outputs))
-    out_values = (fmi2Real * len(outputs))()
-    fmu.fmi2SetReal(fmu.component, tau_refs, 3, tau_values)
-    fclock = {"t": 0.0}
-
-    def fmpy_step():
-        fmu.fmi2DoStep(fmu.component, fclock["t"], 1e-3, 1)
-        fclock["t"] += 1e-3
-
-    def fmpy_exchange():
-        fmu.fmi2SetReal(fmu.component, tau_refs, 3, tau_values)
-        fmpy_step()
-        fmu.fmi2GetReal(fmu.component, out_refs, len(outputs), out_values)
-
-    step_us = median_us(fmpy_step, calls, repeats)
-    exchange_us = median_us(fmpy_exchange, calls, repeats)
-    inst.close()
-    return {"rhs_us": rhs_us, "plant_step_us": step_us, "plant_step_direct_us": direct_step_us,
-            "fmi_overhead_ratio": step_us / direct_step_us,
+    default, fixed = (_FmpyPlant(fmu_dir / "SoftArmPlant.fmu", {}),
+                      _FmpyPlant(fmu_dir / "SoftArmPlant.fmu", {"method": METHOD_ROS2}))
+    step_us, fixed_us = [], []
+    for _ in range(repeats):  # interleaved: both see the same machine
+        step_us.append(median_us(default.step, calls, 1))
+        fixed_us.append(median_us(fixed.step, calls, 1))
+    step, fixed_step = statistics.median(step_us), statistics.median(fixed_us)
+    steps_per_interval = default.steps_per_interval()
+    exchange_us = median_us(default.exchange, calls, repeats)
+    default.close()
+    fixed.close()
+    return {"rhs_us": rhs_us, "plant_step_us": step, "plant_step_fixed_us": fixed_step,
+            "plant_step_cost_ratio": step / fixed_step,
+            "plant_steps_per_interval": steps_per_interval,
+            "plant_step_direct_us": direct_step_us,
+            "fmi_overhead_ratio": step / direct_step_us,
             "plant_exchange_us": exchange_us, "plant_exchange_direct_us": direct_exchange_us}
+
+
+def moving_tau(t: float) -> list[float]:
+    """The benchmark's actuator forces (N): TAU plus a 2 Hz swing, so that the arm keeps
+    moving and the error control keeps working (a constant force would settle)."""
+    swing = 10.0 * math.sin(4 * math.pi * t)
+    return [TAU[0] + swing, TAU[1] + 0.5 * swing, TAU[2] - 0.3 * swing]
+
+
+class _FmpyPlant:
+    """The plant FMU through fmpy with the master's preallocated ctypes buffers."""
+
+    def __init__(self, path: Path, parameters: dict) -> None:
+        self.inst = FmuInstance(path, "bench", logging=False)
+        fmu = self.fmu = self.inst.fmu
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        self.inst.set(parameters)
+        fmu.exitInitializationMode()
+        self.tau_refs = (fmi2ValueReference * 3)(*self.inst.refs(["tau[1]", "tau[2]",
+                                                                   "tau[3]"]))
+        outputs = [v.name for v in self.inst.description.modelVariables
+                   if v.causality == "output"]
+        self.out_refs = (fmi2ValueReference * len(outputs))(*self.inst.refs(outputs))
+        self.out_values = (fmi2Real * len(outputs))()
+        self.t, self.steps = 0.0, 0
+
+    def step(self) -> None:
+        fmu = self.fmu
+        if self.steps % 10 == 0:  # forces change every 10 ms, as a slow controller's would
+            fmu.fmi2SetReal(fmu.component, self.tau_refs, 3, (fmi2Real * 3)(*moving_tau(self.t)))
+        fmu.fmi2DoStep(fmu.component, self.t, 1e-3, 1)
+        self.t += 1e-3
+        self.steps += 1
+
+    def exchange(self) -> None:
+        fmu = self.fmu
+        fmu.fmi2SetReal(fmu.component, self.tau_refs, 3, (fmi2Real * 3)(*moving_tau(self.t)))
+        fmu.fmi2DoStep(fmu.component, self.t, 1e-3, 1)
+        self.t += 1e-3
+        fmu.fmi2GetReal(fmu.component, self.out_refs, len(self.out_refs), self.out_values)
+
+    def steps_per_interval(self) -> float:
+        """Internal steps per doStep so far, from a state-free replay of this run on the
+        class (the FMU's counters are not FMI variables)."""
+        slave = slave_class("SoftArmPlant")(instance_name="count")
+        slave.exit_initialization_mode()
+        refs = [v.value_reference for v in slave.vars.values() if v.name.startswith("tau[")]
+        for k in range(self.steps):
+            if k % 10 == 0:
+                slave.set_real(refs, moving_tau(k * 1e-3))
+            slave.do_step(k * 1e-3, 1e-3)
+        return (slave.steps_accepted + slave.steps_rejected) / max(1, self.steps)
+
+    def close(self) -> None:
+        self.inst.close()
 
 
 def machine() -> str:

@@ -359,6 +359,20 @@ def peak_rss_mb(fmu_dir: Path, stop: float) -> float:
     return int(out.stdout.strip().splitlines()[-1]) / 1024.0
 
 
+def internal_steps(loop: DirectLoop, intervals: int) -> dict:
+    """Accepted and rejected internal steps per communication step of the plant and the
+    observer of a finished in-process run (the error-controlled integrator's work)."""
+    figures = {}
+    for name in ("plant", "observer"):
+        if name not in loop.slaves:
+            continue
+        slave = loop.slaves[name][0]
+        counter = getattr(slave, "observer", None) or slave  # the observer keeps its law's
+        figures[f"study4_{name}_steps_per_interval"] = counter.steps_accepted / intervals
+        figures[f"study4_{name}_rejected_per_interval"] = counter.steps_rejected / intervals
+    return figures
+
+
 def heaviest_system(step: float = 1e-3, stop: float = 10.0) -> SystemSpec:
     system = scenarios.system(*HEAVIEST, step=step)
     system.stop_time = stop
@@ -381,6 +395,7 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
             direct = DirectLoop(system, fmu_dir)
             direct.run(stop, system.step)
             direct_loops.append(direct.loop_time)
+            internal = internal_steps(direct, steps)
             floor_loops.append(Master(floor, fmu_dir, progress=False,
                                       logging=False).run().loop_time)
         floor_plant = next(c.fmu for c in floor.components if "SoftArmPlant" in c.fmu)
@@ -416,6 +431,7 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "study4_rtf": stop / wall,
         "study4_loop_s": loop,
         "study4_inprocess_wall_s": direct_loop,
+        **internal,
         "fmi_floor_us_per_step": floor_us,
         "fmi_tax_ratio": (loop - direct_loop) / floor_loop,
         "floor_plant_calls_us": floor_plant_calls,

@@ -44,7 +44,7 @@ Method
     ``control.interconnect`` from the same connections. The largest stable step is the
     first crossing of spectral radius 1 on a geometric grid, refined by bisection.
     ``plant_map="integrator"`` replaces the plant's exact ZOH map by the linearised step of
-    its own integrator (``SoftArmModel.advance``, ROS2, as the FMU runs it): the difference is
+    its own integrator (``SoftArmModel.advance_at_cap``, as the FMU runs it): the difference is
     the FMU's integration error, which matters only for the kinematic controller's fast loop.
  6. Hysteresis: see ``cosim.linear_blocks`` (per loading branch, or frozen). The default
     operating value h* is the force reached by driving each actuator monotonically from the
@@ -397,10 +397,14 @@ class StabilityAnalysis:
 
     def plant_integrator_map(self, step: float, eps_q: float = 1e-7, eps_v: float = 1e-5,
                              eps_h: float = 1e-5, eps_tau: float = 1e-3):
-        """(Phi, Gamma): the plant's one-step map as its FMU integrates it, i.e. the model's
-        own ``SoftArmModel.advance`` (ROS2 substeps) over ``step`` with tau held,
-        differentiated at the operating point by central differences. With Bouc-Wen states
-        the qd columns are one-sided, on the analysed branch (the step crosses qd = 0)."""
+        """(Phi, Gamma): the plant's one-step map as its FMU integrates it near the operating
+        point, differentiated there by central differences: ``SoftArmModel.advance_at_cap``
+        over ``step`` with tau held, i.e. equal steps of at most ``max_step`` of the FMU's
+        method. For ROS2 that is its fixed substeps; for the error-controlled ROS34PW2 it is
+        what the step-size controller does where its error estimate vanishes, as at an
+        equilibrium and on the small excursions that decide stability: its steps grow to the
+        cap. With Bouc-Wen states the qd columns are one-sided, on the analysed branch (the
+        step crosses qd = 0)."""
         key = ("integrator", step)
         if key in self._cache:
             return self._cache[key]
@@ -414,7 +418,7 @@ class StabilityAnalysis:
 
         def F(dx, dtau):
             y = np.concatenate([x_full[:n] + dx, x_full[n:]])
-            return model.advance(y, tau + dtau, step)[:n]
+            return np.array(model.advance_at_cap(y.tolist(), (tau + dtau).tolist(), step)[:n])
 
         eps = ([eps_q] * 3 + [eps_v] * 3 + [eps_h] * 3)[:n]
         Phi, Gam = np.zeros((n, n)), np.zeros((n, 3))

@@ -154,7 +154,8 @@ def observed_max_step(a: StabilityAnalysis, ordering: str, fmu_dir, lo: float, h
 
 
 def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
-                            max_step: float | None = None, eps_q: float = 1e-7,
+                            max_step: float | None = None, method: int | None = None,
+                            eps_q: float = 1e-7,
                             eps_qd: float = 1e-5, eps_h: float = 1e-5, eps_tau: float = 1e-3):
     """(Phi, Gamma): the plant FMU's one-step map x_{k+1} = F(x_k, tau_k) differentiated at
     the operating point, by central differences of one ``fmi2DoStep`` of ``step`` s.
@@ -163,8 +164,10 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
     point is serialised (fmi2SerializeFMUstate; the project's FMUs serialise a pickle of
     their variables, documented in softarm/fmi.py), the state variable is perturbed in that
     snapshot, deserialised and set; tau is perturbed through fmi2SetReal. The plant state is
-    x = (q, qd, h) when the plant has hysteresis, else (q, qd). ``max_step`` overrides the
-    FMU's internal ROS2 step.
+    x = (q, qd, h) when the plant has hysteresis, else (q, qd). ``max_step`` and ``method``
+    override the FMU's integration parameters (its cap or ROS2 substep, and the method).
+    The saved state carries the step-size proposal too, so every evaluation starts the
+    error control alike (at the cap: a fresh plant proposes ``max_step``).
     """
     from .fmu import FmuInstance
 
@@ -179,6 +182,8 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
     params.update(dict(zip(vector("h0"), h0)))
     if max_step is not None:
         params["max_step"] = max_step
+    if method is not None:
+        params["method"] = method
     inst = FmuInstance(a.system.fmu_path(comp, fmu_dir), "plant_fd", logging=False)
     try:
         fmu = inst.fmu
@@ -234,14 +239,14 @@ def model_plant_step(a: StabilityAnalysis, step: float) -> tuple[np.ndarray, np.
     return d.A, d.B
 
 
-def fmu_check(a: StabilityAnalysis, step: float, fmu_dir, max_step: float | None = None
-              ) -> dict:
+def fmu_check(a: StabilityAnalysis, step: float, fmu_dir, max_step: float | None = None,
+              method: int | None = None) -> dict:
     """Agreement of the FMU's finite-difference step map with the model-level ZOH map.
 
     Reported: the largest element-wise difference of [Phi Gamma] relative to the largest
     element of its row block (q, qd, h rows scaled separately), the eigenvalues of both
     one-step matrices, and the largest eigenvalue difference."""
-    Phi, Gam = fmu_plant_step_jacobian(a, step, fmu_dir, max_step=max_step)
+    Phi, Gam = fmu_plant_step_jacobian(a, step, fmu_dir, max_step=max_step, method=method)
     Ad, Bd = model_plant_step(a, step)
     fmu_m, mod_m = np.hstack([Phi, Gam]), np.hstack([Ad, Bd])
     rel = []

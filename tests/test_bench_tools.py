@@ -22,8 +22,9 @@ def test_direct_loop_reproduces_the_cosimulation(built_fmus):
     calm = scenarios.system(1, "pdfl")
     calm.stop_time = 0.2
     cosim = Master(calm, built_fmus, progress=False).run().data
+    # atol: a few ulps of values of order 1e-2 (a tau or tip coordinate crossing zero)
     np.testing.assert_allclose(DirectLoop(calm, built_fmus).run(0.2, calm.step), cosim,
-                               rtol=1e-13, atol=1e-15)
+                               rtol=1e-13, atol=1e-14)
 
 
 def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path):

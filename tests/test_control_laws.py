@@ -211,8 +211,8 @@ def test_observer_w_solver_inverts_its_stiff_jacobian():
                    -M_inv @ np.diag(UNCERTAIN.D)]])
     r = np.random.default_rng(7).normal(size=6)
     expected = np.linalg.solve(np.eye(6) - GAMMA * step * W, r)
-    np.testing.assert_allclose(observer._w_solver(step, M.tolist())(r.tolist()), expected,
-                               rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(observer._w_solver(GAMMA * step, M.tolist())(r.tolist()),
+                               expected, rtol=1e-10, atol=1e-14)
 
 
 def test_saturation_is_respected_exactly():

@@ -33,6 +33,7 @@ from cosim.stability_report import margin_row
 from softarm.controllers import KinematicController, Reference
 from softarm.dynamics import ArmDynamics
 from softarm.hysteresis import bouc_wen_rate
+from softarm.integrator import METHOD_ROS2
 from softarm.parameters import ArmParameters
 from softarm.plant import SoftArmModel
 
@@ -271,21 +272,26 @@ def test_fmu_linearisation_agrees_with_the_model(built_fmus, study1):
     """The plant FMU's one-step map (finite differences through FMU state save/restore)
     against the ZOH of the model-level linearisation, at h = 1 ms.
 
-    Tolerance: the FMU integrates with ROS2 (second order), the ZOH map is exact. At the
-    FMU's default internal step (one ROS2 step per 1 ms) the slow eigenvalues agree to 2e-3
-    and the stiff axial mode (e^{-7.3} ~ 7e-4 exact) is damped by ROS2 to ~0.09; with 16
-    internal steps the maps agree to 1e-3 (relative, per row block), and the difference falls
-    with the square of the internal step."""
+    Tolerance: the ZOH map is exact; near the operating point the FMU's error-controlled
+    ROS34PW2 (third order) runs at its cap, one step per 1 ms by default
+    (``SoftArmModel.advance_at_cap``). Then the slow eigenvalues agree to 2e-3 and the stiff
+    axial mode (e^{-7.3} ~ 7e-4 exact) is damped to ~0.13; with 16 internal steps the maps
+    agree to 1e-4 (relative, per row block), and the difference falls with the cube of the
+    internal step. The fixed ROS2 (method 2) falls with its square."""
     a = study1["kinematic"]
     h = 1e-3
     default = fmu_check(a, h, built_fmus)
     slow = np.abs(default["eig_model"]) > 0.5
     assert np.all(np.abs(default["eig_fmu"][slow] - default["eig_model"][slow]) < 2e-3)
-    assert default["max_eig_difference"] < 0.1
+    assert default["max_eig_difference"] < 0.15
     fine4 = fmu_check(a, h, built_fmus, max_step=h / 4)
     fine16 = fmu_check(a, h, built_fmus, max_step=h / 16)
-    assert fine16["relative_difference"] < 1e-3
-    assert fine4["relative_difference"] / fine16["relative_difference"] > 8  # ~16: 2nd order
+    assert fine16["relative_difference"] < 1e-4, fine16["relative_difference"]
+    ratio = fine4["relative_difference"] / fine16["relative_difference"]
+    assert ratio > 30, ratio  # ~64: third order
+    ros2 = [fmu_check(a, h, built_fmus, max_step=h / n, method=METHOD_ROS2)["relative_difference"]
+            for n in (4, 16)]
+    assert 8 < ros2[0] / ros2[1] < 30, ros2  # ~16: second order
 
 
 # ---------------------------------------------------------------------------- command line

@@ -204,15 +204,27 @@ class SoftArmModel:
         ``interval`` s under tau (3 floats, N), with the first try at ``h_start`` s (the
         previous interval's ``h_next``; capped at ``max_step``)."""
         if self.method == METHOD_ROS2:
-            n = substeps(interval, self.max_step)
-            step = interval / n
-            for _ in range(n):
-                y = self._ros2_step(y, tau, step)
-            return Advanced(y, self.max_step, n, 0)
+            return Advanced(self.advance_at_cap(y, tau, interval), self.max_step,
+                            substeps(interval, self.max_step), 0)
         y, h_next, accepted, rejected = advance_adaptive(
             lambda x, h: self._ros34pw2_step(x, tau, h), y, interval, h_start, self.rtol,
             self.atol, self.max_step)
         return Advanced(y, h_next, accepted, rejected)
+
+    def advance_at_cap(self, y: list[float], tau: list[float], interval: float) -> list[float]:
+        """The method's steps at its cap: ``interval`` in equal steps of at most ``max_step``.
+
+        This is ROS2's fixed-step map, and the error-controlled method's map wherever its
+        error estimate is negligible (at and near an equilibrium its steps grow to the cap):
+        the one-step map that the stability analysis linearises.
+        """
+        n = substeps(interval, self.max_step)
+        step = interval / n
+        one_step = self._ros2_step if self.method == METHOD_ROS2 else (
+            lambda x, tau, h: self._ros34pw2_step(x, tau, h)[0])
+        for _ in range(n):
+            y = one_step(y, tau, step)
+        return y
 
     def _ros34pw2_step(self, y: list[float], tau: list[float], h: float):
         """One ROS34PW2 step of size h: (y_new, err) (``integrator.ros34pw2_step``)."""
