@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from softarm.integrator import DEFAULT_ATOL, DEFAULT_RTOL
+
 from .figures import LABELS
 from .studies import VARIANT_DIR, overshoot, read_metrics
 
@@ -173,8 +175,11 @@ def write_report(out: Path) -> Path:
     out = Path(out)
     lines = ["# The paper's claims, checked", "",
              "Measured by `softarm study` with the defaults of MODEL.md (1 ms communication "
-             "step, feedthrough ordering, 10 s runs; steady state = 2-10 s). A claim *holds* "
-             "when every check listed holds, *partly* when some do.", ""]
+             "step, feedthrough ordering, 10 s runs; steady state = 2-10 s; plant and "
+             f"observer integrated by ROS34PW2 under error control at rtol {DEFAULT_RTOL:g}, "
+             f"atol {DEFAULT_ATOL:g}, converged: tightening both tenfold moves no steady RMS "
+             "by more than 0.5 %). A claim *holds* when every check listed holds, *partly* "
+             "when some do.", ""]
     found = claims(out)
     for claim, verdict, evidence in found:
         lines += [f"## {claim}", "", f"Verdict: {verdict}", ""]

@@ -1,0 +1,34 @@
+"""The studies' numbers do not depend on the integration tolerances (issue #11).
+
+Every (study, controller) cell runs through the real FMUs and master on a shortened horizon
+(3 s: the steady window is t >= 2 s) at the default tolerances and at both tightened tenfold;
+each steady RMS tracking error moves by less than 0.5 %. The full 10 s table is
+``python -m cosim.convergence`` (closing note of #11).
+"""
+
+import pytest
+
+from cosim import convergence
+
+STOP = 3.0  # s
+
+
+@pytest.fixture(scope="module")
+def cells(built_fmus):
+    results = convergence.run(str(built_fmus), [1, 2, 3, 4], STOP,
+                              ["default", "tight", "ros2_fixed_1ms"], workers=2)
+    return {(r.study, r.controller, r.setting): r.rms_steady_m for r in results}
+
+
+@pytest.mark.parametrize("number, controller", convergence.cells([1, 2, 3, 4]))
+def test_steady_rms_is_converged_at_the_default_tolerances(cells, number, controller):
+    default, tight = cells[number, controller, "default"], cells[number, controller, "tight"]
+    assert abs(default / tight - 1) < convergence.TOLERANCE_CHANGE, (default, tight)
+
+
+def test_the_old_fixed_step_was_not_converged(cells):
+    """The bound discriminates: the fixed 1 ms ROS2 step of before moved study 1's PD+FL and
+    passivity errors by more than 10 % (the issue measured -13 % and -21 %)."""
+    for controller in ("pdfl", "passivity"):
+        fixed, tight = cells[1, controller, "ros2_fixed_1ms"], cells[1, controller, "tight"]
+        assert abs(fixed / tight - 1) > 0.10, (controller, fixed, tight)
