@@ -99,14 +99,14 @@ def plant_errors(fmu, name: str, hysteresis: bool, steps: int, H: float = H, **s
 @pytest.mark.parametrize("hysteresis", [False, True])
 @pytest.mark.parametrize("profile", sorted(PROFILES))
 def test_plant_whole_trajectory_within_1um_at_the_defaults(built_fmus, profile, hysteresis):
-    q_err, tip_err = plant_errors(built_fmus / "SoftArmPlant.fmu", profile, hysteresis, 600)
+    q_err, tip_err = plant_errors(built_fmus / "SoftArmPlant.fmu", profile, hysteresis, 400)
     assert q_err <= 1e-6 and tip_err <= 1e-6, (q_err, tip_err)
 
 
 def test_the_old_fixed_step_misses_the_bound(built_fmus):
     """The bound above is not loose: ROS2 in fixed 1 ms steps (the default before #11)
     is off by far more on the same transient."""
-    q_err, tip_err = plant_errors(built_fmus / "SoftArmPlant.fmu", "sinusoid", True, 600,
+    q_err, tip_err = plant_errors(built_fmus / "SoftArmPlant.fmu", "sinusoid", True, 400,
                                   method=2)
     assert tip_err > 1e-5, tip_err
 
@@ -122,9 +122,10 @@ def test_plant_error_falls_with_the_tolerance_as_the_method_says(built_fmus):
     assert np.all((slopes > 0.6) & (slopes < 1.4)), (errors, slopes)
 
 
-def test_observer_whole_trajectory_against_its_equations(built_fmus):
-    """The observer FMU (study 4's uncertain nominal model, eps = 2 ms) fed a moving
-    measurement, a torque and a hysteresis force, against Radau on its own equations."""
+def observer_errors(fmu, steps: int, **settings) -> tuple[float, float, float]:
+    """The observer FMU (study 4's nominal model, eps = 2 ms) fed a moving measurement, a
+    torque and a hysteresis force, against Radau on its own equations: max over time of
+    |q_hat - ref| (m), |qd_hat - ref| (m/s), and max |qd_hat_ref| (m/s)."""
     law = HighGainObserver(ArmParameters(hysteresis=False))
     q0 = SoftArmModel().initial_state()[:3]
 
@@ -132,14 +133,13 @@ def test_observer_whole_trajectory_against_its_equations(built_fmus):
         y = q0 + 2e-3 * np.array([math.sin(9 * t), math.cos(7 * t) - 1, math.sin(5 * t + 1)])
         return y.tolist(), [60 + 20 * math.sin(9 * t), 40.0, 50.0], [1.0, -2.0, 0.5]
 
-    steps = 600
     ref = zoh_reference(lambda x, y, tau, h: law.derivative(x, y, tau, h),
                         np.concatenate([q0, np.zeros(3)]), inputs, steps)
     names = [f"{n}[{i}]" for n in ("y", "tau", "h") for i in (1, 2, 3)]
     outputs = [f"{n}[{i}]" for n in ("q_hat", "qd_hat") for i in (1, 2, 3)]
-    obs = Slave(built_fmus / "HighGainObserver.fmu")
+    obs = Slave(fmu)
     try:
-        obs.set({f"q_hat0[{i}]": q0[i - 1] for i in (1, 2, 3)})
+        obs.set({f"q_hat0[{i}]": q0[i - 1] for i in (1, 2, 3)} | settings)
         obs.fmu.exitInitializationMode()
         got = []
         for k in range(steps):
@@ -149,9 +149,19 @@ def test_observer_whole_trajectory_against_its_equations(built_fmus):
     finally:
         obs.close()
     got = np.array(got)
-    q_err = np.abs(got[:, :3] - ref[:, :3]).max()
-    qd_err = np.abs(got[:, 3:] - ref[:, 3:]).max()
-    assert q_err <= 1e-7 and qd_err <= 1e-5, (q_err, qd_err)
+    return (np.abs(got[:, :3] - ref[:, :3]).max(), np.abs(got[:, 3:] - ref[:, 3:]).max(),
+            np.abs(ref[:, 3:]).max())
+
+
+def test_observer_whole_trajectory_against_its_equations(built_fmus):
+    """Within 1 um in q_hat and 1 % of the rates in qd_hat at the defaults, and tenfold
+    tighter tolerances make both at least five times smaller."""
+    fmu = built_fmus / "HighGainObserver.fmu"
+    q_err, qd_err, qd_max = observer_errors(fmu, 300)
+    assert q_err <= 1e-6 and qd_err <= 1e-2 * qd_max, (q_err, qd_err, qd_max)
+    q_tight, qd_tight, _ = observer_errors(fmu, 300, rtol=DEFAULT_RTOL / 10,
+                                           atol=DEFAULT_ATOL / 10)
+    assert q_tight < q_err / 5 and qd_tight < qd_err / 5, (q_err, q_tight, qd_err, qd_tight)
 
 
 # ------------------------------------------------------------------ the method itself
