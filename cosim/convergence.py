@@ -12,6 +12,7 @@ less than ``TOLERANCE_CHANGE`` (0.5 %).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -120,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    fmu_dir = str(ensure_built(args.fmus))
+    with contextlib.redirect_stdout(sys.stderr):  # build messages stay out of --json
+        fmu_dir = str(ensure_built(args.fmus))
     results = run(fmu_dir, [int(s) for s in args.studies.split(",")], args.stop,
                   args.settings.split(","), args.workers)
     if args.json:
