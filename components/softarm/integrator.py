@@ -48,8 +48,10 @@ METHODS = {METHOD_ROS34PW2: "ROS34PW2, error-controlled (rtol, atol; max_step ca
 #: tenfold moves no study's steady RMS error by more than 0.5 % (tests/test_accuracy.py).
 DEFAULT_RTOL = 1e-3
 DEFAULT_ATOL = 1e-6
-#: Work bound per call of :func:`advance_adaptive` (accepted + rejected steps).
-MAX_STEPS_PER_CALL = 100_000
+#: Work bound per call of :func:`advance_adaptive` (accepted + rejected tries): this many,
+#: plus 20 per step at the cap (``interval / max_step``). A healthy 1 ms call takes 1-5;
+#: a diverging loop would otherwise shrink its steps without end instead of being discarded.
+MAX_TRIES_PER_CALL = 1000
 
 
 class IntegrationError(RuntimeError):
@@ -155,7 +157,7 @@ def advance_adaptive(
     rtol: float,
     atol: float,
     max_step: float,
-    max_steps: int = MAX_STEPS_PER_CALL,
+    max_steps: int | None = None,
 ) -> tuple[list[float], float, int, int]:
     """Integrate over ``interval`` (s) with error control: (y, h_next, accepted, rejected).
 
@@ -167,9 +169,12 @@ def advance_adaptive(
     of this call, for the first step of the next: each call starts where the inputs jumped
     (zero-order hold), and the step that suited the start of this interval suits the start
     of the next far better than the long steps at its smooth end (which would be rejected).
-    Raises IntegrationError after ``max_steps`` tries or when the step falls below 1e-14 s;
-    a model error (RuntimeError) of the last try is re-raised as it is.
+    Raises IntegrationError after ``max_steps`` tries (default: ``MAX_TRIES_PER_CALL`` plus
+    20 per step at the cap) or when the step falls below 1e-14 s; a model error
+    (RuntimeError) of the last try is re-raised as it is.
     """
+    if max_steps is None:
+        max_steps = MAX_TRIES_PER_CALL + 20 * substeps(interval, max_step)
     t, h_prop = 0.0, min(h_start, max_step)
     h_next = None
     accepted = rejected = 0
