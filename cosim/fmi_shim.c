@@ -18,6 +18,7 @@
 #include <pthread.h>
 #include <stddef.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #ifndef REAL_LIBRARY
@@ -98,6 +99,55 @@ static void (*p_fmi2FreeInstance)(fmi2Component);
 static pthread_once_t once = PTHREAD_ONCE_INIT;
 static char load_error[1200] = "";
 
+/*
+ * Exit-time heap corruption in pythonfmu 0.7's library (issue 10, point 7).
+ *
+ * libpythonfmu-export.so keeps its interpreter guard in a namespace-scope
+ *     std::shared_ptr<PyState> pyState;          (PySlaveInstance.cpp)
+ * whose C++ destructor is registered with __cxa_atexit when the library is loaded, and it also
+ * has an ELF destructor
+ *     __attribute__((destructor)) void onLibraryUnload() { finalizePythonInterpreter(); }
+ *     void finalizePythonInterpreter() { pyState = nullptr; }
+ * At exit() glibc runs the __cxa_atexit handlers first (__run_exit_handlers): ~shared_ptr
+ * deletes the 128-byte control block holding the PyState (and, in a C/C++ host, runs
+ * Py_Finalize) but leaves the pointer in pyState. Then _dl_fini runs the ELF destructors and
+ * `pyState = nullptr` releases that dangling control block a second time: it decrements the
+ * use count at offset 8, a write into freed memory (valgrind: "Invalid read of size 4 at
+ * finalizePythonInterpreter ... 8 bytes inside a block of size 128 free'd by operator delete
+ * in __run_exit_handlers, alloc'd in pythonfmu::createInstance"). What that write hits depends
+ * on the allocator's state: harmless while the chunk sits in the tcache (it lands on the
+ * tcache key); when the chunk is in a bin it decrements the bin's back pointer, and a later
+ * free that consolidates with it aborts in unlink ("corrupted double-linked list"). That free
+ * is libgfortran's unit-list cleanup (numpy's OpenBLAS), whose ELF destructor runs after
+ * pythonfmu's in _dl_fini (gdb/backtrace: abort <- free <- libgfortran <- _dl_call_fini <-
+ * _dl_fini <- exit). Which bin the chunk lands in depends on everything the process
+ * allocated before (paths, environment, output buffering, numba, logger proxy), hence the
+ * path- and timing-dependent aborts in fmpy hosts and in the ecos CLI.
+ *
+ * Work-around: right after loading pythonfmu's library, register an atexit handler that calls
+ * its (exported) finalizePythonInterpreter(). Handlers run in reverse order of registration,
+ * so ours runs before the __cxa_atexit destructor of pyState: the control block is released
+ * once, normally (Py_Finalize on pythonfmu's own thread where it owns the interpreter, as
+ * before), and pyState is left empty, so its destructor and the later ELF destructor find
+ * nothing to release. The shim pins itself (RTLD_NODELETE) because the handler is its code
+ * and must run at exit(), not when a host such as fmpy dlcloses the FMU after
+ * fmi2FreeInstance (pythonfmu's library stays loaded anyway: the shim never closes it).
+ */
+static void (*p_finalizePythonInterpreter)(void);
+
+static void release_python_state(void)
+{
+    if (p_finalizePythonInterpreter) p_finalizePythonInterpreter();
+}
+
+static void release_python_state_before_exit_destructors(void *real_library, const char *self)
+{
+    *(void **)(&p_finalizePythonInterpreter) = dlsym(real_library, "finalizePythonInterpreter");
+    if (!p_finalizePythonInterpreter) return; /* another pythonfmu: nothing known to guard */
+    if (!dlopen(self, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE)) return;
+    atexit(release_python_state);
+}
+
 static void load(void)
 {
 #ifdef SOFTARM_LIBPYTHON
@@ -122,6 +172,7 @@ static void load(void)
     STATUS_FUNCTIONS(LOAD)
     LOAD(fmi2Instantiate, , )
     LOAD(fmi2FreeInstance, , )
+    release_python_state_before_exit_destructors(lib, self.dli_fname);
 }
 
 #define FORWARD(name, params, args)                                                              \
