@@ -24,6 +24,15 @@ A launch *aborts* when it ends with SIGABRT (-6 / 134) or its output holds one o
 messages (``corrupted``, ``double free``, ``free():``, ``malloc():``); any other non-zero
 exit is a *failure* (counted, with its message). The command exits with 1 if any launch
 aborted or failed.
+
+    python -m cosim.exit_soak --fmus fmus --valgrind
+
+runs instead the Python host on the first FMU (one is enough: the fault is in every FMU's
+copy of pythonfmu's library) and the ecos CLI on study 4, once each under valgrind's memcheck,
+and lists the invalid accesses whose innermost frame is in an FMU binary. That check is
+deterministic where the soak is statistical: before the fix in cosim/fmi_shim.c every exit
+reads and writes freed memory in ``finalizePythonInterpreter``, whether or not that write
+then aborts the process.
 """
 
 from __future__ import annotations
@@ -42,6 +51,7 @@ from pathlib import Path
 SETTINGS = ("host", "host-noproxy", "numba", "ecos")
 OUTPUTS = ("pipe", "file")
 HEAP_MESSAGES = ("corrupted", "double free", "free():", "malloc():")
+VALGRIND_ERRORS = ("Invalid read", "Invalid write", "Invalid free", "Mismatched free")
 HOST_STEPS, HOST_STEP = 3, 1e-3  # what the Python host does with each FMU (s)
 ECOS_STEPS, ECOS_STEP = 20, 1e-3  # the ecos CLI's run (it needs >= 10 steps)
 NUMBA_MODEL = "NumbaGain"
@@ -216,6 +226,59 @@ def run_host(fmus: Sequence[str], extract_root: str, proxy: bool) -> None:
     print(f"host: {len(fmus)} FMUs loaded, stepped and freed; {len(messages)} log messages")
 
 
+def memory_errors_in_fmu_code(valgrind_log: str) -> list[str]:
+    """The memcheck error records of ``valgrind_log`` (invalid read, write or free) whose
+    innermost frame is in an FMU binary (``.../binaries/<platform>/``: pythonfmu's library or
+    the status shim), each as its text without the ``==pid==`` prefixes."""
+    records: list[list[str]] = [[]]
+    for line in valgrind_log.splitlines():
+        body = line.split("== ", 1)[1] if line.startswith("==") and "== " in line else line
+        if body.strip():
+            records[-1].append(body)
+        elif records[-1]:
+            records.append([])
+    errors = []
+    for record in records:
+        if not record or not record[0].startswith(VALGRIND_ERRORS):
+            continue
+        top = next((f for f in record[1:] if f.lstrip().startswith("at ")), "")
+        if "/binaries/" in top:
+            errors.append("\n".join(record))
+    return errors
+
+
+def under_valgrind(cmd: Sequence[str], env: dict[str, str], work: Path,
+                   timeout: float = 1800.0) -> tuple[Launch, list[str]]:
+    """One launch of ``cmd`` under valgrind's memcheck, with ``PYTHONMALLOC=malloc`` so that
+    Python's own allocations are checked too; returns the launch and
+    :func:`memory_errors_in_fmu_code` of valgrind's log (kept as ``work/valgrind.txt``)."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        raise FileNotFoundError("valgrind is not installed (Debian: apt-get install valgrind)")
+    work.mkdir(parents=True, exist_ok=True)
+    log = work / "valgrind.txt"
+    env = {**env, "PYTHONMALLOC": "malloc"}
+    result = launch([valgrind, "--num-callers=30", f"--log-file={log}", *cmd], "pipe", work,
+                    env, timeout)
+    return result, memory_errors_in_fmu_code(log.read_text(errors="replace"))
+
+
+def valgrind_host(fmus: Sequence[Path], work: Path, proxy: bool = True) -> tuple[Launch,
+                                                                                 list[str]]:
+    """The Python host (:func:`run_host`) on ``fmus`` under :func:`under_valgrind`."""
+    return under_valgrind(host_command(fmus, work / "extracted", proxy), child_environment(),
+                          work)
+
+
+def valgrind_ecos(ssp: Path, work: Path) -> tuple[Launch, list[str]]:
+    """The ecos CLI on ``ssp`` (:data:`ECOS_STEPS` steps) under :func:`under_valgrind`."""
+    from .crosstool import ecos_command, ecos_environment
+
+    work.mkdir(parents=True, exist_ok=True)
+    env = {**ecos_environment(), "TMPDIR": str(work)}  # what ecos extracts stays in work
+    return under_valgrind(ecos_command(ssp, ECOS_STEPS, ECOS_STEP), env, work)
+
+
 def build_numba_fmu(out_dir: Path) -> Path:
     """Build the soak's numba FMU (:data:`NUMBA_SCRIPT`) into ``out_dir`` with the project's
     build (status shim included); returns the .fmu."""
@@ -257,10 +320,13 @@ def soak_ecos(ssp: Path, output: str, runs: int, work: Path) -> SoakResult:
     from .crosstool import ecos_command, ecos_environment
 
     result = SoakResult("ecos", output)
-    env = ecos_environment()
+    base = ecos_environment()
     for k in range(runs):
         folder = padded_folder(work / f"ecos-{output}", k)
         copy = shutil.copyfile(ssp, folder / ssp.name)
+        # ecos extracts the SSP and its FMUs under $TMPDIR and leaves the SSP's folder there:
+        # the launch's own folder, removed below (its FMUs' paths then grow with k too)
+        env = {**base, "TMPDIR": str(folder)}
         result.launches.append(launch(ecos_command(copy, ECOS_STEPS, ECOS_STEP), output,
                                       folder, env))
         shutil.rmtree(folder, ignore_errors=True)
@@ -301,6 +367,32 @@ def _csv(text: str, allowed: Sequence[str], what: str) -> list[str]:
     return items
 
 
+def _valgrind_main(fmu_dir: Path) -> int:
+    """``--valgrind``: the Python host on the first FMU, then the ecos CLI on study 4."""
+    from .crosstool import CrossToolError
+
+    failed = False
+    try:
+        fmu = fmu_files(fmu_dir)[0]
+        with tempfile.TemporaryDirectory(prefix="exit_valgrind_") as tmp:
+            runs = [(f"the Python host with {fmu.name}", valgrind_host([fmu], Path(tmp) / "host"))]
+            try:
+                ssp = write_study4_ssp(fmu_dir, Path(tmp) / "ssp" / "study4.ssp")
+                runs.append(("the ecos CLI on study 4", valgrind_ecos(ssp, Path(tmp) / "ecos")))
+            except CrossToolError as exc:
+                print(f"ecos CLI skipped: {exc}")
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for what, (result, errors) in runs:
+        for error in errors:
+            print(error, end="\n\n")
+        print(f"valgrind, {what}: exit {result.returncode}, {len(errors)} invalid accesses "
+              "in FMU code")
+        failed = failed or bool(errors) or result.returncode != 0
+    return 1 if failed else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fmus", type=Path, default=Path("fmus"),
@@ -311,6 +403,9 @@ def main(argv: list[str] | None = None) -> int:
                         default=list(SETTINGS), help="comma-separated: " + ",".join(SETTINGS))
     parser.add_argument("--outputs", type=lambda s: _csv(s, OUTPUTS, "output"),
                         default=list(OUTPUTS), help="comma-separated: " + ",".join(OUTPUTS))
+    parser.add_argument("--valgrind", action="store_true",
+                        help="instead: the Python host on the first FMU and the ecos CLI on "
+                        "study 4, once each under valgrind")
     parser.add_argument("--child-host", metavar="EXTRACT_ROOT", help=argparse.SUPPRESS)
     parser.add_argument("--no-proxy", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("child_fmus", nargs="*", help=argparse.SUPPRESS)
@@ -320,6 +415,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.runs < 1:
         parser.error(f"--runs {args.runs}: must be >= 1")
+    if args.valgrind:
+        return _valgrind_main(args.fmus)
     try:
         results = soak(args.fmus, args.runs, args.settings, args.outputs)
     except (FileNotFoundError, ValueError) as exc:
