@@ -45,7 +45,8 @@ METHODS = {METHOD_ROS34PW2: "ROS34PW2, error-controlled (rtol, atol; max_step ca
            METHOD_ROS2: "ROS2, fixed substeps of at most max_step"}
 
 #: Defaults of the error control (see the FMUs' rtol/atol): chosen so that tightening both
-#: tenfold moves no study's steady RMS error by more than 0.5 % (tests/test_accuracy.py).
+#: tenfold moves no study's steady RMS error by more than 0.5 % (tests/test_study_convergence.py),
+#: and keeps open-loop trajectories within 1 um of a tight reference (tests/test_accuracy.py).
 DEFAULT_RTOL = 1e-3
 DEFAULT_ATOL = 1e-6
 #: Work bound per call of :func:`advance_adaptive` (accepted + rejected tries): this many,
@@ -79,7 +80,7 @@ def ros2_step(
 
 def _ros34pw2_tableau():
     """(GAMMA_W, a, c, m, e) of ROS34PW2 in transformed variables, from the published
-    coefficients alpha_ij, gamma_ij, b_i, b_hat_i (Rang & Angermann 2005, Table 4):
+    coefficients alpha_ij, gamma_ij, b_i, b_hat_i (Rang & Angermann 2005):
     a = alpha Gamma^-1, c = diag(1/gamma) - Gamma^-1, m = b Gamma^-1, e = (b - b_hat) Gamma^-1.
     """
     gamma = 4.3586652150845900e-01
