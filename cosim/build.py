@@ -4,10 +4,11 @@ Each script holds exactly one exported ``Fmi2Slave`` subclass named like the fil
 exports the class with the deepest inheritance, so keep helper subclasses out of the scripts).
 
 Per FMU the build
-  1. stages a copy of the script and of ``components/softarm`` renamed ``softarm_<Name>``
-     (pythonfmu imports bundled code by module name, so two FMUs bundling a package of the
-     same name would share the first one's copy); the script's ``from softarm...`` /
-     ``import softarm...`` statements are rewritten to the new name;
+  1. stages a copy of the script as ``<Name>_<hash>.py`` and of ``components/softarm``
+     renamed ``softarm_<Name>_<hash>``, ``<hash>`` a hash of the sources (pythonfmu imports
+     bundled code by module name, so two FMUs, or two builds of one FMU, bundling modules of
+     the same name would share the first one's copy in a process); the script's
+     ``from softarm...`` / ``import softarm...`` statements are rewritten to the new name;
   2. runs pythonfmu's builder (with ``canGetAndSetFMUstate`` / ``canSerializeFMUstate``); the
      modelDescription (units, ModelStructure with dependencies and InitialUnknowns) comes from
      ``BlockSlave.to_xml``, so nothing in it needs rewriting afterwards;
@@ -17,7 +18,7 @@ Per FMU the build
      it (errors are then only logged) and a warning is printed;
   4. checks the result with ``fmpy.validate_fmu`` and fails on any problem.
 
-The build runs in-process; it removes what it imported (``<Name>``, ``softarm_<Name>``) from
+The build runs in-process; it removes what it imported (the script and package modules) from
 ``sys.modules`` so the FMUs can later be loaded in the same process.
 """
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import hashlib
 import importlib
 import importlib.util
 import os
@@ -161,6 +163,26 @@ def _forget_modules(*names: str) -> None:
             del sys.modules[mod]
 
 
+def source_hash(script: Path, package_dir: Path) -> str:
+    """12 hex digits of the SHA-256 of the script and every file of the package."""
+    digest = hashlib.sha256(script.read_bytes())
+    for path in sorted(package_dir.rglob("*")):
+        if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+            digest.update(str(path.relative_to(package_dir)).encode() + b"\0")
+            digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()[:12]
+
+
+def bundled_names(script: Path, package_dir: Path) -> tuple[str, str]:
+    """(script module, bundled package) names of the FMU built from ``script``:
+    ``<Name>_<hash>`` and ``softarm_<Name>_<hash>``, the hash of the sources. pythonfmu
+    imports both by name, and Python keeps the first module of a name for the whole process,
+    so two builds from different sources must not share a name (else the second FMU loaded
+    would run the first one's code); builds from the same sources may."""
+    tag = f"{script.stem}_{source_hash(script, package_dir)}"
+    return tag, f"{PACKAGE}_{tag}"
+
+
 def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None) -> Path:
     """Build one FMU from ``script``; returns the .fmu path."""
     import pythonfmu
@@ -171,10 +193,10 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None)
                          "binaries (an FMU's bundled copy?): build before loading FMUs, or in "
                          "another process")
     name = script.stem
-    bundled = f"{PACKAGE}_{name}"
+    module, bundled = bundled_names(script, package_dir)
     with tempfile.TemporaryDirectory(prefix=f"build_{name}_") as tmp:
         stage = Path(tmp)
-        staged_script = stage / script.name
+        staged_script = stage / f"{module}.py"
         staged_script.write_text(rewrite_imports(script.read_text(), bundled))
         shutil.copytree(package_dir, stage / bundled,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info"))
@@ -189,7 +211,7 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None)
         finally:
             sys.path[:] = path_before
             sys.dont_write_bytecode = dont_write
-            _forget_modules(name, bundled)
+            _forget_modules(module, bundled)
     fmu = Path(fmu)
     if fmu.name != f"{name}.fmu":
         raise BuildError(f"{script}: model name {fmu.stem!r} differs from the file name")

@@ -11,11 +11,13 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
-import pickle
 from dataclasses import dataclass
 
 import numpy as np
+
+from softarm import fmustate
 
 from .master import CoSimulationError, Master
 from .stability import PLANT_MODEL, StabilityAnalysis, plant_component, zoh
@@ -160,8 +162,8 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
     the operating point, by central differences of one ``fmi2DoStep`` of ``step`` s.
 
     Each evaluation restores the saved FMU state (fmi2SetFMUstate): the state at the operating
-    point is serialised (fmi2SerializeFMUstate; the project's FMUs serialise a pickle of
-    their variables, documented in softarm/fmi.py), the state variable is perturbed in that
+    point is serialised (fmi2SerializeFMUstate; the project's FMUs serialise their variables
+    in the typed format of softarm/fmustate.py), the state variable is perturbed in that
     snapshot, deserialised and set; tau is perturbed through fmi2SetReal. The plant state is
     x = (q, qd, h) when the plant has hysteresis, else (q, qd). ``max_step`` overrides the
     FMU's internal ROS2 step.
@@ -190,16 +192,16 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
         inst.set(dict(zip(tau_names, a.tau_star)))
         names = vector("q") + vector("qd") + (vector("h") if with_h else [])
         saved = fmu.getFMUState()
-        snapshot = pickle.loads(bytes(fmu.serializeFMUstate(saved)))
+        snapshot = fmustate.decode(bytes(fmu.serializeFMUstate(saved)))
         attrs = [("q", i) for i in range(3)] + [("qd", i) for i in range(3)] + (
             [("h", i) for i in range(3)] if with_h else [])
 
         def step_from(dx, dtau):
-            values, internal, dirty = copy.deepcopy(snapshot)
+            payload = fmustate.freeze(snapshot.payload)  # a private copy
             for (attr, i), d in zip(attrs, dx):
-                values[attr] = np.array(values[attr], float)
-                values[attr][i] += d
-            state = fmu.deSerializeFMUstate(pickle.dumps((values, internal, dirty)))
+                payload["variables"][attr][i] += d
+            perturbed = dataclasses.replace(snapshot, payload=payload)
+            state = fmu.deSerializeFMUstate(fmustate.encode(perturbed))
             fmu.setFMUState(state)
             fmu.freeFMUState(state)
             inst.set(dict(zip(tau_names, a.tau_star + dtau)))

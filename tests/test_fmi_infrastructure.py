@@ -9,7 +9,7 @@ from fmi_testing import DISCARD, ERROR, OK, Slave, status_of
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim.build import BuildError, build_all, rewrite_imports
+from cosim.build import BuildError, build_all, bundled_names, rewrite_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 U, Y, INTEGRAL = ([f"{n}[{i}]" for i in (1, 2, 3)] for n in ("u", "y", "integral"))
@@ -87,7 +87,10 @@ def test_each_fmu_binary_is_the_status_shim(built_fmus):
     assert "binaries/linux64/libpythonfmu-export.so" in names
     assert b"softarm_report_status" in shim
     assert not any("__pycache__" in n for n in names)
-    assert "resources/softarm_Gain/fmi.py" in names and "resources/Gain.py" in names
+    module, package = bundled_names(ROOT / "components" / "fmus" / "Gain.py",
+                                    ROOT / "components" / "softarm")
+    assert f"resources/{package}/fmi.py" in names and f"resources/{module}.py" in names
+    assert module.startswith("Gain_") and package == f"softarm_{module}"
 
 
 # ---------------------------------------------------------------- feedthrough
@@ -158,7 +161,7 @@ def test_fixed_parameter_cannot_change_after_initialization(gain):
 def test_exception_in_initialize_gives_error(gain):
     gain.set({"seed": -1})  # numpy refuses negative seeds
     assert status_of(gain.fmu.exitInitializationMode) == ERROR
-    assert "ValueError" in gain.log_text(ERROR) and "Gain.py" in gain.log_text(ERROR)
+    assert "ValueError" in gain.log_text(ERROR) and "Gain_" in gain.log_text(ERROR)
 
 
 def test_step_rejected_gives_discard_with_time_and_reason(gain):
@@ -178,6 +181,7 @@ def test_unexpected_exceptions_give_error_with_time_and_message(extra_fmus):
     s = Slave(extra_fmus / "Faulty.fmu")
     s.fmu.exitInitializationMode()
     s.fmu.doStep(0.0, 0.25)
+    s.fmu.doStep(0.25, 0.25)
     assert status_of(s.fmu.doStep, 0.5, 0.25) == ERROR
     assert "t = 0.5" in s.log_text(ERROR) and "RuntimeError: boom" in s.log_text(ERROR)
     s.set({"x": 0.0})
@@ -237,14 +241,16 @@ def test_two_fmus_use_their_own_bundled_package(built_fmus, extra_fmus):
     b = Slave(extra_fmus / "Gain2.fmu", "b")
     for s, name in ((a, "Gain"), (b, "Gain2")):
         resources = Path(s.unzipdir) / "resources"
-        assert f"package softarm_{name} at {resources / f'softarm_{name}' / '__init__.py'}" \
-            in s.log_text(OK)
+        module = Path(s.unzipdir, "resources", "slavemodule.txt").read_text().strip()
+        package = f"softarm_{module}"
+        assert module.startswith(f"{name}_")
+        assert f"package {package} at {resources / package / '__init__.py'}" in s.log_text(OK)
         assert "status shim: yes" in s.log_text(OK)
         # the FMUs run in this interpreter: look at what they imported
-        cls = getattr(sys.modules[name], name)
-        assert Path(sys.modules[name].__file__) == resources / f"{name}.py"
-        assert cls.__mro__[1].__module__ == f"softarm_{name}.fmi"
-        assert Path(sys.modules[f"softarm_{name}"].__file__).is_relative_to(resources)
+        cls = getattr(sys.modules[module], name)
+        assert Path(sys.modules[module].__file__) == resources / f"{module}.py"
+        assert cls.__mro__[1].__module__ == f"{package}.fmi"
+        assert Path(sys.modules[package].__file__).is_relative_to(resources)
     a.set({"u[1]": 1.0})
     b.set({"u[1]": 1.0, "k": 5.0})
     assert a.get(Y)[0] == 2.0 and b.get(Y)[0] == 5.0

@@ -198,8 +198,8 @@ def test_project_fmus_load_together_with_their_own_bundled_model(built_fmus):
     slaves = [Slave(built_fmus / f"{n}.fmu", name=n) for n in names]
     try:
         for n, s in zip(names, slaves):
-            assert f"package softarm_{n} at" in s.log_text()
-            assert f"resources/softarm_{n}/" in s.log_text().replace("\\", "/")
+            assert f"package softarm_{n}_" in s.log_text()
+            assert f"resources/softarm_{n}_" in s.log_text().replace("\\", "/")
     finally:
         for s in slaves:
             s.close()

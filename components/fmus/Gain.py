@@ -48,7 +48,7 @@ class Gain(BlockSlave):
             self.integral += h * du
 
     def internal_state(self):
-        return {"rng": self.rng}
+        return {"rng": self.rng.bit_generator.state}  # a dict of str and ints
 
     def restore_internal_state(self, state):
-        self.rng = state["rng"]
+        self.rng.bit_generator.state = state["rng"]

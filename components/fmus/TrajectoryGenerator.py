@@ -1,5 +1,7 @@
 """FMU of the desired path: the paper's circle (Eq. 18) or a held tip, in actuator space."""
 
+import math
+
 import numpy as np
 
 from softarm.blocks import DEFAULTS
@@ -42,7 +44,17 @@ class TrajectoryGenerator(BlockSlave):
         for name in ("L0", "r"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
-        path.reference(0.0, self.L0, self.r)  # the path must start above the base
+        # the path must start above the base, with a finite reference (rate = 1e200 gives
+        # qdd_d = inf): checked at the start time
+        ref, tip = path.reference_and_tip(self.start_time, self.L0, self.r)
+        for name, values in (("tip_d", tip), ("q_d", ref.q_d), ("qd_d", ref.qd_d),
+                             ("qdd_d", ref.qdd_d)):
+            for i, v in enumerate(np.asarray(values, float).tolist()):
+                if not math.isfinite(v):
+                    raise ValueError(
+                        f"{name}[{i + 1}] = {v} at t = {self.start_time} s is not finite: "
+                        f"radius = {self.radius}, rate = {self.rate}, centre = "
+                        f"{self.centre.tolist()}, tip_hold = {self.tip_hold.tolist()}")
 
     def initialize(self):
         self.path = self.make_path()

@@ -53,10 +53,37 @@ Errors (never an exception out of an FMI entry point: pythonfmu turns those into
     Log lines appear only if the master instantiates with loggingOn. The worst status of the
     last failing call is also kept in ``self.last_error = (status, message)``.
 
-FMU state
-    fmi2GetFMUstate pickles every declared variable plus ``internal_state()`` (a dict of
-    picklable objects; pickling copies it, no deep copy needed); fmi2SetFMUstate restores them
-    (arrays in place) and calls ``restore_internal_state(d)``. Serialization is that pickle.
+FMI calling sequence (FMI 2.0 co-simulation state machine, as the Modelica Reference-FMUs)
+    A call the state machine does not allow in the current phase (instantiated,
+    initialization mode, step mode, terminated) returns fmi2Error with ``calling sequence``
+    in the message and changes nothing: doStep before fmi2ExitInitializationMode, a second
+    fmi2ExitInitializationMode, get* before fmi2EnterInitializationMode, set* after
+    fmi2Terminate, ... ``fmi2DoStep`` also needs a finite step size h > 0 and a current
+    communication point equal to the end of the previous step (the start time at first).
+
+Never fmi2OK with a non-finite value
+    After ``compute_outputs`` every Real output is checked: a non-finite one gives fmi2Error
+    naming it and the largest of the inputs and parameters it depends on, and the outputs
+    keep their previous values. After ``step`` the outputs and ``internal_state()`` are
+    checked: a non-finite value rejects the step (fmi2Discard, naming it and the largest
+    inputs and parameters) and restores the state from before the step. So do an
+    ``ArithmeticError`` (OverflowError, ZeroDivisionError) in ``step`` (fmi2Discard, so a
+    master can retry with a smaller step) and any other exception (fmi2Error).
+
+Work per doStep
+    A block with a ``max_step`` parameter integrates in substeps of at most ``max_step``; a
+    doStep needing more than ``max_substeps`` (class attribute, default 1e5) of them is
+    rejected up front with fmi2Discard naming the limit (``substeps(h)`` is the hook).
+
+FMU state (no pickle: see softarm/fmustate.py)
+    fmi2GetFMUstate copies every declared variable, ``internal_state()`` (a dict of floats,
+    ints, bools, strs, float arrays, lists/tuples and dicts of those; copied by ``freeze``)
+    and the base class's own state (time, outputs stale) into an ``FmuState`` carrying the
+    model name and GUID. fmi2SetFMUstate first checks the identity and compares the
+    candidate with a snapshot of the instance (same keys, types and shapes; finite floats);
+    only then is anything applied (arrays in place, ``restore_internal_state(copy)``), and if
+    ``restore_internal_state`` still raises, the snapshot is put back. Anything refused gives
+    fmi2Error and leaves the state unchanged. Serialization is the typed JSON of fmustate.
 """
 
 from __future__ import annotations
@@ -64,7 +91,6 @@ from __future__ import annotations
 import ctypes
 import math
 import os
-import pickle
 import sys
 import traceback
 from typing import Any
@@ -82,6 +108,8 @@ from pythonfmu import (
 )
 from pythonfmu.enums import Fmi2Status
 
+from .fmustate import FmuState, StateFormatError, check_like, decode, encode, freeze, non_finite
+
 __all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment"]
 
 OK, DISCARD, ERROR = Fmi2Status.ok, Fmi2Status.discard, Fmi2Status.error
@@ -92,6 +120,58 @@ _LIBRARIES: list[ctypes.CDLL] = []  # never unloaded, so the functions above sta
 
 class StepRejected(Exception):
     """Raised by :meth:`BlockSlave.step` to reject a step: doStep returns fmi2Discard."""
+
+
+# Phases of the FMI 2.0 co-simulation state machine, and where each call is allowed
+# (the masks of the Modelica Reference-FMUs, fmi2Functions.c).
+INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = range(4)
+_PHASE_TEXT = ("before fmi2EnterInitializationMode", "in initialization mode",
+               "after fmi2ExitInitializationMode", "after fmi2Terminate")
+_GETTERS = frozenset({INITIALIZATION, STEPPING, TERMINATED})
+_SETTERS = frozenset({INSTANTIATED, INITIALIZATION, STEPPING})
+_ALLOWED = {
+    "fmi2SetupExperiment": frozenset({INSTANTIATED}),
+    "fmi2EnterInitializationMode": frozenset({INSTANTIATED}),
+    "fmi2ExitInitializationMode": frozenset({INITIALIZATION}),
+    "fmi2DoStep": frozenset({STEPPING}),
+    "fmi2Terminate": frozenset({INITIALIZATION, STEPPING}),
+    **{f"fmi2Get{t}": _GETTERS for t in ("Real", "Integer", "Boolean", "String")},
+    **{f"fmi2Set{t}": _SETTERS for t in ("Real", "Integer", "Boolean", "String")},
+}
+TIME_TOLERANCE = 1e-9  # relative (to max(1 s, |t|)): hosts round t_k = t0 + k h differently
+
+
+class _NonFinite(Exception):
+    """A hook produced a non-finite value (the message names it)."""
+
+
+class _BadState:
+    """What fmi2DeSerializeFMUstate made of bytes that are not a valid state: the reason,
+    reported by fmi2SetFMUstate (a static method cannot log)."""
+
+    __slots__ = ("reason", "data")
+
+    def __init__(self, reason: str, data: bytes) -> None:
+        self.reason, self.data = reason, data
+
+
+def _fmt(value) -> str:
+    if isinstance(value, np.ndarray):
+        return "[" + ", ".join(f"{v:.6g}" for v in value.tolist()) + "]"
+    return f"{value:.6g}" if isinstance(value, float) else repr(value)
+
+
+def _model_guid(resources: str | None) -> str:
+    """The GUID in the modelDescription.xml next to ``resources`` ("" when there is none)."""
+    if not resources:
+        return ""
+    try:
+        from xml.etree.ElementTree import parse
+
+        path = os.path.join(os.path.dirname(resources), "modelDescription.xml")
+        return parse(path).getroot().get("guid") or ""
+    except (OSError, SyntaxError):
+        return ""
 
 
 def _binary_path(resources: str, model_identifier: str) -> str:
@@ -171,12 +251,22 @@ class BlockSlave(Fmi2Slave):
         self._set: dict[str, dict[int, tuple[str, int, str, int]]] = {
             "Real": {}, "Integer": {}, "Boolean": {}}
         self._dirty = True  # outputs stale: compute_outputs() before the next get
-        self._initialized = False
+        self._phase = INSTANTIATED
+        self._time = 0.0  # s, where the next doStep must start
+        self._guid = _model_guid(self.resources)
+        self._outputs: list[str] | None = None  # output attributes, listed at first use
         self._check_params = False  # validate parameters before the next step
         self._params_invalid = False
         self.start_time = 0.0
         self.stop_time: float | None = None
         self.last_error: tuple[Fmi2Status, str] | None = None
+
+    #: the most internal substeps one doStep may take (see ``substeps``)
+    max_substeps: int = 100_000
+
+    @property
+    def _initialized(self) -> bool:
+        return self._phase >= STEPPING
 
     # ------------------------------------------------------------------ declarations
     def parameter(self, name, value, unit="", description="", size=None, *, tunable=False):
@@ -270,20 +360,46 @@ class BlockSlave(Fmi2Slave):
         raise NotImplementedError
 
     def internal_state(self) -> dict:
-        """State kept outside the declared variables (arrays, RNG, ...), picklable."""
+        """State kept outside the declared variables: a dict of the types fmustate supports
+        (floats, ints, bools, strs, float arrays, lists/tuples/dicts of them)."""
         return {}
 
     def restore_internal_state(self, state: dict) -> None:
-        """Restore what :meth:`internal_state` returned (a private copy)."""
+        """Restore what :meth:`internal_state` returned (a private copy, already checked to
+        have the same structure, types and shapes as the instance's own)."""
+
+    def substeps(self, h: float) -> float:
+        """The number of internal steps a doStep of ``h`` s takes: ``h / max_step`` for a
+        block with a ``max_step`` parameter, else 1."""
+        max_step = getattr(self, "max_step", None) if "max_step" in self._attrs else None
+        if isinstance(max_step, float) and max_step > 0:
+            return h / max_step
+        return 1.0
 
     # ------------------------------------------------------------------ errors
     def _fail(self, status: Fmi2Status, message: str) -> None:
         """Log ``message`` and make the current FMI call return ``status``."""
         self.last_error = (status, message)
-        self.log(message, status)
+        self._log(message, status)
         report = _status_reporter(self.resources, self.modelName)
         if report is not None:
             report(int(status))
+
+    def _log(self, message: str, status: Fmi2Status = OK) -> None:
+        """Log ``message`` as plain text. The host's logger takes it as a printf format:
+        the status shim escapes every '%' of everything pythonfmu logs; without the shim
+        (no C compiler, or the class used directly) escape here."""
+        if _status_reporter(self.resources, self.modelName) is None:
+            message = message.replace("%", "%%")
+        self.log(message, status)
+
+    def _refused(self, call: str) -> bool:
+        """True (and fmi2Error) when the FMI state machine does not allow ``call`` now."""
+        if self._phase in _ALLOWED[call]:
+            return False
+        self._fail(ERROR, f"{call}: calling sequence: not allowed {_PHASE_TEXT[self._phase]}"
+                          f" (FMI 2.0 co-simulation state machine); nothing changed")
+        return True
 
     def _check_parameters(self, where: str) -> bool:
         try:
@@ -296,52 +412,169 @@ class BlockSlave(Fmi2Slave):
         self._params_invalid = self._check_params = False
         return True
 
+    def _output_attrs(self) -> list[str]:
+        if self._outputs is None:
+            self._outputs = list(dict.fromkeys(
+                v.attr for v in self._decl if v.causality == Fmi2Causality.output))
+        return self._outputs
+
+    def _largest(self, attrs, count: int = 4) -> str:
+        """``name = value`` of the ``count`` Real variables among ``attrs`` with the largest
+        magnitude (non-finite first): the likely cause of a non-finite result."""
+        scored = []
+        for attr in dict.fromkeys(attrs):
+            value = getattr(self, attr)
+            if isinstance(value, np.ndarray) and value.size:
+                values = value.tolist()
+            elif isinstance(value, float):
+                values = [value]
+            else:
+                continue
+            size = max(abs(v) if math.isfinite(v) else math.inf for v in values)
+            scored.append((-size, attr, value))
+        scored.sort(key=lambda s: s[0])
+        return ", ".join(f"{a} = {_fmt(v)}" for _, a, v in scored[:count])
+
+    def _inputs_and_parameters(self) -> list[str]:
+        return [v.attr for v in self._decl
+                if v.causality in (Fmi2Causality.input, Fmi2Causality.parameter)]
+
+    def _non_finite_output(self) -> str | None:
+        """``"tau[2] = nan"`` for the first non-finite Real output, else None."""
+        for attr in self._output_attrs():
+            value = getattr(self, attr)
+            if isinstance(value, np.ndarray):
+                values = value.tolist()
+                if not all(map(math.isfinite, values)):
+                    i = next(i for i, v in enumerate(values) if not math.isfinite(v))
+                    return f"{attr}[{i + 1}] = {values[i]!r}"
+            elif isinstance(value, float) and not math.isfinite(value):
+                return f"{attr} = {value!r}"
+        return None
+
+    def _causes(self, output: str) -> str:
+        """The inputs and parameters an output element (``tau[2]``) depends on, largest
+        first; all inputs and parameters when it declares none."""
+        attr = output.partition("[")[0].partition(" ")[0]
+        deps: list[str] = []
+        for v in self._decl:
+            if v.attr == attr and v.depends_on:
+                deps.extend(d.partition("[")[0] for d in v.depends_on)
+        return self._largest(deps or self._inputs_and_parameters())
+
+    def _save_outputs(self) -> list:
+        return [(a, getattr(self, a).tolist() if isinstance(getattr(self, a), np.ndarray)
+                 else getattr(self, a)) for a in self._output_attrs()]
+
+    def _restore_outputs(self, saved: list) -> None:
+        for attr, value in saved:
+            current = getattr(self, attr)
+            if isinstance(current, np.ndarray) and isinstance(value, list):
+                current[:] = value
+            else:
+                setattr(self, attr, np.array(value) if isinstance(value, list) else value)
+
     # ------------------------------------------------------------------ FMI entry points
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._refused("fmi2SetupExperiment"):
+            return
+        for name, value in (("startTime", start_time), ("stopTime", stop_time),
+                            ("tolerance", tolerance)):
+            if value is not None and not math.isfinite(value):
+                self._fail(ERROR, f"fmi2SetupExperiment: {name} = {value!r} is not finite; "
+                                  "nothing changed")
+                return
+        if stop_time is not None and stop_time < start_time:
+            self._fail(ERROR, f"fmi2SetupExperiment: stopTime = {stop_time!r} < startTime = "
+                              f"{start_time!r}; nothing changed")
+            return
         self.start_time, self.stop_time = start_time, stop_time
+        self._time = start_time
         module = sys.modules.get(type(self).__module__)
         package = sys.modules.get(__name__.rpartition(".")[0])
         native = _status_reporter(self.resources, self.modelName) is not None
-        self.log(f"{self.modelName} '{self.instance_name}': module "
-                 f"{getattr(module, '__file__', '?')}, package {getattr(package, '__name__', '?')}"
-                 f" at {getattr(package, '__file__', '?')}, status shim: "
-                 f"{'yes' if native else 'no'}", OK)
+        self._log(f"{self.modelName} '{self.instance_name}': module "
+                  f"{getattr(module, '__file__', '?')}, package "
+                  f"{getattr(package, '__name__', '?')} at {getattr(package, '__file__', '?')}, "
+                  f"status shim: {'yes' if native else 'no'}")
 
     def enter_initialization_mode(self):
-        pass
+        if not self._refused("fmi2EnterInitializationMode"):
+            self._phase = INITIALIZATION
 
     def exit_initialization_mode(self):
-        self._initialized = True
+        if self._refused("fmi2ExitInitializationMode"):
+            return
+        self._phase = STEPPING
+        self._time = self.start_time
         self._dirty = True
         if self._check_parameters("fmi2ExitInitializationMode"):
             try:
                 self.initialize()
             except Exception as exc:
                 self._fail(ERROR, f"fmi2ExitInitializationMode: {_describe(exc)}")
+                return
+            self._refresh("fmi2ExitInitializationMode")
+
+    def _step_arguments(self, t: float, h: float) -> str | None:
+        """Why (t, h) is not a valid next step, or None."""
+        if not math.isfinite(t):
+            return f"currentCommunicationPoint = {t!r} is not finite"
+        if not (math.isfinite(h) and h > 0):
+            return f"communicationStepSize = {h!r} must be a finite number > 0"
+        if abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)):
+            return (f"expected currentCommunicationPoint = {self._time:.17g} (the end of the "
+                    f"previous step) but was {t:.17g}")
+        return None
 
     def do_step(self, current_time, step_size):
-        if self._check_params and not self._check_parameters(f"fmi2DoStep: t = "
-                                                             f"{current_time:.9g}"):
+        t, h = current_time, step_size
+        if self._refused("fmi2DoStep"):
             return False
+        problem = self._step_arguments(t, h)
+        if problem is not None:
+            self._fail(ERROR, f"fmi2DoStep: calling sequence: {problem}; nothing changed")
+            return False
+        if self._check_params and not self._check_parameters(f"fmi2DoStep: t = {t:.9g}"):
+            return False
+        where = f"fmi2DoStep: t = {t:.9g}, h = {h:.3g}"
+        n = self.substeps(h)
+        if n > self.max_substeps:
+            self._fail(DISCARD, f"{where}: step rejected: it needs {n:.3g} internal steps "
+                                f"(h / max_step, max_step = {self.max_step:g} s), more than "
+                                f"the limit of {self.max_substeps} per fmi2DoStep; use "
+                                f"communication steps of at most "
+                                f"{self.max_substeps * self.max_step:g} s")
+            return False
+        outputs, internal = self._save_outputs(), freeze(self.internal_state(), "internal")
         try:
-            self.step(current_time, step_size)
-        except StepRejected as exc:
-            self._fail(DISCARD, f"fmi2DoStep: t = {current_time:.9g}, h = {step_size:.3g}: "
-                                f"step rejected: {exc}")
-            return False
+            self.step(t, h)
+            bad = self._non_finite_output() or non_finite(self.internal_state(), "internal")
+            if bad:
+                raise _NonFinite(f"the new state is not finite: {bad} (largest inputs and "
+                                 f"parameters: {self._largest(self._inputs_and_parameters())})")
         except Exception as exc:
-            self._fail(ERROR, f"fmi2DoStep: t = {current_time:.9g}, h = {step_size:.3g}: "
-                              f"{_describe(exc)}")
+            self._restore_outputs(outputs)
+            self.restore_internal_state(internal)
+            if isinstance(exc, StepRejected | _NonFinite | ArithmeticError):
+                why = str(exc) if isinstance(exc, StepRejected | _NonFinite) else _describe(exc)
+                self._fail(DISCARD, f"{where}: step rejected: {why}; state unchanged")
+            else:
+                self._fail(ERROR, f"{where}: {_describe(exc)}; state unchanged")
             return False
+        self._time = t + h
         self._dirty = True
         return True
 
     def terminate(self):
-        pass
+        if not self._refused("fmi2Terminate"):
+            self._phase = TERMINATED
 
     def get_real(self, vrs):
+        if self._refused("fmi2GetReal"):
+            return [math.nan] * len(vrs)
         if self._dirty:
-            self._refresh()
+            self._refresh("fmi2GetReal")
         try:
             table = self._get["Real"]
             out = []
@@ -354,6 +587,8 @@ class BlockSlave(Fmi2Slave):
             return [math.nan] * len(vrs)
 
     def set_real(self, vrs, values):
+        if self._refused("fmi2SetReal"):
+            return
         try:
             table = self._set["Real"]
             for vr, value in zip(vrs, values):
@@ -371,12 +606,14 @@ class BlockSlave(Fmi2Slave):
         except Exception as exc:
             self._set_failed("Real", vrs, exc)
 
-    def _refresh(self):
-        """Bring the outputs up to date; on failure they keep their last values (fmi2Error).
+    def _refresh(self, where: str) -> None:
+        """Bring the outputs up to date; on failure (an exception, or a non-finite output)
+        they keep their previous values and the call returns fmi2Error.
 
         In initialization mode, ``initialize()`` runs first (if the parameters validate), so
         that state outputs derived from parameters are valid before exitInitializationMode.
         """
+        saved = self._save_outputs()
         try:
             if not self._initialized:
                 try:
@@ -386,9 +623,14 @@ class BlockSlave(Fmi2Slave):
                 else:
                     self.initialize()
             self.compute_outputs()
+            bad = self._non_finite_output()
+            if bad:
+                raise _NonFinite(f"{bad} is not finite (largest of what it depends on: "
+                                 f"{self._causes(bad)}); outputs kept at their previous values")
             self._dirty = False
         except Exception as exc:
-            self._fail(ERROR, f"fmi2GetReal: {_describe(exc)}")
+            self._restore_outputs(saved)
+            self._fail(ERROR, f"{where}: {exc if isinstance(exc, _NonFinite) else _describe(exc)}")
 
     def get_integer(self, vrs):
         return self._get_other("Integer", int, vrs)
@@ -410,6 +652,8 @@ class BlockSlave(Fmi2Slave):
         self._fail(ERROR, "fmi2SetString: this FMU has no String variables")
 
     def _get_other(self, type_, cast, vrs):
+        if self._refused(f"fmi2Get{type_}"):
+            return [cast(0)] * len(vrs)
         try:
             table = self._get[type_]
             return [cast(getattr(self, table[vr][0])) for vr in vrs]
@@ -418,6 +662,8 @@ class BlockSlave(Fmi2Slave):
             return [cast(0)] * len(vrs)
 
     def _set_other(self, type_, cast, vrs, values):
+        if self._refused(f"fmi2Set{type_}"):
+            return
         try:
             table = self._set[type_]
             for vr, value in zip(vrs, values):
@@ -456,44 +702,92 @@ class BlockSlave(Fmi2Slave):
         self._fail(ERROR, f"fmi2Set{type_}: {why or _describe(exc)}")
 
     # ------------------------------------------------------------------ FMU state
+    def _payload(self) -> dict:
+        """A private copy of everything an FMU state holds (see fmustate)."""
+        return {"variables": freeze({a: getattr(self, a) for a in self._attrs}, "variables"),
+                "internal": freeze(self.internal_state(), "internal"),
+                "base": {"time": float(self._time), "outputs_stale": bool(self._dirty)}}
+
+    def _apply(self, payload: dict) -> None:
+        for attr, value in payload["variables"].items():
+            current = getattr(self, attr)
+            if isinstance(current, np.ndarray):
+                current[...] = value  # in place: views into it (the plant's x) stay valid
+            else:
+                setattr(self, attr, value)
+        self.restore_internal_state(payload["internal"])
+        self._time = payload["base"]["time"]
+        self._dirty = payload["base"]["outputs_stale"]
+
     def _get_fmu_state(self):
         try:
-            values = {attr: getattr(self, attr) for attr in self._attrs}
-            snapshot = (values, self.internal_state(), self._dirty)
-            return pickle.dumps(snapshot, protocol=pickle.HIGHEST_PROTOCOL)
+            return FmuState(model=self.modelName, guid=self._guid, payload=self._payload())
         except Exception as exc:
             self._fail(ERROR, f"fmi2GetFMUstate: {_describe(exc)}")
-            return b""
+            return _BadState(f"fmi2GetFMUstate failed: {exc}", b"")
 
     def _set_fmu_state(self, state):
+        where = "fmi2SetFMUstate: state refused, nothing changed"
         try:
-            values, internal, dirty = pickle.loads(state)
-            for attr, value in values.items():
-                current = getattr(self, attr)
-                if isinstance(current, np.ndarray) and current.shape == np.shape(value):
-                    current[...] = value
-                else:
-                    setattr(self, attr, value)
-            self.restore_internal_state(internal)
-            self._dirty = dirty
-            self._check_params = self._initialized
+            if isinstance(state, _BadState):
+                raise StateFormatError(state.reason)
+            if not isinstance(state, FmuState):
+                raise StateFormatError(f"not an FMU state of this FMU (a {type(state).__name__})")
+            if state.model != self.modelName:
+                raise StateFormatError(f"it is a state of the model {state.model!r}, this FMU "
+                                       f"is {self.modelName!r}")
+            if state.guid != self._guid:
+                raise StateFormatError(f"it is a state of the build with GUID {state.guid!r}, "
+                                       f"this FMU's GUID is {self._guid!r}")
+            current = self._payload()
+            check_like(state.payload, current)
+            candidate = freeze(state.payload)  # the instance gets its own copy
+        except StateFormatError as exc:
+            self._fail(ERROR, f"{where}: {exc}")
+            return
         except Exception as exc:
-            self._fail(ERROR, f"fmi2SetFMUstate: {_describe(exc)}")
+            self._fail(ERROR, f"{where}: {_describe(exc)}")
+            return
+        try:
+            self._apply(candidate)
+        except Exception as exc:  # restore_internal_state refused a value: put back the snapshot
+            self._apply(current)
+            self._fail(ERROR, f"{where}: {_describe(exc)}")
+            return
+        self._check_params = self._initialized  # restored parameters: validate before stepping
 
     @staticmethod
     def _fmu_state_to_bytes(state) -> bytes:
-        return state  # already a pickle
+        # pythonfmu calls this on the class (no instance to log to) and turns an exception
+        # into fmi2Fatal: never raise. A refused state serializes as the bytes it came from.
+        try:
+            return encode(state) if isinstance(state, FmuState) else bytes(state.data)
+        except Exception:
+            return b""
 
     @staticmethod
     def _fmu_state_from_bytes(state: bytes):
-        return bytes(state)
+        # never raises (see above): bytes that are not a valid state give a _BadState,
+        # which fmi2SetFMUstate refuses with fmi2Error and the reason
+        data = bytes(state)
+        try:
+            return decode(data)
+        except StateFormatError as exc:
+            return _BadState(f"the bytes are not a valid FMU state: {exc}", data)
+        except Exception as exc:
+            return _BadState(f"the bytes are not a valid FMU state: {_describe(exc)}", data)
 
     # ------------------------------------------------------------------ model description
     def to_xml(self, model_options: dict[str, str] | None = None):
         """pythonfmu's modelDescription plus units and a complete ModelStructure."""
         from xml.etree.ElementTree import Element, SubElement
 
-        root = super().to_xml(model_options or {})
+        # pythonfmu reads the start values through get_real/...: as in initialization mode
+        phase, self._phase = self._phase, INITIALIZATION
+        try:
+            root = super().to_xml(model_options or {})
+        finally:
+            self._phase = phase
         units = sorted({v.unit for v in self._decl if v.type == "Real" and v.unit})
         for v, sv in zip(self._decl, root.find("ModelVariables")):
             assert sv.get("name") == v.name
