@@ -12,13 +12,28 @@
  *
  * If SOFTARM_LIBPYTHON is defined and the process has no Python symbols (a C/C++ host), that
  * libpython is loaded with RTLD_GLOBAL first so that pythonfmu's library can bind to it.
+ *
+ * Two more repairs of pythonfmu's layer, for every host:
+ *  - Logging. pythonfmu hands every message (the slave's log lines, exception texts) to the
+ *    host's fmi2CallbackLogger as the printf *format*, so a '%' in an instance name, a path or
+ *    a value crashes or leaks the host's stack. Each instance gets callbacks of its own whose
+ *    logger doubles every '%' before calling the host's logger: a formatting host prints the
+ *    text unchanged, a host that does not format sees "%%".
+ *  - The resource location. pythonfmu only decodes "%20" and strips "file://", and crashes
+ *    when the folder it gets does not exist (a path with '+' or non-ASCII characters, which
+ *    hosts percent-encode). The shim decodes the URI completely (file:///p, file:/p,
+ *    file://localhost/p, or a plain path; percent-encoded or not) and gives pythonfmu the
+ *    plain path of a folder that holds slavemodule.txt, or fails fmi2Instantiate with a
+ *    logged message.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <pthread.h>
 #include <stddef.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #ifndef REAL_LIBRARY
 #define REAL_LIBRARY "libpythonfmu-export.so"
@@ -140,19 +155,187 @@ STATUS_FUNCTIONS(FORWARD)
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
 EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
 
+/* ---------------------------------------------------------------- logging without formats */
+
+/* Per instance: the host's callbacks and the ones pythonfmu gets (logger = escape_logger,
+ * componentEnvironment = this record). Kept in a list to be freed with the instance. */
+typedef struct Wrapper {
+    fmi2CallbackFunctions host;
+    fmi2CallbackFunctions own;
+    fmi2Component component;
+    struct Wrapper *next;
+} Wrapper;
+
+static Wrapper *wrappers = NULL;
+static pthread_mutex_t wrappers_lock = PTHREAD_MUTEX_INITIALIZER;
+
+/* Log text through the host's logger as plain text: every '%' doubled. */
+static void log_plain(const fmi2CallbackFunctions *f, fmi2String instance, fmi2Status status,
+                      fmi2String category, fmi2String text)
+{
+    if (!f || !f->logger) return;
+    if (!text) text = "";
+    size_t n = strlen(text), percents = 0;
+    for (size_t i = 0; i < n; i++) percents += text[i] == '%';
+    if (!percents) {
+        f->logger(f->componentEnvironment, instance, status, category, text);
+        return;
+    }
+    char small[1024];
+    char *buf = n + percents < sizeof small ? small : malloc(n + percents + 1);
+    if (!buf) {
+        f->logger(f->componentEnvironment, instance, status, category,
+                  "(a log message with '%%' was dropped: out of memory)");
+        return;
+    }
+    char *o = buf;
+    for (size_t i = 0; i < n; i++) {
+        *o++ = text[i];
+        if (text[i] == '%') *o++ = '%';
+    }
+    *o = '\0';
+    f->logger(f->componentEnvironment, instance, status, category, buf);
+    if (buf != small) free(buf);
+}
+
+/* pythonfmu never passes format arguments: the "format" is the message itself. */
+static void escape_logger(void *env, fmi2String instance, fmi2Status status, fmi2String category,
+                          fmi2String message, ...)
+{
+    const Wrapper *w = env;
+    log_plain(&w->host, instance, status, category, message);
+}
+
+/* ---------------------------------------------------------------- resource location */
+
+static int hex_value(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+/* Percent-decode src into dst (size n); 0 if src has a malformed escape or does not fit. */
+static int percent_decode(const char *src, char *dst, size_t n)
+{
+    size_t o = 0;
+    for (const char *p = src; *p; p++) {
+        int c = (unsigned char)*p;
+        if (c == '%') {
+            int hi = hex_value(p[1]), lo = hi < 0 ? -1 : hex_value(p[2]);
+            if (hi < 0 || lo < 0) return 0;
+            c = hi * 16 + lo;
+            if (c == 0) return 0;
+            p += 2;
+        }
+        if (o + 1 >= n) return 0;
+        dst[o++] = (char)c;
+    }
+    dst[o] = '\0';
+    return 1;
+}
+
+static int holds_slave(const char *folder)
+{
+    char path[4200];
+    struct stat st;
+    if ((size_t)snprintf(path, sizeof path, "%s/slavemodule.txt", folder) >= sizeof path) return 0;
+    return stat(path, &st) == 0 && S_ISREG(st.st_mode);
+}
+
+/* The plain path of the resource folder that `location` names, in `out`; else 0 and a reason
+ * in `why`. */
+static int resource_folder(const char *location, char *out, size_t n, char *why, size_t nwhy)
+{
+    if (!location || !*location) {
+        snprintf(why, nwhy, "fmuResourceLocation is missing");
+        return 0;
+    }
+    const char *path = location;
+    if (strncmp(path, "file://", 7) == 0) {
+        path += 7;
+        if (strncmp(path, "localhost/", 10) == 0) path += 9;
+        else if (*path != '/') path = strchr(path, '/'); /* file://host/path: the path */
+    } else if (strncmp(path, "file:", 5) == 0) {
+        path += 5;
+    }
+    if (!path || !*path) {
+        snprintf(why, nwhy, "fmuResourceLocation '%s' names no folder", location);
+        return 0;
+    }
+    /* percent-encoded (what a URI should be) first, then the text as it is (a host that
+     * passed an unencoded path with a literal '%') */
+    if (percent_decode(path, out, n) && holds_slave(out)) return 1;
+    if (strlen(path) < n && holds_slave(path)) {
+        snprintf(out, n, "%s", path);
+        return 1;
+    }
+    snprintf(why, nwhy, "fmuResourceLocation '%s' is not a folder holding the FMU's resources"
+             " (no slavemodule.txt in '%s')", location, percent_decode(path, out, n) ? out : path);
+    return 0;
+}
+
 EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                                      fmi2String resources, const fmi2CallbackFunctions *f,
                                      fmi2Boolean visible, fmi2Boolean logging)
 {
     pthread_once(&once, load);
     if (!p_fmi2Instantiate) {
-        if (f && f->logger) f->logger(f->componentEnvironment, name, fmi2Fatal, "", load_error);
+        log_plain(f, name, fmi2Fatal, "", load_error);
         return NULL;
     }
-    return p_fmi2Instantiate(name, type, guid, resources, f, visible, logging);
+    if (!name) {
+        log_plain(f, "", fmi2Error, "logStatusError", "fmi2Instantiate: instanceName is NULL");
+        return NULL;
+    }
+    char folder[4096], why[4096 + 600];
+    if (!resource_folder(resources, folder, sizeof folder, why, sizeof why)) {
+        char message[sizeof why + 32];
+        snprintf(message, sizeof message, "fmi2Instantiate: %s", why);
+        log_plain(f, name, fmi2Error, "logStatusError", message);
+        return NULL;
+    }
+    if (strstr(folder, "%20") || strstr(folder, "file://")) {
+        /* pythonfmu would decode or strip these once more */
+        char message[sizeof folder + 200];
+        snprintf(message, sizeof message, "fmi2Instantiate: pythonfmu cannot load an FMU from "
+                 "'%s' (the path contains '%%20' or 'file://'): extract it elsewhere", folder);
+        log_plain(f, name, fmi2Error, "logStatusError", message);
+        return NULL;
+    }
+    Wrapper *w = calloc(1, sizeof *w);
+    if (!w) return NULL;
+    if (f) w->host = *f;
+    w->own = w->host;
+    w->own.logger = escape_logger;
+    w->own.componentEnvironment = w;
+    fmi2Component c = p_fmi2Instantiate(name, type, guid, folder, &w->own, visible, logging);
+    if (!c) {
+        free(w);
+        return NULL;
+    }
+    w->component = c;
+    pthread_mutex_lock(&wrappers_lock);
+    w->next = wrappers;
+    wrappers = w;
+    pthread_mutex_unlock(&wrappers_lock);
+    return c;
 }
 
 EXPORT void fmi2FreeInstance(fmi2Component c)
 {
+    if (!c) return;
+    Wrapper *w = NULL;
+    pthread_mutex_lock(&wrappers_lock);
+    for (Wrapper **p = &wrappers; *p; p = &(*p)->next) {
+        if ((*p)->component == c) {
+            w = *p;
+            *p = w->next;
+            break;
+        }
+    }
+    pthread_mutex_unlock(&wrappers_lock);
     if (p_fmi2FreeInstance) p_fmi2FreeInstance(c);
+    free(w); /* after pythonfmu, which may still log while freeing */
 }

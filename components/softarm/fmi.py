@@ -254,7 +254,7 @@ class BlockSlave(Fmi2Slave):
         self._phase = INSTANTIATED
         self._time = 0.0  # s, where the next doStep must start
         self._guid = _model_guid(self.resources)
-        self._outputs: list[str] | None = None  # output attributes, listed at first use
+        self._outputs: tuple[list[str], list[str]] | None = None  # see _output_attrs
         self._check_params = False  # validate parameters before the next step
         self._params_invalid = False
         self.start_time = 0.0
@@ -412,11 +412,14 @@ class BlockSlave(Fmi2Slave):
         self._params_invalid = self._check_params = False
         return True
 
-    def _output_attrs(self) -> list[str]:
+    def _output_attrs(self, state_only: bool = False) -> list[str]:
+        """The attributes of the Real outputs; with ``state_only`` those without declared
+        dependencies (state outputs, the ones a step may change)."""
         if self._outputs is None:
-            self._outputs = list(dict.fromkeys(
-                v.attr for v in self._decl if v.causality == Fmi2Causality.output))
-        return self._outputs
+            outs = [v for v in self._decl if v.causality == Fmi2Causality.output]
+            self._outputs = (list(dict.fromkeys(v.attr for v in outs)),
+                             list(dict.fromkeys(v.attr for v in outs if v.depends_on is None)))
+        return self._outputs[1 if state_only else 0]
 
     def _largest(self, attrs, count: int = 4) -> str:
         """``name = value`` of the ``count`` Real variables among ``attrs`` with the largest
@@ -439,16 +442,16 @@ class BlockSlave(Fmi2Slave):
         return [v.attr for v in self._decl
                 if v.causality in (Fmi2Causality.input, Fmi2Causality.parameter)]
 
-    def _non_finite_output(self) -> str | None:
+    def _non_finite_output(self, state_only: bool = False) -> str | None:
         """``"tau[2] = nan"`` for the first non-finite Real output, else None."""
-        for attr in self._output_attrs():
+        for attr in self._output_attrs(state_only):
             value = getattr(self, attr)
             if isinstance(value, np.ndarray):
                 values = value.tolist()
                 if not all(map(math.isfinite, values)):
                     i = next(i for i, v in enumerate(values) if not math.isfinite(v))
                     return f"{attr}[{i + 1}] = {values[i]!r}"
-            elif isinstance(value, float) and not math.isfinite(value):
+            elif not math.isfinite(value):
                 return f"{attr} = {value!r}"
         return None
 
@@ -462,9 +465,12 @@ class BlockSlave(Fmi2Slave):
                 deps.extend(d.partition("[")[0] for d in v.depends_on)
         return self._largest(deps or self._inputs_and_parameters())
 
-    def _save_outputs(self) -> list:
-        return [(a, getattr(self, a).tolist() if isinstance(getattr(self, a), np.ndarray)
-                 else getattr(self, a)) for a in self._output_attrs()]
+    def _save_outputs(self, state_only: bool = False) -> list:
+        saved = []
+        for attr in self._output_attrs(state_only):
+            value = getattr(self, attr)
+            saved.append((attr, value.tolist() if isinstance(value, np.ndarray) else value))
+        return saved
 
     def _restore_outputs(self, saved: list) -> None:
         for attr, value in saved:
@@ -546,10 +552,11 @@ class BlockSlave(Fmi2Slave):
                                 f"communication steps of at most "
                                 f"{self.max_substeps * self.max_step:g} s")
             return False
-        outputs, internal = self._save_outputs(), freeze(self.internal_state(), "internal")
+        # only state outputs and internal_state() may change in a step (module doc)
+        outputs, internal = self._save_outputs(True), freeze(self.internal_state(), "internal")
         try:
             self.step(t, h)
-            bad = self._non_finite_output() or non_finite(self.internal_state(), "internal")
+            bad = self._non_finite_output(True) or non_finite(self.internal_state(), "internal")
             if bad:
                 raise _NonFinite(f"the new state is not finite: {bad} (largest inputs and "
                                  f"parameters: {self._largest(self._inputs_and_parameters())})")
