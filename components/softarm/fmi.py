@@ -609,7 +609,7 @@ class BlockSlave(Fmi2Slave):
                     setattr(self, attr, value)
                 else:
                     getattr(self, attr)[i] = value
-            self._dirty = True
+                self._dirty = True  # only when something changed: a refused call changes nothing
         except Exception as exc:
             self._set_failed("Real", vrs, exc)
 
@@ -678,7 +678,7 @@ class BlockSlave(Fmi2Slave):
                 if self._initialized and not self._may_set(mode, name, type_):
                     continue
                 setattr(self, attr, cast(value))
-            self._dirty = True
+                self._dirty = True
         except Exception as exc:
             self._set_failed(type_, vrs, exc)
 
