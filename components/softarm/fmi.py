@@ -138,7 +138,7 @@ _ALLOWED = {
     **{f"fmi2Get{t}": _GETTERS for t in ("Real", "Integer", "Boolean", "String")},
     **{f"fmi2Set{t}": _SETTERS for t in ("Real", "Integer", "Boolean", "String")},
 }
-TIME_TOLERANCE = 1e-9  # relative (to max(1 s, |t|)): hosts round t_k = t0 + k h differently
+TIME_TOLERANCE = 1e-12  # relative to max(1 s, |t|): hosts round t_k = t0 + k h differently
 
 
 class _NonFinite(Exception):
