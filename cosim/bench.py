@@ -54,6 +54,7 @@ def bench_plant(fmu_dir: Path, calls: int = 2000, repeats: int = 7) -> dict:
     rhs_us = median_us(lambda: model.derivative(x, TAU), calls, repeats)
 
     slave = slave_class("SoftArmPlant")(instance_name="bench")
+    slave.enter_initialization_mode()  # the FMI calling sequence, which the class enforces
     slave.exit_initialization_mode()
     refs_in = [v.value_reference for v in slave.vars.values() if v.name.startswith("tau[")]
     refs_out = [v.value_reference for v in slave.vars.values()

@@ -92,6 +92,7 @@ def fmu_model(comp: ComponentSpec) -> str:
 def make_slave(model: str, instance: str, parameters: dict):
     """An initialised instance of the FMU's slave class with ``parameters`` (FMI names)."""
     slave = slave_class(model)(instance_name=instance)
+    slave.enter_initialization_mode()  # the FMI calling sequence, which the class enforces
     by_name = {v.name: v for v in slave.vars.values()}
     for name, value in parameters.items():
         if name not in by_name:

@@ -546,14 +546,23 @@ class BlockSlave(Fmi2Slave):
         where = f"fmi2DoStep: t = {t:.9g}, h = {h:.3g}"
         n = self.substeps(h)
         if n > self.max_substeps:
-            self._fail(DISCARD, f"{where}: step rejected: it needs {n:.3g} internal steps "
-                                f"(h / max_step, max_step = {self.max_step:g} s), more than "
-                                f"the limit of {self.max_substeps} per fmi2DoStep; use "
-                                f"communication steps of at most "
-                                f"{self.max_substeps * self.max_step:g} s")
+            max_step = getattr(self, "max_step", None)
+            how = (f" (h / max_step, max_step = {max_step:g} s)" if isinstance(max_step, float)
+                   else "")
+            use = (f"; use communication steps of at most {self.max_substeps * max_step:g} s"
+                   if isinstance(max_step, float) else "")
+            self._fail(DISCARD, f"{where}: step rejected: it needs {n:.3g} internal steps"
+                                f"{how}, more than the limit of {self.max_substeps} per "
+                                f"fmi2DoStep{use}")
             return False
         # only state outputs and internal_state() may change in a step (module doc)
-        outputs, internal = self._save_outputs(True), freeze(self.internal_state(), "internal")
+        try:
+            outputs, internal = self._save_outputs(True), freeze(self.internal_state(),
+                                                                 "internal")
+        except Exception as exc:  # e.g. internal_state() holds a type fmustate refuses
+            self._fail(ERROR, f"{where}: cannot save the state before the step: "
+                              f"{_describe(exc)}; nothing changed")
+            return False
         try:
             self.step(t, h)
             bad = self._non_finite_output(True) or non_finite(self.internal_state(), "internal")
