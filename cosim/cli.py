@@ -11,59 +11,111 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from . import bench, build, openloop, studies
+from . import bench, build, cliargs, openloop, studies
 
 
 def _run_system(args) -> int:
-    from .master import CoSimulationError, Master
+    """``softarm run``: checks everything (system file, times, FMUs, ``--out``) before the
+    first step, then streams the rows to ``results.csv`` and writes ``run.json`` last.
+    Exit codes: 0 completed, 1 an FMU failed, 2 a mistake in the input, 130 interrupted."""
+    from .master import CoSimulationError, Interrupted, Master, SetupError, check_times
+    from .outputs import CsvStream, OutputError, check_folder
     from .ssp import SSPError, read_system
 
     try:
         system, _ = read_system(args.system)
         master = Master(system, args.fmus, ordering=args.ordering, step=args.step,
                         rollback=args.rollback)
-    except (SSPError, ValueError) as exc:
-        print(f"error: {args.system}: {exc}", file=sys.stderr)
-        return 2
-    out = Path(args.out)
-    try:
-        result = master.run(stop_time=args.stop)
+        stop = system.stop_time if args.stop is None else args.stop
+        check_times(system.start_time, stop, master.step)
+        warnings = master.check()
+        out = check_folder(args.out)
+    except (SSPError, OutputError) as exc:
+        return _user_error(str(exc))
     except (ValueError, FileNotFoundError) as exc:  # the system does not match its FMUs
-        print(f"error: {args.system}: {exc}", file=sys.stderr)
-        return 2
+        return _user_error(f"{args.system}: {exc}")
+    for warning in warnings:
+        print(f"warning: {args.system}: {warning}", file=sys.stderr)
+    manifest = {"system": str(args.system), "status": "running", "stop_time": stop,
+                "step": master.step, "ordering": args.ordering, "results": "results.csv"}
+    _write_manifest(out / "run.json", manifest)
+    stream = CsvStream(out / "results.csv")
+    error, code = None, 0
+    try:
+        result = master.run(stop_time=stop, sink=stream, keep_rows=False)
+        status = "completed"
+    except Interrupted as exc:
+        result, status, code = exc.result, "interrupted", 130
+    except SetupError as exc:  # refused before the first step: nothing computed
+        result, status, code, error = exc.result, "refused", 2, str(exc)
     except CoSimulationError as exc:
-        path = exc.result.to_csv(out / "results.csv")
-        print(f"error: {exc}\npartial results ({len(exc.result.rows)} rows) kept in {path}",
+        result, status, code, error = exc.result, "failed", 1, str(exc)
+    if status == "refused":
+        stream.discard()
+        path = None
+    else:
+        path = stream.commit()
+    manifest |= {"status": status, "rows": result.count, "results": path and path.name,
+                 "t_end": result.last_time if result.count else None, "error": error,
+                 "wall_s": result.wall_time}
+    if stream.fallback_reason:
+        print(f"warning: {stream.fallback_reason}; the {result.count} rows were saved in "
+              f"{path} instead", file=sys.stderr)
+        manifest["results"] = str(path)
+    _write_manifest(out / "run.json", manifest)
+    if status == "completed":
+        print(f"{system.name}: {result.count} rows, {len(result.columns) - 1} signals, "
+              f"{result.wall_time:.2f} s wall -> {path}")
+    elif status == "interrupted":
+        print(f"{result.error}; {result.count} rows kept in {path}", file=sys.stderr)
+    elif status == "refused":
+        print(f"error: {args.system}: {error}", file=sys.stderr)
+    else:
+        print(f"error: {error}\npartial results ({result.count} rows) kept in {path}",
               file=sys.stderr)
-        return 1
-    path = result.to_csv(out / "results.csv")
-    print(f"{system.name}: {len(result.rows)} rows, {len(result.columns) - 1} signals, "
-          f"{result.wall_time:.2f} s wall -> {path}")
-    return 0
+    return code
+
+
+def _user_error(message: str) -> int:
+    """A user mistake: one line on stderr, exit code 2."""
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def _write_manifest(path: Path, data: dict) -> None:
+    from .outputs import write_json
+
+    try:
+        write_json(path, data)
+    except OSError as exc:
+        print(f"warning: could not write {path} ({exc.strerror or exc})", file=sys.stderr)
 
 
 def _export_ssp(args) -> int:
     from . import scenarios
+    from .outputs import OutputError, check_file
     from .ssp import write_ssp
 
     try:
         system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
                                   sigma_toward_initial=args.sigma_toward_initial or None)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        out = check_file(args.out)
+    except (ValueError, OutputError) as exc:
+        return _user_error(str(exc))
     fmu_dir = build.ensure_built(args.fmus)
-    path = write_ssp(system, fmu_dir, args.out)
+    try:
+        path = write_ssp(system, fmu_dir, out)
+    except OSError as exc:
+        return _user_error(f"--out {out}: cannot write there ({exc.strerror or exc})")
     print(f"wrote {path} ({system.description})")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="softarm", description="softarm-cosim tools")
+    parser = cliargs.Parser(prog="softarm", description="softarm-cosim tools")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("build", help="build FMUs from components/fmus into fmus/")
@@ -73,8 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("run", help="run one SSP system with the fmpy master")
     p.add_argument("system", help=".ssp archive or .ssd file")
     p.add_argument("--ordering", choices=["feedthrough", "jacobi"], default="feedthrough")
-    p.add_argument("--step", type=float, default=None, help="communication step, s")
-    p.add_argument("--stop", type=float, default=None, help="stop time, s")
+    p.add_argument("--step", type=cliargs.positive, default=None, help="communication step, s")
+    p.add_argument("--stop", type=cliargs.finite, default=None, help="stop time, s")
     p.add_argument("--out", default="out", help="output folder for results.csv")
     p.add_argument("--rollback", action="store_true",
                    help="redo discarded steps in smaller substeps (FMU state)")
@@ -86,11 +138,11 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=studies.run)
 
     p = sub.add_parser("export-ssp", help="write the SSP system file of a study's loop")
-    p.add_argument("--study", type=int, required=True)
+    p.add_argument("--study", type=cliargs.count, required=True)
     p.add_argument("--controller", required=True)
     p.add_argument("--out", required=True, help="FILE.ssp")
-    p.add_argument("--step", type=float, default=1e-3)
-    p.add_argument("--seed", type=int, default=1, help="noise seed (study 4)")
+    p.add_argument("--step", type=cliargs.positive, default=1e-3)
+    p.add_argument("--seed", type=cliargs.seed, default=1, help="noise seed (study 4), >= 0")
     p.add_argument("--sigma-toward-initial", action="store_true",
                    help="variant: sigma modification leaks toward the initial estimates")
     p.add_argument("--fmus", default="fmus")
@@ -111,7 +163,11 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=bench.run)
 
     args = parser.parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:  # outside a run (a run reports its own time and rows)
+        print("interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

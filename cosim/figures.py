@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .outputs import save_figure
+
 LABELS = {"kinematic": "kinematic", "pdfl": "PD+FL", "pdfl_hc": "PD+FL + hyst. comp.",
           "passivity": "passivity", "adaptive": "adaptive passivity",
           "adaptive_sigma": "adaptive + sigma-mod."}
@@ -106,6 +108,6 @@ def study_figures(number: int, title: str, traces: dict, out: Path) -> list[Path
 
 
 def _save(fig, path: Path, plt) -> Path:
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)  # atomic: never a half-written PNG
     plt.close(fig)
     return path

@@ -12,7 +12,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import calloc, free, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -22,6 +22,8 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 from fmpy.logging import addLoggerProxy
+
+from . import scratch
 
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
 STATUS_NAMES = ("fmi2OK", "fmi2Warning", "fmi2Discard", "fmi2Error", "fmi2Fatal", "fmi2Pending")
@@ -48,12 +50,24 @@ _LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
 
 
 def load_description(fmu_path: str | Path):
-    """(modelDescription, unzip directory) of an FMU, extracted once per process."""
+    """(modelDescription, unzip directory) of an FMU, extracted once per process into a
+    scratch folder (bounded, removed at exit: :mod:`cosim.scratch`). FileNotFoundError or
+    ValueError (scratch.ArchiveError) name the file and what is wrong with it."""
     key = str(Path(fmu_path).resolve())
     if key not in _UNZIPPED:
         if not Path(key).is_file():
             raise FileNotFoundError(f"FMU not found: {key} (build the FMUs with 'softarm build')")
-        _UNZIPPED[key] = (read_model_description(key), extract(key))
+        try:
+            md = read_model_description(key)
+        except Exception as exc:  # fmpy raises bare Exceptions, zipfile and lxml errors
+            raise scratch.ArchiveError(f"{key}: not a valid FMU ({exc})") from None
+        folder = scratch.make_dir("softarm_fmu_")
+        try:
+            scratch.extract(key, folder)
+        except scratch.ArchiveError:
+            scratch.remove(folder)
+            raise
+        _UNZIPPED[key] = (md, str(folder))
     return _UNZIPPED[key]
 
 

@@ -28,24 +28,40 @@ substeps (inputs exchanged at each substep), up to ``max_halvings`` times.
 
 Failures: any other error status stops the run with :class:`CoSimulationError`, whose
 message names the instance, its FMU, the FMI call, the time and the FMU's log; its
-``result`` holds every row computed up to then.
+``result`` holds every row computed up to then. Ctrl-C (KeyboardInterrupt), or a
+``stop_requested`` callback returning True, stops it with :class:`Interrupted`
+("interrupted at t = ... s"), keeping every row too.
+
+Before anything is instantiated, :meth:`Master.check` refuses a system that would run
+silently wrong (duplicate component names, two connections into one input, a parameter value
+of the wrong type such as ``seed = 2.7`` or ``hysteresis = 0.5``, a corrupt FMU or one
+without a binary for this platform), with one line naming the culprit, and lists the inputs
+that nothing drives (they keep their start values) as warnings.
+
+Results: rows are kept in memory (``Result.rows``, the in-memory API) and/or handed to a
+``sink`` as they are computed (``cosim.outputs.CsvStream``: the CLI streams to disk, so its
+memory stays flat with simulated time). The communication points are generated lazily.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+import signal
 import sys
+import threading
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from fmpy import platform, sharedLibraryExtension
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
-from .fmu import DISCARD, STATUS_NAMES, FmuInstance
-from .system import Connection, SystemSpec
+from .fmu import DISCARD, STATUS_NAMES, FmuInstance, load_description
+from .system import ComponentSpec, Connection, InvalidSystem, SystemSpec, check_structure
 
 FEEDTHROUGH = "feedthrough"
 JACOBI = "jacobi"
@@ -59,19 +75,35 @@ class CoSimulationError(RuntimeError):
         self.result = result
 
 
-class AlgebraicLoopError(ValueError):
+class Interrupted(CoSimulationError):
+    """The run was interrupted (Ctrl-C or ``stop_requested``); ``result`` keeps every row."""
+
+
+class SetupError(CoSimulationError):
+    """An FMU refused the set-up (instantiation, parameters, initialization) before the
+    first step: a mistake in the system, not a failure of the simulation."""
+
+
+class AlgebraicLoopError(InvalidSystem):
     """A cycle of direct-feedthrough connections."""
 
 
 @dataclass
 class Result:
-    """Recorded signals: ``columns[0] == "time"``, then ``instance.variable``."""
+    """Recorded signals: ``columns[0] == "time"``, then ``instance.variable``.
+
+    ``rows`` holds the rows when the run kept them in memory; ``count`` and ``last_time``
+    are kept either way (also when the rows went only to a sink)."""
 
     columns: list[str]
     rows: list[list[float]] = field(default_factory=list)
     error: str | None = None
     wall_time: float = 0.0  # s, the whole run: instantiation, initialization, stepping
     loop_time: float = 0.0  # s, the stepping loop alone (exchange, record, doStep)
+    count: int = 0  # rows recorded
+    last_time: float = math.nan  # s, time of the last recorded row
+    warnings: list[str] = field(default_factory=list)
+    path: Path | None = None  # the file the rows were streamed to, once it is complete
 
     @property
     def data(self) -> np.ndarray:
@@ -247,6 +279,116 @@ def exchange_plan(system: SystemSpec, depends: dict[str, dict[str, set[str]]]
     return order, feedthrough, rewrite
 
 
+def time_grid(t0: float, stop: float, step: float) -> Iterator[float]:
+    """The communication points ``t_k = t0 + k h`` (s), computed, never accumulated, ending
+    exactly at ``stop`` (a last shorter step when ``stop - t0`` is not a multiple of ``h``),
+    generated one at a time: ``--stop 1e9`` needs no list of 1e12 points."""
+    n_full = math.floor((stop - t0) / step * (1 + 1e-12))
+    for k in range(n_full):
+        yield t0 + k * step
+    last = t0 + n_full * step
+    if stop - last > 1e-9 * step:
+        yield last
+        yield stop
+    else:
+        yield stop if n_full > 0 else last
+
+
+def check_times(t0: float, stop: float, step: float) -> None:
+    """ValueError naming the value unless start, stop and step make a finite run."""
+    for name, value in (("start time", t0), ("stop time", stop), ("step", step)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            raise ValueError(f"{name} = {value!r} must be a finite number")
+    if not step > 0:
+        raise ValueError(f"step = {step!r} must be a finite number > 0")
+    if not stop > t0:
+        raise ValueError(f"stop time {stop} must be after the start time {t0}")
+    if (stop - t0) / step > 2.0**53:
+        raise ValueError(f"stop time {stop} is {(stop - t0) / step:.3g} steps of {step} s "
+                         "away: more than 2^53, the times would repeat")
+
+
+def check_value(where: str, type_: str, value) -> None:
+    """ValueError unless ``value`` is a value of the FMI type ``type_`` without loss: an
+    Integer is an integer (2.0 is accepted, 2.7 is not), a Boolean is True or False (not
+    0.5, nor 1), a Real is a number (not a Boolean)."""
+    if type_ == "Boolean":
+        if not isinstance(value, bool):
+            raise InvalidSystem(f"{where} = {value!r} is not a Boolean (true or false)")
+    elif type_ in ("Integer", "Enumeration"):
+        integral = isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+        if isinstance(value, bool) or not integral:
+            raise InvalidSystem(f"{where} = {value!r} is not an integer (the parameter is "
+                                f"{type_})")
+    elif type_ == "Real":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InvalidSystem(f"{where} = {value!r} is not a number (the parameter is Real)")
+    else:
+        raise InvalidSystem(f"{where}: {type_} parameters cannot be set by the master")
+
+
+def check_component(comp: ComponentSpec, md, unzipdir: str) -> None:
+    """The FMU can be instantiated here (co-simulation, a binary for this platform) and
+    every parameter value names a settable variable with a value of its type."""
+    fmu = Path(comp.fmu).name
+    if md.coSimulation is None:
+        raise InvalidSystem(f"component {comp.name!r}: {fmu} is not a co-simulation FMU")
+    library = (Path(unzipdir) / "binaries" / platform
+               / (md.coSimulation.modelIdentifier + sharedLibraryExtension))
+    if not library.is_file():
+        raise InvalidSystem(f"component {comp.name!r}: {fmu} has no binary for {platform} "
+                            f"(binaries/{platform}/{library.name})")
+    variables = {v.name: v for v in md.modelVariables}
+    for name, value in comp.parameters.items():
+        v = variables.get(name)
+        if v is None:
+            raise InvalidSystem(f"component {comp.name!r}: {fmu} has no variable {name!r}")
+        if v.causality not in ("parameter", "input") or v.variability == "constant":
+            raise InvalidSystem(f"parameter {comp.name}.{name}: {fmu} declares it "
+                                f"{v.variability} {v.causality}, which cannot be set")
+        check_value(f"parameter {comp.name}.{name}", v.type, value)
+
+
+def undriven_inputs(system: SystemSpec, descriptions: dict) -> list[str]:
+    """Warnings for the inputs that no connection drives (they keep their start values)."""
+    driven = {(c.target, c.input) for c in system.connections}
+    notes = []
+    for comp in system.components:
+        for v in descriptions[comp.name].modelVariables:
+            if (v.causality == "input" and (comp.name, v.name) not in driven
+                    and v.name not in comp.parameters):
+                notes.append(f"input {comp.name}.{v.name} is not connected: it keeps its "
+                             f"start value {v.start}")
+    return notes
+
+
+class _DeferredInterrupt:
+    """While a run steps, Ctrl-C sets a flag that the loop checks between steps instead of
+    raising KeyboardInterrupt inside an FMU's Python code (pythonfmu would turn it into
+    fmi2Fatal). A second Ctrl-C raises at once, so a run never becomes unstoppable. Only
+    Python's default SIGINT handler is replaced (an ignored SIGINT stays ignored), and only
+    in the main thread, where signal handlers live."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self) -> _DeferredInterrupt:
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
 class Master:
     """Run a :class:`SystemSpec` with fixed communication steps.
 
@@ -269,64 +411,114 @@ class Master:
         self.system = system
         self.fmu_dir = Path(fmu_dir)
         self.ordering = ordering
-        self.step = system.step if step is None else float(step)
-        if not (math.isfinite(self.step) and self.step > 0):
-            raise ValueError(f"step = {self.step} must be a finite number > 0")
+        self.step = system.step if step is None else step
+        if isinstance(self.step, bool) or not isinstance(self.step, (int, float)) or not (
+                math.isfinite(self.step) and self.step > 0):
+            raise ValueError(f"step = {self.step!r} must be a finite number > 0")
+        self.step = float(self.step)
         self.rollback = rollback
         self.max_halvings = max_halvings
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.logging = logging
 
     # -- set-up ------------------------------------------------------------------------
-    def _instantiate(self):
-        instances: dict[str, FmuInstance] = {}
+    def check(self) -> list[str]:
+        """Refuse a system that would run silently wrong, before anything is instantiated.
+
+        Raises InvalidSystem (a ValueError) naming the component, connection or parameter,
+        FileNotFoundError for a missing FMU; returns the warnings (undriven inputs)."""
+        check_structure(self.system)
+        descriptions = {}
+        for comp in self.system.components:
+            path = self.system.fmu_path(comp, self.fmu_dir)
+            try:
+                md, unzipdir = load_description(path)
+            except ValueError as exc:
+                raise InvalidSystem(f"component {comp.name!r}: {exc}") from None
+            check_component(replace(comp, fmu=str(path)), md, unzipdir)
+            descriptions[comp.name] = md
+        variables = {n: {v.name: v for v in md.modelVariables}
+                     for n, md in descriptions.items()}
+        for con in self.system.connections:
+            out = variables[con.source].get(con.output)
+            if out is None or out.causality != "output" or out.type != "Real":
+                raise InvalidSystem(f"connection {con}: {con.output} is not a Real output of "
+                                    f"{con.source}")
+            inp = variables[con.target].get(con.input)
+            if inp is None or inp.causality != "input" or inp.type != "Real":
+                raise InvalidSystem(f"connection {con}: {con.input} is not a Real input of "
+                                    f"{con.target}")
+        return undriven_inputs(self.system, descriptions)
+
+    def _instantiate(self, instances: dict[str, FmuInstance]):
         depends: dict[str, dict[str, set[str]]] = {}
         outputs: dict[str, list[str]] = {}
         for comp in self.system.components:
-            inst = FmuInstance(self.system.fmu_path(comp, self.fmu_dir), comp.name,
-                               logging=self.logging)
+            try:
+                inst = FmuInstance(self.system.fmu_path(comp, self.fmu_dir), comp.name,
+                                   logging=self.logging)
+            except Exception as exc:  # fmpy raises bare Exceptions (library, instantiate)
+                raise SetupError(f"{comp.name} ({Path(comp.fmu).name}) failed to "
+                                 f"instantiate: {exc}", Result(["time"])) from None
             instances[comp.name] = inst
             outputs[comp.name], depends[comp.name] = real_interface(inst.description)
-        return instances, depends, outputs
+        return depends, outputs
 
-    def run(self, stop_time: float | None = None, start_time: float | None = None) -> Result:
-        """Run from the start to the stop time (defaults: the system's); returns the Result."""
+    def run(self, stop_time: float | None = None, start_time: float | None = None,
+            sink=None, keep_rows: bool = True,
+            stop_requested: Callable[[], bool] | None = None) -> Result:
+        """Run from the start to the stop time (s; defaults: the system's).
+
+        Args:
+            sink: receives ``header(columns)`` once, then ``write(row)`` for every row as it
+                is computed (e.g. ``cosim.outputs.CsvStream``).
+            keep_rows: also keep the rows in ``Result.rows`` (the in-memory API).
+            stop_requested: polled before every step; True stops the run as Ctrl-C does.
+
+        Raises ValueError (InvalidSystem) for a system or times that cannot run,
+        CoSimulationError when an FMU fails (SetupError before the first step),
+        Interrupted on Ctrl-C; each carries the rows computed up to then.
+        """
         t0 = self.system.start_time if start_time is None else start_time
         stop = self.system.stop_time if stop_time is None else stop_time
-        if not stop > t0:
-            raise ValueError(f"stop time {stop} must be after the start time {t0}")
-        names = {c.name for c in self.system.components}
-        for con in self.system.connections:
-            for end in (con.source, con.target):
-                if end not in names:
-                    raise ValueError(f"connection {con}: system {self.system.name!r} has no "
-                                     f"component {end!r}")
-        n_full = math.floor((stop - t0) / self.step * (1 + 1e-12))
-        times = [t0 + k * self.step for k in range(n_full + 1)]
-        if stop - times[-1] > 1e-9 * self.step:
-            times.append(stop)
-        else:
-            times[-1] = stop if n_full > 0 else times[-1]
+        check_times(t0, stop, self.step)
+        warnings = self.check()
 
         wall = time.perf_counter()
         names = [c.name for c in self.system.components]
-        result = Result(["time"])
+        result = Result(["time"], warnings=warnings)
         instances: dict[str, FmuInstance] = {}
         self._time = t0
+        self._stepping = False
         try:
-            instances, depends, outputs = self._instantiate()
+            depends, outputs = self._instantiate(instances)
             result.columns += [f"{n}.{o}" for n in names for o in outputs[n]]
+            if sink is not None:
+                sink.header(result.columns)
             blocks, visit = self._wire(instances, depends, outputs)
             self._initialize(blocks, visit, t0, stop)
             loop_start = time.perf_counter()
-            self._loop(blocks, visit, times, result)
+            self._stepping = True
+            with _DeferredInterrupt() as interrupt:
+                def stop_now() -> bool:
+                    return interrupt.requested or (stop_requested is not None
+                                                   and stop_requested())
+
+                self._loop(blocks, visit, time_grid(t0, stop, self.step), stop, result,
+                           sink, keep_rows, stop_now)
             result.loop_time = time.perf_counter() - loop_start
         except _CallFailed as failure:
-            result.error = self._describe_failure(failure)
-            raise CoSimulationError(result.error, result) from None
+            if self._stepping:
+                result.error = self._describe_failure(failure)
+                raise CoSimulationError(result.error, result) from None
+            result.error = self._describe_failure(failure, brief=True)
+            raise SetupError(result.error, result) from None
+        except SetupError as exc:
+            exc.result = result
+            raise
         except KeyboardInterrupt:
             result.error = f"interrupted at t = {self._time:.9g} s"
-            raise CoSimulationError(result.error, result) from None
+            raise Interrupted(result.error, result) from None
         finally:
             result.wall_time = time.perf_counter() - wall
             for inst in instances.values():
@@ -360,13 +552,20 @@ class Master:
         self._rewrite = [(blocks[index[n]], reread) for n, reread in rewrite]
         return blocks, [blocks[index[n]] for n in order]
 
-    def _describe_failure(self, failure: _CallFailed) -> str:
+    def _describe_failure(self, failure: _CallFailed, brief: bool = False) -> str:
+        """The failed call, instance, FMU and time, with the FMU's log (``brief``: only its
+        last error line, for a refused set-up, which is one user mistake)."""
         status = (STATUS_NAMES[failure.status] if 0 <= failure.status < len(STATUS_NAMES)
                   else failure.status)
         inst, t = failure.instance, self._time
+        head = (f"{inst.name} ({inst.path.name}) returned {status} from {failure.call} at "
+                f"t = {t:.9g} s")
+        if brief:
+            errors = [m for s, m in inst.messages if s >= DISCARD] or [m for _, m in
+                                                                       inst.messages]
+            return head + (f": {errors[-1].splitlines()[-1]}" if errors else "")
         log = inst.log_text()
-        return (f"{inst.name} ({inst.path.name}) returned {status} from {failure.call} at "
-                f"t = {t:.9g} s" + (f"; FMU log:\n{log}" if log else "; the FMU logged nothing"))
+        return head + (f"; FMU log:\n{log}" if log else "; the FMU logged nothing")
 
     def _initialize(self, blocks, visit, t0, stop):
         for comp, block in zip(self.system.components, blocks):
@@ -400,22 +599,32 @@ class Master:
             for block in blocks:
                 block.write(blocks)
 
-    def _loop(self, blocks, visit, times, result):
-        n = len(times) - 1
-        bar = _Progress(times[0], times[-1]) if self.progress else None
+    def _loop(self, blocks, visit, times, stop, result, sink, keep_rows, stop_requested):
+        t0 = self._time
+        bar = _Progress(t0, stop) if self.progress else None
         rows = result.rows
-        for k, t in enumerate(times):
+        t = next(times)
+        while True:
             self._time = t
             self._exchange(blocks, visit)
             row = [t]
             for block in blocks:
                 row.extend(block.cache)
-            rows.append(row)
-            if k == n:
+            if keep_rows:
+                rows.append(row)
+            if sink is not None:
+                sink.write(row)
+            result.count += 1
+            result.last_time = t
+            t_next = next(times, None)
+            if t_next is None:
                 break
-            self._advance(blocks, visit, t, times[k + 1] - t)
+            if stop_requested():
+                raise KeyboardInterrupt
+            self._advance(blocks, visit, t, t_next - t)
             if bar is not None:
-                bar.update(times[k + 1])
+                bar.update(t_next)
+            t = t_next
         if bar is not None:
             bar.close()
 
@@ -474,6 +683,8 @@ class _Progress:
         sys.stderr.flush()
 
 
-__all__ = ["Master", "Result", "CoSimulationError", "AlgebraicLoopError", "feedthrough_order",
+__all__ = ["Master", "Result", "CoSimulationError", "Interrupted", "SetupError",
+           "AlgebraicLoopError", "feedthrough_order", "time_grid", "check_times",
+           "check_value", "check_component", "undriven_inputs",
            "exchange_plan", "real_interface",
            "FEEDTHROUGH", "JACOBI"]

@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
 from pathlib import Path
 
 import numpy as np
 
+from . import cliargs
 from .build import ensure_built
 from .fmu import FmuInstance
+from .outputs import OutputError, check_folder, save_figure, write_atomic
 
 SIGNALS = [f"{n}[{i}]" for n in ("q", "qd", "h", "tip") for i in (1, 2, 3)]
 TAU = ["tau[1]", "tau[2]", "tau[3]"]
@@ -73,19 +76,26 @@ def plot(columns: list[str], data: np.ndarray, path: Path) -> None:
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("SoftArmPlant FMU, open loop (fmpy, 1 ms steps)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
 def run(args) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    """``softarm openloop``; exit 2 with one line for an unwritable ``--out``."""
+    try:
+        out = check_folder(args.out)
+    except OutputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     fmu_dir = ensure_built(Path(args.fmus))
     columns, data = simulate(fmu_dir, stop=args.stop)
-    with open(out / "openloop.csv", "w", newline="") as f:
+
+    def write(f):
         writer = csv.writer(f)
         writer.writerow(columns)
         writer.writerows(data.tolist())
+
+    write_atomic(out / "openloop.csv", write)
     plot(columns, data, out / "openloop.png")
     print(f"wrote {out / 'openloop.csv'} and {out / 'openloop.png'}")
     return 0
@@ -94,4 +104,4 @@ def run(args) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out", help="output folder (default: out)")
     parser.add_argument("--fmus", default="fmus", help="folder of the FMUs (built if stale)")
-    parser.add_argument("--stop", type=float, default=2.0, help="stop time, s")
+    parser.add_argument("--stop", type=cliargs.positive, default=2.0, help="stop time, s")

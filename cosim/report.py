@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .figures import LABELS
+from .outputs import write_atomic
 from .studies import VARIANT_DIR, overshoot, read_metrics
 
 
@@ -183,13 +184,12 @@ def write_report(out: Path) -> Path:
         lines += NOTES.splitlines() + [""]
     with open(out / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
-    lines += ["## Metrics", "", "| " + " | ".join(rows[0].keys()) + " |",
-              "|" + "---|" * len(rows[0])]
+    if rows:
+        lines += ["## Metrics", "", "| " + " | ".join(rows[0].keys()) + " |",
+                  "|" + "---|" * len(rows[0])]
     for r in rows:
         lines.append("| " + " | ".join(_fmt(v) for v in r.values()) + " |")
-    path = out / "claims.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_atomic(out / "claims.md", lambda f: f.write("\n".join(lines) + "\n"))
 
 
 def _fmt(value: str) -> str:

@@ -100,6 +100,8 @@ def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
     controller, plant, and in study 4 sensor and observer). ``sigma_toward_initial``
     overrides the study's sigma-modification variant (MODEL.md)."""
     s = study(number)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed = {seed!r} must be an integer >= 0")
     if sigma_toward_initial is not None:
         s = replace(s, sigma_toward_initial=sigma_toward_initial)
     check_controller(s, controller)

@@ -27,15 +27,17 @@ files, sub-systems, connection transformations) with a message instead of ignori
 
 from __future__ import annotations
 
+import contextlib
+import math
 import shutil
-import tempfile
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from fmpy import read_model_description
 
-from .system import ComponentSpec, Connection, SystemSpec
+from . import scratch
+from .system import ComponentSpec, Connection, InvalidSystem, SystemSpec, check_structure
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -150,83 +152,188 @@ def write_ssd(system: SystemSpec, fmu_dir: str | Path, path: str | Path) -> Path
     return path
 
 
+_BOOLEAN_TEXT = {"true": True, "1": True, "false": False, "0": False}
+
+
 def _parse_value(el: ET.Element, where: str):
+    """The Python value of an ssv:Parameter: float, int or bool by its type element.
+
+    Text that is not a value of the stated type is refused (``seed`` written as
+    ``Integer value="2.7"`` is not read as 2), naming the parameter and the text."""
     for type_ in ("Real", "Integer", "Boolean"):
         v = el.find(f"ssv:{type_}", NS)
-        if v is not None:
-            text = v.get("value")
+        if v is None:
+            continue
+        text = v.get("value")
+        if text is None:
+            raise SSPError(f"{where}: the {type_} value has no 'value' attribute")
+        try:
             if type_ == "Real":
                 return float(text)
             if type_ == "Integer":
-                return int(text)
-            return text.strip().lower() in ("true", "1")
+                return int(text.strip())
+            return _BOOLEAN_TEXT[text.strip()]
+        except (ValueError, KeyError):
+            raise SSPError(f"{where} = {text!r} is not a valid {type_} value") from None
     raise SSPError(f"{where}: only Real, Integer and Boolean parameter values are supported")
 
 
-def read_system(path: str | Path) -> tuple[SystemSpec, Path]:
-    """Read an .ssp archive (extracted to a temporary folder) or an .ssd file.
+def _number(el: ET.Element, attribute: str, default: float, where: str) -> float:
+    """A finite number from an XML attribute (DefaultExperiment times, step sizes)."""
+    text = el.get(attribute)
+    if text is None:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        raise SSPError(f"{where} {attribute} = {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise SSPError(f"{where} {attribute} = {text!r} must be a finite number")
+    return value
 
-    Returns the system (component FMU paths absolute) and the folder it was read from.
+
+def _archive_ssd(path: Path) -> tuple[zipfile.ZipFile, bytes]:
+    try:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise SSPError(f"{path}: not a valid .ssp archive ({exc})") from None
+    if "SystemStructure.ssd" not in archive.namelist():
+        archive.close()
+        raise SSPError(f"{path}: no SystemStructure.ssd in the archive")
+    try:
+        return archive, scratch.read_member(archive, "SystemStructure.ssd", str(path))
+    except (scratch.ArchiveError, zipfile.BadZipFile, EOFError) as exc:
+        archive.close()
+        raise SSPError(f"{path}: SystemStructure.ssd cannot be read ({exc})") from None
+
+
+def _source_member(source: str, where: str) -> str:
+    """An .ssd ``source`` as the archive member it names (relative, inside the archive)."""
+    name = source[2:] if source.startswith("./") else source
+    try:
+        return str(scratch.member_path(name, where))
+    except scratch.ArchiveError as exc:
+        raise SSPError(str(exc)) from None
+
+
+def read_system(path: str | Path) -> tuple[SystemSpec, Path]:
+    """Read an .ssp archive or an .ssd file.
+
+    Of an archive only SystemStructure.ssd (at most ``scratch.MAX_SSD_BYTES``) and the FMUs
+    its components reference are extracted (at most ``scratch.MAX_EXTRACTED_BYTES`` in
+    all), into a scratch folder that is removed when the process exits. Returns the system
+    (component FMU paths absolute) and the folder it was read from. SSPError names the file
+    and the culprit: component, parameter, attribute or member.
     """
     path = Path(path)
     if not path.is_file():
         raise SSPError(f"system file not found: {path}")
+    archive = None
     if zipfile.is_zipfile(path):
-        base = Path(tempfile.mkdtemp(prefix="softarm_ssp_"))
-        with zipfile.ZipFile(path) as z:
-            z.extractall(base)
-        ssd = base / "SystemStructure.ssd"
-        if not ssd.is_file():
-            raise SSPError(f"{path}: no SystemStructure.ssd in the archive")
+        archive, text = _archive_ssd(path)
+        where = f"{path}: SystemStructure.ssd"
     else:
-        base, ssd = path.parent, path
+        if path.stat().st_size > scratch.MAX_SSD_BYTES:
+            raise SSPError(f"{path}: larger than the limit of {scratch.MAX_SSD_BYTES} bytes")
+        text, where = path.read_bytes(), str(path)
     try:
-        root = ET.parse(ssd).getroot()
+        with archive if archive is not None else contextlib.nullcontext():
+            spec, sources = _parse_ssd(text, where)
+            if archive is None:
+                base = path.parent
+            else:
+                members = {}
+                for comp, source in sources.items():
+                    member = _source_member(source, f"{where}: component {comp!r}")
+                    if member not in archive.namelist():
+                        raise SSPError(f"{where}: component {comp!r}: source {source!r} is "
+                                       "not in the archive")
+                    members[comp] = member
+                base = scratch.make_dir("softarm_ssp_")
+                try:
+                    scratch.extract(path, base, sorted(set(members.values())))
+                except scratch.ArchiveError as exc:
+                    scratch.remove(base)
+                    raise SSPError(str(exc)) from None
+                sources = members
+    except zipfile.BadZipFile as exc:
+        raise SSPError(f"{path}: corrupt archive ({exc})") from None
+    for comp in spec.components:
+        comp.fmu = str((base / sources[comp.name]).resolve())
+    return spec, base
+
+
+def _parse_ssd(text: bytes, where: str) -> tuple[SystemSpec, dict[str, str]]:
+    """The system of an .ssd text (component FMUs still unresolved) and each component's
+    ``source``."""
+    try:
+        root = ET.fromstring(text)
     except ET.ParseError as exc:
-        raise SSPError(f"{ssd}: not valid XML: {exc}") from None
+        raise SSPError(f"{where}: not valid XML: {exc}") from None
     system = root.find("ssd:System", NS)
     if system is None:
-        raise SSPError(f"{ssd}: no ssd:System element")
-    components = []
+        raise SSPError(f"{where}: no ssd:System element")
+    components, sources = [], {}
     for el in system.findall("ssd:Elements/*", NS):
         if el.tag != _q("ssd", "Component"):
-            raise SSPError(f"{ssd}: element {el.tag} (sub-systems are not supported)")
+            raise SSPError(f"{where}: element {el.tag} (sub-systems are not supported)")
         name, source = el.get("name"), el.get("source")
-        params = {}
+        if not name:
+            raise SSPError(f"{where}: a component has no name")
+        if name in sources:
+            raise SSPError(f"{where}: two components are named {name!r}")
+        if not source:
+            raise SSPError(f"{where}: component {name!r} has no source (the FMU it "
+                           "instantiates)")
+        sources[name] = source
+        params: dict = {}
         for binding in el.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
             if binding.get("source"):
-                raise SSPError(f"{ssd}: {name}: parameter files ({binding.get('source')}) "
+                raise SSPError(f"{where}: {name}: parameter files ({binding.get('source')}) "
                                "are not supported; inline the values")
             prefix = binding.get("prefix", "")
             for p in binding.findall("ssd:ParameterValues/ssv:ParameterSet/ssv:Parameters/"
                                      "ssv:Parameter", NS):
-                params[prefix + p.get("name")] = _parse_value(p, f"{ssd}: {name}.{p.get('name')}")
-        components.append(ComponentSpec(name, str((base / source).resolve()), params))
+                key = prefix + (p.get("name") or "")
+                if key in params:
+                    raise SSPError(f"{where}: parameter {name}.{key} is given twice")
+                params[key] = _parse_value(p, f"{where}: parameter {name}.{key}")
+        components.append(ComponentSpec(name, source, params))
     connections = []
     for c in system.findall("ssd:Connections/ssd:Connection", NS):
         if len(c):
-            raise SSPError(f"{ssd}: connection {c.get('startElement')}.{c.get('startConnector')}"
-                           " carries a transformation, which the master does not apply")
+            raise SSPError(f"{where}: connection {c.get('startElement')}."
+                           f"{c.get('startConnector')} carries a transformation, which the "
+                           "master does not apply")
         if c.get("startElement") is None or c.get("endElement") is None:
-            raise SSPError(f"{ssd}: connections to the system's own connectors are not "
+            raise SSPError(f"{where}: connections to the system's own connectors are not "
                            "supported")
         connections.append(Connection(c.get("startElement"), c.get("startConnector"),
                                       c.get("endElement"), c.get("endConnector")))
     spec = SystemSpec(root.get("name") or system.get("name"), components, connections,
                       description=system.get("description", ""))
+    try:
+        check_structure(spec)
+    except InvalidSystem as exc:
+        raise SSPError(f"{where}: {exc}") from None
     experiment = root.find("ssd:DefaultExperiment", NS)
     if experiment is not None:
-        spec.start_time = float(experiment.get("startTime", spec.start_time))
-        spec.stop_time = float(experiment.get("stopTime", spec.stop_time))
+        label = f"{where}: DefaultExperiment"
+        spec.start_time = _number(experiment, "startTime", spec.start_time, label)
+        spec.stop_time = _number(experiment, "stopTime", spec.stop_time, label)
         # the project's own annotation wins over libcosim's; "ssc:Annotations" is what
         # earlier versions of the writer wrote (not schema-valid there)
         annotations = (experiment.findall("ssd:Annotations/ssc:Annotation", NS)
                        + experiment.findall("ssc:Annotations/ssc:Annotation", NS))
         for a in sorted(annotations, key=lambda a: a.get("type") == ANNOTATION_TYPE):
             if a.get("type") == ANNOTATION_TYPE and a.find("Master") is not None:
-                spec.step = float(a.find("Master").get("stepSize", spec.step))
+                spec.step = _number(a.find("Master"), "stepSize", spec.step,
+                                    f"{where}: Master annotation")
             elif a.get("type") == OSP_ANNOTATION_TYPE:
                 fixed = a.find("osp:Algorithm/osp:FixedStepAlgorithm", NS)
                 if fixed is not None and fixed.get("baseStepSize"):
-                    spec.step = float(fixed.get("baseStepSize"))
-    return spec, base
+                    spec.step = _number(fixed, "baseStepSize", spec.step,
+                                        f"{where}: FixedStepAlgorithm")
+        if not spec.step > 0:
+            raise SSPError(f"{where}: the communication step {spec.step!r} must be > 0")
+    return spec, sources

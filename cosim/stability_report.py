@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import scenarios
+from . import cliargs, scenarios
 from .master import FEEDTHROUGH, JACOBI
+from .outputs import check_folder
 from .stability import (
     FROZEN,
     HYSTERESIS_MODES,
@@ -223,10 +224,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", required=True,
                    help="kinematic, pdfl, pdfl_hc, passivity, adaptive, adaptive_sigma, or 'all'"
                         " (the study's controllers)")
-    p.add_argument("--step", type=float, default=1e-3, help="communication step, s")
+    p.add_argument("--step", type=cliargs.positive, default=1e-3,
+                   help="communication step, s")
     p.add_argument("--out", default="out/stability", help="folder for the PNGs and JSON")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--tip", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+    p.add_argument("--tip", type=cliargs.finite, nargs=3, default=None, metavar=("X", "Y", "Z"),
                    help="held tip position, m (default: the paper's circle at t = 0)")
     p.add_argument("--hysteresis", choices=HYSTERESIS_MODES, default=LOADING,
                    help="Bouc-Wen linearisation when the plant has hysteresis")
@@ -241,7 +243,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _pairs(study: str, controller: str) -> list[tuple[int, str]]:
-    numbers = sorted(scenarios.STUDIES) if study == "all" else [int(study)]
+    try:
+        numbers = sorted(scenarios.STUDIES) if study == "all" else [int(study)]
+    except ValueError:
+        raise ValueError(f"--study {study!r} must be 1-4 or 'all'") from None
     pairs = []
     for n in numbers:
         s = scenarios.study(n)
@@ -259,13 +264,18 @@ def run(args) -> int:
         pairs = _pairs(args.study, args.controller)
         h_star = args.h_star
         if h_star not in ("path", "zero"):
-            h_star = [float(v) for v in h_star.split(",")]
+            h_star = [cliargs.finite(v) for v in h_star.split(",")]
+            if len(h_star) != 3:
+                raise ValueError(f"--h-star {args.h_star!r}: give path, zero or h1,h2,h3")
         for n, c in pairs:
             scenarios.system(n, c)  # validates the pair (ValueError names the choices)
+        out = check_folder(args.out)
+    except argparse.ArgumentTypeError as exc:
+        print(f"error: --h-star {args.h_star!r}: {exc}", file=sys.stderr)
+        return 2
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
     results = []
     for n, c in pairs:
         a = analyse(n, c, tip=args.tip, step=args.step, hysteresis=args.hysteresis,

@@ -21,10 +21,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
+import multiprocessing
 import os
+import signal
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -32,9 +36,10 @@ import numpy as np
 
 from softarm.controllers import Saturation
 
-from . import scenarios
+from . import cliargs, scenarios, scratch
 from .build import ensure_built
-from .master import CoSimulationError, Master, Result
+from .master import CoSimulationError, Interrupted, Master, Result, check_times
+from .outputs import CsvStream, check_folder, read_json, write_atomic, write_json
 from .system import vector
 
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
@@ -44,6 +49,10 @@ TRANSIENT_END = 2.0  # s
 DEFAULT_BOUNDS = Saturation()
 #: where ``softarm study`` puts the sigma-toward-initial variant of study 4
 VARIANT_DIR = "variant_sigma_toward_initial"
+#: the record of which runs of a study folder completed, in which generation (written last)
+RUNS_FILE = "runs.json"
+#: how long (s) the parent waits for interrupted workers to end their runs
+STOP_GRACE_S = 60.0
 
 
 @dataclass
@@ -95,81 +104,241 @@ def metrics(number: int, controller: str, result: Result,
         wall_s=result.wall_time)
 
 
-def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float | None,
-            out: str | None, seed: int = 1,
-            sigma_toward_initial: bool | None = None) -> tuple[Metrics, Result]:
-    """Run one closed loop (feedthrough ordering); writes its CSV when ``out`` is given.
+#: The columns a study keeps in memory per run (the figures' traces and the metrics).
+TRACE_COLUMNS = ["time", *vector("plant.tip"), *vector("trajectory.tip_d"),
+                 *vector("controller.tau"), "tip_error"]
 
-    On failure the partial CSV is written too and CoSimulationError re-raised.
+
+class _StudySink:
+    """Receives the master's rows as they are computed: appends ``tip_error`` (m) to each
+    row (in place, so a row kept in memory has it too), streams it to the run's CSV and
+    keeps the :data:`TRACE_COLUMNS` only, so memory grows by 11 numbers per sample, not by
+    the ~100 of a row."""
+
+    def __init__(self, stream: CsvStream | None) -> None:
+        self.stream = stream
+        self.trace: list[list[float]] = []
+
+    def header(self, columns: list[str]) -> None:
+        names = [*columns, "tip_error"]
+        self._tip = [columns.index(n) for n in vector("plant.tip")]
+        self._tip_d = [columns.index(n) for n in vector("trajectory.tip_d")]
+        self._keep = [names.index(n) for n in TRACE_COLUMNS]
+        if self.stream is not None:
+            self.stream.header(names)
+
+    def write(self, row: list[float]) -> None:
+        row.append(math.dist([row[i] for i in self._tip], [row[i] for i in self._tip_d]))
+        if self.stream is not None:
+            self.stream.write(row)
+        self.trace.append([row[i] for i in self._keep])
+
+
+@dataclass
+class RunOutcome:
+    """What one run of a study left: its status (completed, interrupted, failed), the rows
+    written, the metrics and trace of a completed run, the error of a failed one."""
+
+    controller: str
+    status: str
+    rows: int = 0
+    t_end: float | None = None
+    metrics: Metrics | None = None
+    trace: tuple[list[str], np.ndarray] | None = None
+    error: str | None = None
+    csv: str | None = None
+
+
+def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float | None,
+            out: str | None, seed: int = 1, sigma_toward_initial: bool | None = None,
+            keep_rows: bool = True,
+            stop_requested: Callable[[], bool] | None = None) -> tuple[Metrics, Result]:
+    """Run one closed loop (feedthrough ordering); streams its CSV into ``out`` when given
+    (``.part`` while running, renamed when it ends: completed, failed or interrupted).
+
+    Returns the metrics and the Result: every row (with ``tip_error``) when ``keep_rows``,
+    else the :data:`TRACE_COLUMNS` only. On failure or interruption the partial CSV is kept
+    and CoSimulationError (Interrupted) re-raised, with ``csv`` set to the file's path.
     """
     system = scenarios.system(number, controller, step=step, seed=seed,
                               sigma_toward_initial=sigma_toward_initial)
     master = Master(system, fmu_dir, progress=False)
-    path = Path(out) / f"study{number}_{controller}.csv" if out else None
+    stream = CsvStream(Path(out) / f"study{number}_{controller}.csv") if out else None
+    sink = _StudySink(stream)
     try:
-        result = master.run(stop_time=stop)
+        result = master.run(stop_time=stop, sink=sink, keep_rows=keep_rows,
+                            stop_requested=stop_requested)
     except CoSimulationError as exc:
-        if path is not None:
-            exc.result.to_csv(path)
+        if stream is not None:
+            exc.result.path = stream.commit() if exc.result.count else stream.discard()
         raise
-    error = tip_error(result)
-    result.columns.append("tip_error")
-    for row, e in zip(result.rows, error.tolist()):
-        row.append(e)
-    if path is not None:
-        result.to_csv(path)
-    return metrics(number, controller, result), result
+    except BaseException:
+        if stream is not None:
+            stream.discard()
+        raise
+    if stream is not None:
+        result.path = stream.commit()
+    if keep_rows:
+        result.columns.append("tip_error")
+    else:
+        result.columns, result.rows = list(TRACE_COLUMNS), sink.trace
+    trace_result = Result(list(TRACE_COLUMNS), sink.trace, wall_time=result.wall_time)
+    return metrics(number, controller, trace_result), result
 
 
-def _worker(args):
+_STOP = None  # in a pool worker: the parent's stop event (set by _init_worker)
+
+
+def _init_worker(stop_event) -> None:
+    """A pool worker ignores Ctrl-C (the terminal sends it to the whole process group):
+    the parent asks it to stop through ``stop_event``, which the master polls between
+    steps, so a worker always ends its run cleanly with every row written."""
+    global _STOP
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _STOP = stop_event
+    scratch.remove_at_worker_exit()
+
+
+def _worker(args) -> RunOutcome:
     number, controller, fmu_dir, step, stop, out, variant = args
+    stop_requested = _STOP.is_set if _STOP is not None else None
+    if stop_requested is not None and stop_requested():
+        return RunOutcome(controller, "not run")
     try:
         m, result = run_one(number, controller, fmu_dir, step, stop, out,
-                            sigma_toward_initial=variant)
+                            sigma_toward_initial=variant, keep_rows=False,
+                            stop_requested=stop_requested)
     except CoSimulationError as exc:
-        return controller, None, None, str(exc)
-    columns = ["time", *vector("plant.tip"), *vector("trajectory.tip_d"),
-               *vector("controller.tau"), "tip_error"]
-    return controller, m, (columns, result.table(columns)), None
+        path = exc.result.path
+        return RunOutcome(controller, "interrupted" if isinstance(exc, Interrupted)
+                          else "failed", exc.result.count,
+                          exc.result.last_time if exc.result.count else None,
+                          error=str(exc), csv=str(path) if path else None)
+    return RunOutcome(controller, "completed", result.count, result.last_time, m,
+                      (result.columns, result.table(result.columns)),
+                      csv=str(result.path) if result.path else None)
+
+
+def _run_tasks(tasks: list[tuple], jobs: int) -> tuple[list[RunOutcome], bool]:
+    """Every task's outcome (in task order) and whether Ctrl-C interrupted them.
+
+    In parallel, Ctrl-C in the parent sets the workers' stop event, cancels the tasks not
+    yet started and waits for the running ones to end their runs (they stop at the next
+    step); a second Ctrl-C stops waiting and shuts the pool down without waiting."""
+    names = [t[1] for t in tasks]
+    if jobs <= 1:
+        outcomes: list[RunOutcome] = []
+        for task in tasks:
+            try:
+                outcomes.append(_worker(task))
+            except KeyboardInterrupt:
+                break
+            if outcomes[-1].status == "interrupted":
+                break
+        done = {o.controller for o in outcomes}
+        interrupted = len(outcomes) < len(tasks) or any(o.status == "interrupted"
+                                                         for o in outcomes)
+        return outcomes + [RunOutcome(c, "not run") for c in names if c not in done], \
+            interrupted
+    context = multiprocessing.get_context()
+    stop_event = context.Event()
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context,
+                               initializer=_init_worker, initargs=(stop_event,))
+    futures = []
+    interrupted = False
+    try:
+        futures = [pool.submit(_worker, t) for t in tasks]
+        wait(futures)
+    except KeyboardInterrupt:
+        interrupted = True
+        stop_event.set()
+        for f in futures:
+            f.cancel()
+        try:
+            wait(futures, timeout=STOP_GRACE_S)
+        except KeyboardInterrupt:
+            pass
+    finally:
+        pool.shutdown(wait=not interrupted, cancel_futures=True)
+    outcomes = []
+    for name, f in zip(names, futures):
+        if f.done() and not f.cancelled() and f.exception() is None:
+            outcomes.append(f.result())
+        elif f.done() and not f.cancelled():
+            outcomes.append(RunOutcome(name, "failed", error=f"{type(f.exception()).__name__}:"
+                                       f" {f.exception()}"))
+        else:
+            outcomes.append(RunOutcome(name, "not run"))
+    outcomes += [RunOutcome(n, "not run") for n in names[len(outcomes):]]
+    return outcomes, interrupted or any(o.status == "interrupted" for o in outcomes)
 
 
 def run_study(number: int, out: str | Path, step: float = 1e-3,
               controllers: list[str] | None = None, fmu_dir: str | Path = "fmus",
               stop: float | None = None, jobs: int | None = None,
               verbose: bool = True, sigma_toward_initial: bool | None = None) -> list[Metrics]:
-    """Run the study's controllers (in parallel processes), write CSVs, metrics and figures."""
+    """Run the study's controllers (in parallel processes), write CSVs, metrics and figures.
+
+    Everything is checked before the first run (controllers, step, stop time, ``jobs``, a
+    writable ``out``). The folder's record ``runs.json`` is written before the runs (the
+    chosen runs "running", their old metrics rows removed) and after them, last: each run's
+    status (completed, interrupted, failed, not run), rows, end time and generation.
+    ``metrics.csv`` only ever holds rows of runs completed in the generation runs.json
+    names for them. Raises Interrupted on Ctrl-C (after recording what completed),
+    CoSimulationError if a run failed, ValueError (OutputError) for a bad argument.
+    """
     s = scenarios.study(number)
     chosen = list(controllers) if controllers else list(s.controllers)
     for c in chosen:
         scenarios.check_controller(s, c)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_times(0.0, s.stop_time if stop is None else stop, step)
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
+    out = check_folder(out)
     fmu_dir = ensure_built(fmu_dir)
     jobs = jobs or min(len(chosen), os.cpu_count() or 1)
+    generation = f"{time.strftime('%Y-%m-%dT%H:%M:%S')}-{os.getpid()}"
+    record = read_json(out / RUNS_FILE)
+    record.setdefault("runs", {})
+    keys = [f"study{number}_{c}" for c in chosen]
+    for key in keys:
+        record["runs"][key] = {"status": "running", "generation": generation}
+    record["generation"] = generation
+    write_metrics(out / "metrics.csv", [], drop=[(number, c) for c in chosen])
+    write_json(out / RUNS_FILE, record)
     tasks = [(number, c, str(fmu_dir), step, stop, str(out), sigma_toward_initial)
              for c in chosen]
     start = time.perf_counter()
-    if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            outcomes = list(pool.map(_worker, tasks))
-    else:
-        outcomes = [_worker(t) for t in tasks]
+    outcomes, interrupted = _run_tasks(tasks, jobs)
     rows, traces, failures = [], {}, []
-    for controller, m, trace, error in outcomes:
-        if error:
-            failures.append(f"{controller}: {error}")
-            continue
-        rows.append(m)
-        traces[controller] = trace
-        if verbose:
-            print(f"study {number} {controller:<15} rms steady {1e3 * m.rms_steady_m:8.3f} mm"
-                  f"  transient {1e3 * m.rms_transient_m:7.2f} mm  max|tau| "
-                  f"{m.max_abs_tau_N:6.1f} N  wall {m.wall_s:5.1f} s")
+    for key, o in zip(keys, outcomes):
+        record["runs"][key] = {"status": o.status, "generation": generation, "rows": o.rows,
+                               "t_end": o.t_end, "csv": o.csv and Path(o.csv).name,
+                               "error": o.error}
+        if o.status == "completed":
+            rows.append(o.metrics)
+            traces[o.controller] = o.trace
+            if verbose:
+                m = o.metrics
+                print(f"study {number} {o.controller:<15} rms steady "
+                      f"{1e3 * m.rms_steady_m:8.3f} mm  transient {1e3 * m.rms_transient_m:7.2f}"
+                      f" mm  max|tau| {m.max_abs_tau_N:6.1f} N  wall {m.wall_s:5.1f} s")
+        elif o.status == "failed":
+            failures.append(f"{o.controller}: {o.error}")
     write_metrics(out / "metrics.csv", rows)
-    if traces:
+    if traces and not interrupted:
         from .figures import study_figures
 
         study_figures(number, s.title, traces, out)
+        record.setdefault("figures", {})[f"study{number}"] = {
+            "generation": generation, "controllers": list(traces)}
+    write_json(out / RUNS_FILE, record)
+    if interrupted:
+        kept = [f"{o.controller} ({o.status}, {o.rows} rows)" for o in outcomes
+                if o.status != "not run"]
+        t_stop = max((o.t_end for o in outcomes if o.t_end is not None), default=0.0)
+        raise Interrupted(f"study {number} interrupted at t = {t_stop:.9g} s; kept in {out}: "
+                          + (", ".join(kept) or "no rows"), Result(["time"]))
     if verbose:
         print(f"study {number}: {len(rows)} controllers in {time.perf_counter() - start:.1f} s "
               f"wall; results in {out}")
@@ -180,20 +349,25 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     return rows
 
 
-def write_metrics(path: Path, rows: list[Metrics]) -> None:
-    """Merge rows into metrics.csv: rows of the same (study, controller) are replaced."""
+def write_metrics(path: Path, rows: list[Metrics],
+                  drop: list[tuple[int, str]] = ()) -> None:
+    """Merge rows into metrics.csv (atomically): rows of the same (study, controller) are
+    replaced, and those of the pairs in ``drop`` removed."""
+    gone = {(m.study, m.controller) for m in rows} | set(drop)
     existing = []
     if path.is_file():
         with open(path, newline="") as f:
             existing = [r for r in csv.DictReader(f)
-                        if not any(int(r["study"]) == m.study and r["controller"] == m.controller
-                                   for m in rows)]
+                        if (int(r["study"]), r["controller"]) not in gone]
     new = [{k: v for k, v in asdict(m).items() if k in METRIC_COLUMNS} for m in rows]
     merged = sorted(existing + new, key=lambda r: (int(r["study"]), _order(r)))
-    with open(path, "w", newline="") as f:
+
+    def write(f):
         writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
         writer.writeheader()
         writer.writerows(merged)
+
+    write_atomic(path, write)
 
 
 def _order(row) -> int:
@@ -209,12 +383,14 @@ def read_metrics(path: str | Path) -> list[dict]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("number", help="study number 1-4, or 'all'")
     parser.add_argument("--out", default="out", help="output folder (default: out)")
-    parser.add_argument("--step", type=float, default=1e-3, help="communication step, s")
+    parser.add_argument("--step", type=cliargs.positive, default=1e-3,
+                        help="communication step, s")
     parser.add_argument("--controllers", default=None,
                         help="comma-separated subset, e.g. pdfl,passivity")
-    parser.add_argument("--stop", type=float, default=None, help="stop time, s (default 10)")
+    parser.add_argument("--stop", type=cliargs.positive, default=None,
+                        help="stop time, s (default 10)")
     parser.add_argument("--fmus", default="fmus", help="FMU folder (rebuilt when stale)")
-    parser.add_argument("--jobs", type=int, default=None, help="parallel processes")
+    parser.add_argument("--jobs", type=cliargs.count, default=None, help="parallel processes")
     parser.add_argument("--no-report", action="store_true", help="skip the claims report")
     parser.add_argument("--sigma-toward-initial", action="store_true",
                         help="variant: sigma modification leaks toward the initial estimates "
@@ -222,32 +398,51 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    """``softarm study``: exit 0, 1 when a run failed, 2 for a mistake in the arguments
+    (checked before any run, the variant's included), 130 on Ctrl-C."""
     try:
         numbers = (sorted(scenarios.STUDIES) if args.number == "all"
                    else [_study_number(args.number)])
+        controllers = args.controllers.split(",") if args.controllers else None
+        for n in numbers:
+            s = scenarios.study(n)
+            for c in controllers or ():
+                if len(numbers) == 1:
+                    scenarios.check_controller(s, c)
+            check_times(0.0, s.stop_time if args.stop is None else args.stop, args.step)
+        if controllers and len(numbers) > 1:
+            known = {c for n in numbers for c in scenarios.study(n).controllers}
+            unknown = [c for c in controllers if c not in known]
+            if unknown:
+                raise ValueError(f"no study has the controller {unknown[0]!r}")
+        check_folder(args.out)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    controllers = args.controllers.split(",") if args.controllers else None
     status = 0
-    for n in numbers:
-        try:
-            run_study(n, args.out, step=args.step, controllers=controllers, fmu_dir=args.fmus,
-                      stop=args.stop, jobs=args.jobs,
-                      sigma_toward_initial=True if args.sigma_toward_initial else None)
-        except (CoSimulationError, ValueError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            status = 1
+    runs = [(n, Path(args.out), [c for c in controllers if c in scenarios.study(n).controllers]
+             if controllers else None, args.jobs,
+             True if args.sigma_toward_initial else None) for n in numbers]
     if 4 in numbers and not args.sigma_toward_initial and (
             controllers is None or "adaptive_sigma" in controllers):
         # the documented variant of the claims report (MODEL.md: sigma toward theta_0)
+        runs.append((4, Path(args.out) / VARIANT_DIR, ["adaptive_sigma"], 1, True))
+    for n, out, chosen, jobs, variant in runs:
+        if chosen == []:
+            continue
         try:
-            run_study(4, Path(args.out) / VARIANT_DIR, step=args.step,
-                      controllers=["adaptive_sigma"], fmu_dir=args.fmus, stop=args.stop,
-                      jobs=1, sigma_toward_initial=True)
+            run_study(n, out, step=args.step, controllers=chosen, fmu_dir=args.fmus,
+                      stop=args.stop, jobs=jobs, sigma_toward_initial=variant)
+        except Interrupted as exc:
+            print(str(exc), file=sys.stderr)
+            status = 130
+            break
         except CoSimulationError as exc:
             print(f"error: {exc}", file=sys.stderr)
             status = 1
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     if not args.no_report and (Path(args.out) / "metrics.csv").is_file():
         from .report import write_report
 

@@ -57,6 +57,31 @@ class SystemSpec:
         return path
 
 
+class InvalidSystem(ValueError):
+    """A system that cannot be run as described (the message names the culprit)."""
+
+
+def check_structure(system: SystemSpec) -> None:
+    """Refuse what would otherwise run silently wrong: two components with one name, a
+    connection to a component that does not exist, two connections into one input."""
+    seen: set[str] = set()
+    for comp in system.components:
+        if comp.name in seen:
+            raise InvalidSystem(f"system {system.name!r}: two components are named "
+                                f"{comp.name!r}")
+        seen.add(comp.name)
+    drivers: dict[tuple[str, str], Connection] = {}
+    for con in system.connections:
+        for end in (con.source, con.target):
+            if end not in seen:
+                raise InvalidSystem(f"connection {con}: system {system.name!r} has no "
+                                    f"component {end!r}")
+        first = drivers.setdefault((con.target, con.input), con)
+        if first is not con:
+            raise InvalidSystem(f"system {system.name!r}: input {con.target}.{con.input} is "
+                                f"driven by two connections ({first}; {con})")
+
+
 def vector(name: str, size: int = 3) -> list[str]:
     """FMI names of a vector variable: name[1] .. name[size]."""
     return [f"{name}[{i}]" for i in range(1, size + 1)]

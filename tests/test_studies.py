@@ -91,4 +91,4 @@ def test_study_cli_rejects_unknown_studies_and_controllers(tmp_path):
     assert bad.returncode == 2 and "study 5 does not exist" in bad.stderr
     bad = subprocess.run([sys.executable, "-m", "cosim.cli", "study", "1", "--controllers",
                           "pdfl,foo", "--out", str(tmp_path)], capture_output=True, text=True)
-    assert bad.returncode == 1 and "study 1 has no controller 'foo'" in bad.stderr
+    assert bad.returncode == 2 and "study 1 has no controller 'foo'" in bad.stderr

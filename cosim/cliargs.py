@@ -1,0 +1,53 @@
+"""Checked command-line arguments: every user mistake is one line naming the value, exit 2.
+
+Numbers are parsed by :func:`number` (argparse ``type=``), which refuses what no run can
+use: ``--stop inf``, ``--step 0``, ``--seed -1``, non-numeric text. :class:`Parser` makes
+argparse's own errors (unknown option, missing argument, a refused value) one line
+``softarm <command>: error: argument --stop: ...`` with exit code 2, instead of usage text.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit code 2); its subparsers are Parsers too."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"{self.prog}: error: {message} (see {self.prog} -h)", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def number(kind: type = float, *, minimum: float | None = None, above: float | None = None,
+           finite: bool = True) -> Callable[[str], float | int]:
+    """An argparse ``type`` for a number: ``kind`` (float or int), finite unless
+    ``finite=False``, at least ``minimum`` and/or strictly above ``above``."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if finite and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
+        if above is not None and not value > above:
+            raise argparse.ArgumentTypeError(f"{text!r} must be > {above:g}")
+        if minimum is not None and not value >= minimum:
+            raise argparse.ArgumentTypeError(f"{text!r} must be >= {minimum:g}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names the type in some messages
+    return parse
+
+
+#: The common kinds: a time or step (s) > 0, a stop time (finite), a count or seed >= 0.
+positive = number(float, above=0.0)
+finite = number(float)
+count = number(int, minimum=1)
+seed = number(int, minimum=0)
+
+__all__ = ["Parser", "number", "positive", "finite", "count", "seed"]
