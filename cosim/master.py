@@ -304,8 +304,8 @@ def check_times(t0: float, stop: float, step: float) -> None:
     if not stop > t0:
         raise ValueError(f"stop time {stop} must be after the start time {t0}")
     if (stop - t0) / step > 2.0**53:
-        raise ValueError(f"stop time {stop} is {(stop - t0) / step:.3g} steps of {step} s "
-                         "away: more than 2^53, the times would repeat")
+        raise ValueError(f"stop time {stop} is more than 2^53 steps of {step} s after the "
+                         f"start time {t0}: the times would repeat")
 
 
 def check_value(where: str, type_: str, value) -> None:
