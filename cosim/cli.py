@@ -7,6 +7,9 @@
     softarm openloop [--out DIR]
     softarm bench [--json]
     softarm stability --study N --controller C [--step H] [--out DIR] [--json]
+
+Exit codes: 0 done, 1 a simulation failed, 2 a mistake in the input (one line on stderr naming
+the file, component, parameter, option or value), 130 interrupted (Ctrl-C; rows kept).
 """
 
 from __future__ import annotations
