@@ -28,6 +28,7 @@ from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
 from softarm.plant import SoftArmModel
 
+from . import cliargs
 from .build import ensure_built, slave_class
 from .fmu import FmuInstance
 
@@ -154,8 +155,10 @@ def run(args) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--fmus", default="fmus", help="folder of the FMUs (rebuilt if stale)")
-    parser.add_argument("--calls", type=int, default=2000, help="calls per timing run")
-    parser.add_argument("--repeats", type=int, default=7, help="timing runs (median taken)")
+    parser.add_argument("--calls", type=cliargs.count, default=2000,
+                        help="calls per timing run")
+    parser.add_argument("--repeats", type=cliargs.count, default=7,
+                        help="timing runs (median taken)")
     parser.add_argument("--quick", action="store_true",
                         help="2 s co-simulations and one repeat (a rough look)")
     parser.add_argument("--scaling", action="store_true",

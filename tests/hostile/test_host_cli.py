@@ -260,3 +260,34 @@ def test_run_cli_reports_an_fmu_refusing_its_parameters_in_one_line(built_fmus, 
     assert len(lines) == 1 and lines[0].startswith(
         f"error: {bad}: controller (PDFLController.fmu) returned fmi2Error from "), cli.stderr
     assert not (tmp_path / "out" / "results.csv").exists()
+
+
+BENCH_CASES = [
+    (["--calls", "0"], _arg("bench", "--calls", "'0' must be >= 1")),
+    (["--repeats", "0"], _arg("bench", "--repeats", "'0' must be >= 1")),
+    (["--repeats", "2.5"], _arg("bench", "--repeats", "'2.5' is not an integer")),
+]
+
+
+@pytest.mark.parametrize("extra,message", BENCH_CASES, ids=[" ".join(c[0]) for c in BENCH_CASES])
+def test_bench_refuses_bad_counts(extra, message, capsys):
+    assert _refusal(["bench", *extra], capsys) == message
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["run"], "softarm run: error: the following arguments are required: system "
+     "(see softarm run -h)"),
+    (["launch"], "softarm: error: argument command: invalid choice: 'launch' (choose from "
+     "'build', 'run', 'study', 'export-ssp', 'openloop', 'stability', 'bench'"),
+    (["run", "x.ssp", "--speed", "2"], "softarm: error: unrecognized arguments: --speed 2 "
+     "(see softarm -h)"),
+], ids=["missing-system", "unknown-command", "unknown-option"])
+def test_argparse_mistakes_are_one_line(argv, message, capsys):
+    # the command list is compared up to 'bench': other subcommands may follow it
+    line = _refusal(argv, capsys)
+    assert line == message if argv != ["launch"] else line.startswith(message)
+
+
+def test_run_of_a_missing_system_file(tmp_path, capsys):
+    assert _refusal(["run", tmp_path / "nope.ssp"], capsys) == (
+        f"error: system file not found: {tmp_path / 'nope.ssp'}")
