@@ -10,12 +10,21 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from collections.abc import Callable
+
+#: What argparse should read as a negative number, not an option: its own pattern misses
+#: exponents and inf/nan, so ``--step -1e-3`` ended in "expected one argument".
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.I)
 
 
 class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit code 2); its subparsers are Parsers too."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message: str) -> None:  # type: ignore[override]
         print(f"{self.prog}: error: {message} (see {self.prog} -h)", file=sys.stderr)

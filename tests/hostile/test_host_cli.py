@@ -68,10 +68,11 @@ def _arg(command: str, option: str, text: str) -> str:
 RUN_CASES = [
     (["--stop", "inf"], _arg("run", "--stop", "'inf' must be a finite number")),
     (["--stop", "nan"], _arg("run", "--stop", "'nan' must be a finite number")),
-    (["--stop=-inf"], _arg("run", "--stop", "'-inf' must be a finite number")),
+    (["--stop", "-inf"], _arg("run", "--stop", "'-inf' must be a finite number")),
     (["--stop", "ten"], _arg("run", "--stop", "'ten' is not a number")),
     (["--step", "0"], _arg("run", "--step", "'0' must be > 0")),
-    (["--step=-1e-3"], _arg("run", "--step", "'-1e-3' must be > 0")),
+    (["--step", "-1e-3"], _arg("run", "--step", "'-1e-3' must be > 0")),
+    (["--step=-.5E2"], _arg("run", "--step", "'-.5E2' must be > 0")),
     (["--step", "inf"], _arg("run", "--step", "'inf' must be a finite number")),
     (["--step", "nan"], _arg("run", "--step", "'nan' must be a finite number")),
     (["--step", "1ms"], _arg("run", "--step", "'1ms' is not a number")),
