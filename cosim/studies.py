@@ -245,7 +245,7 @@ def _run_tasks(tasks: list[tuple], jobs: int) -> tuple[list[RunOutcome], bool]:
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context,
                                initializer=_init_worker, initargs=(stop_event,))
     futures = []
-    interrupted = False
+    interrupted = stuck = False
     try:
         futures = [pool.submit(_worker, t) for t in tasks]
         wait(futures)
@@ -255,11 +255,14 @@ def _run_tasks(tasks: list[tuple], jobs: int) -> tuple[list[RunOutcome], bool]:
         for f in futures:
             f.cancel()
         try:
-            wait(futures, timeout=STOP_GRACE_S)
+            stuck = bool(wait(futures, timeout=STOP_GRACE_S).not_done)
         except KeyboardInterrupt:
-            pass
+            stuck = True
     finally:
-        pool.shutdown(wait=not interrupted, cancel_futures=True)
+        # the workers are idle once every future is done: wait for them, or the pool's exit
+        # hook writes to its closed wake-up pipe (a traceback at exit); wait only when a
+        # worker did not stop in time or a second Ctrl-C said not to
+        pool.shutdown(wait=not stuck, cancel_futures=True)
     outcomes = []
     for name, f in zip(names, futures):
         if f.done() and not f.cancelled() and f.exception() is None:
