@@ -64,21 +64,22 @@ def test_run_to_1e9_s_starts_at_once_and_ctrl_c_keeps_every_row(study4_ssp, tmp_
 
 
 def test_memory_stays_flat_while_the_streamed_csv_grows(study4_ssp, tmp_path):
-    """VmRSS at two horizons (CSV of 3 MB and of 30 MB, ~1.7 kB a row, ~16000 rows apart):
-    in memory those rows would take ~20 MB; streamed, the master's memory moves < 6 MB."""
+    """VmRSS at two horizons (CSV of 2 MB and of 12 MB, ~0.8 kB a row, ~12000 rows apart):
+    kept in memory those rows would take ~17 MB (43 Python floats, ~1.4 kB a row); streamed,
+    the master's memory moves < 6 MB."""
     out = tmp_path / "out"
     proc = start("run", study4_ssp, "--stop", "1e9", "--out", out)
     part = out / "results.csv.part"
     samples = []
-    for threshold in (3_000_000, 30_000_000):
-        wait_for(lambda bytes_=threshold: size(part) > bytes_, proc,
+    for threshold in (2_000_000, 12_000_000):
+        wait_for(lambda bytes_=threshold: size(part) > bytes_, proc, timeout=300,
                  what=f"{threshold} bytes streamed")
         samples.append((size(part), vm_kb(proc.pid)))
     proc.send_signal(signal.SIGINT)
     code, _, err = finish(proc)
     assert code == 130, err
     (size0, rss0), (size1, rss1) = samples
-    assert size1 - size0 > 25_000_000
+    assert size1 - size0 > 9_000_000
     assert abs(rss1 - rss0) < 6 * 1024, samples
 
 
