@@ -48,8 +48,11 @@ _LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
 
 
 def load_description(fmu_path: str | Path):
-    """(modelDescription, unzip directory) of an FMU, extracted once per process."""
+    """(modelDescription, unzip directory) of an FMU, extracted once per process; an FMU
+    already extracted (a folder, e.g. a campaign worker's copy) is used in place."""
     key = str(Path(fmu_path).resolve())
+    if key not in _UNZIPPED and Path(key).is_dir():
+        _UNZIPPED[key] = (read_model_description(key), key)
     if key not in _UNZIPPED:
         if not Path(key).is_file():
             raise FileNotFoundError(f"FMU not found: {key} (build the FMUs with 'softarm build')")

@@ -35,7 +35,7 @@ from softarm.controllers import Saturation
 from . import scenarios
 from .build import ensure_built
 from .master import CoSimulationError, Master, Result
-from .system import vector
+from .system import SystemSpec, vector
 
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
                   "saturated_fraction", "chattering_N", "wall_s"]
@@ -104,21 +104,27 @@ def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float
     """
     system = scenarios.system(number, controller, step=step, seed=seed,
                               sigma_toward_initial=sigma_toward_initial)
-    master = Master(system, fmu_dir, progress=False)
     path = Path(out) / f"study{number}_{controller}.csv" if out else None
     try:
-        result = master.run(stop_time=stop)
+        result = simulate(system, fmu_dir, stop)
     except CoSimulationError as exc:
         if path is not None:
             exc.result.to_csv(path)
         raise
+    if path is not None:
+        result.to_csv(path)
+    return metrics(number, controller, result), result
+
+
+def simulate(system: SystemSpec, fmu_dir: str | Path, stop: float | None) -> Result:
+    """Run a study's loop (feedthrough ordering, stop time in s or the system's) and append
+    the ``tip_error`` column (m) that :func:`metrics` reads; CoSimulationError on failure."""
+    result = Master(system, fmu_dir, progress=False).run(stop_time=stop)
     error = tip_error(result)
     result.columns.append("tip_error")
     for row, e in zip(result.rows, error.tolist()):
         row.append(e)
-    if path is not None:
-        result.to_csv(path)
-    return metrics(number, controller, result), result
+    return result
 
 
 def _worker(args):

@@ -1,0 +1,218 @@
+"""Run a campaign on Dask: check the spec against the FMUs, submit one task per missing
+(draw, controller), store each row as it finishes, report progress.
+
+``workers=N`` starts a ``LocalCluster`` of N single-threaded worker processes (default: the
+machine's cores); ``scheduler="tcp://host:8786"`` uses an existing cluster instead. A worker
+that dies has its running task rerun elsewhere by Dask (``distributed.scheduler.
+allowed-failures``, 3 by default); a task that kills workers more often than that is recorded
+as failed with Dask's message.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from fmpy import read_model_description
+
+from . import design
+from .runner import DIVERGED, FAILED, FmuShipment, Loop, Task, fmu_blobs, run_id, run_on_worker
+from .spec import CampaignSpec, SpecError, check_against, resolve
+from .store import Store, schema
+
+SPEC_RECORD = "spec.json"
+LOG = "campaign.log"
+
+
+def check_parameters(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path
+                     ) -> dict[str, tuple[str, tuple[str, ...]]]:
+    """Check every spec parameter against the model description of its instance's FMU in
+    every controller's system; returns name -> (instance, FMI variable names). SpecError
+    (one line) on an unknown instance or variable, a non-parameter, a type or range clash."""
+    descriptions: dict[str, dict] = {}
+    targets: dict[str, tuple[str, tuple[str, ...]]] = {}
+    for controller, system in loop.systems.items():
+        names = [c.name for c in system.components]
+        for p in spec.parameters:
+            if p.instance not in names:
+                raise SpecError(f"{spec.source}: parameter {p.name!r}: the loop of "
+                                f"{loop.label} (controller {controller!r}) has no instance "
+                                f"{p.instance!r}; its instances: {', '.join(names)}")
+            fmu = system.component(p.instance).fmu
+            path = Path(fmu) if fmu.endswith(".fmu") else Path(fmu_dir) / f"{fmu}.fmu"
+            if fmu not in descriptions:
+                if not path.is_file():
+                    raise SpecError(f"{spec.source}: parameter {p.name!r}: FMU {path} not found "
+                                    "(build the FMUs with 'softarm build')")
+                md = read_model_description(str(path))
+                descriptions[fmu] = {v.name: v for v in md.modelVariables}
+            variables = descriptions[fmu]
+            check_against(spec, p, variables, Path(fmu).stem, controller)
+            found = (p.instance, tuple(v.name for v in resolve(p, variables)))
+            if targets.setdefault(p.name, found) != found:
+                raise SpecError(f"{spec.source}: parameter {p.name!r} names different "
+                                f"variables for different controllers: {targets[p.name]} "
+                                f"and {found}")
+    return targets
+
+
+def tasks(spec: CampaignSpec) -> list[Task]:
+    """One task per (draw, controller), draw-major: every controller gets the same draw."""
+    return [Task(run_id(i, c), i, c, values)
+            for i, values in enumerate(design.draws(spec)) for c in spec.controllers]
+
+
+def fingerprint(spec: CampaignSpec) -> dict:
+    """What decides the rows (the spec without its file name), for ``--resume``."""
+    record = asdict(spec)
+    record.pop("source")
+    record.pop("extra")
+    return json.loads(json.dumps(record))
+
+
+def _check_resume(spec: CampaignSpec, store: Store, resume: bool) -> None:
+    record = store.out / SPEC_RECORD
+    if store.has_results() and not resume:
+        raise SpecError(f"{store.out} already holds campaign results: add --resume to "
+                        "complete them, or choose another --out")
+    if resume and record.is_file():
+        saved = json.loads(record.read_text())
+        if saved != fingerprint(spec):
+            changed = sorted(k for k in saved.keys() | fingerprint(spec).keys()
+                             if saved.get(k) != fingerprint(spec).get(k))
+            raise SpecError(f"{spec.source}: --resume with a spec that differs from the one "
+                            f"{store.out} was run with (keys: {', '.join(changed)})")
+    record.write_text(json.dumps(fingerprint(spec), indent=1) + "\n")
+
+
+class ProgressLog:
+    """A line ``done/total, failed, diverged, rate`` every ``every_s`` seconds (and at the end)
+    into ``DIR/campaign.log``, echoed to ``echo`` (stderr when it is not a terminal)."""
+
+    def __init__(self, path: Path, total: int, echo: Callable[[str], None] | None,
+                 every_s: float = 10.0) -> None:
+        self.path, self.total, self.echo, self.every_s = path, total, echo, every_s
+        self.done = self.failed = self.diverged = 0
+        self.start = self.last = time.monotonic()
+
+    def line(self, text: str) -> None:
+        with open(self.path, "a") as f:
+            f.write(time.strftime("%Y-%m-%dT%H:%M:%S ") + text + "\n")
+        if self.echo is not None:
+            self.echo(text)
+
+    def update(self, row: dict) -> None:
+        self.done += 1
+        self.failed += row["status"] == FAILED
+        self.diverged += row["status"] == DIVERGED
+        now = time.monotonic()
+        if now - self.last >= self.every_s or self.done == self.total:
+            self.last = now
+            rate = 60.0 * self.done / max(now - self.start, 1e-9)
+            self.line(f"campaign: {self.done}/{self.total} runs, {self.failed} failed, "
+                      f"{self.diverged} diverged, {rate:.1f} runs/min")
+
+
+@dataclass
+class Outcome:
+    store: Store
+    submitted: int
+    skipped: int
+    wall_s: float
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str | Path,
+                 workers: int | None = None, scheduler: str | None = None,
+                 resume: bool = False, log_every_s: float = 10.0,
+                 tty: bool | None = None, local_directory: str | None = None) -> Outcome:
+    """Run what is missing of the campaign into ``out``; returns the store and counts."""
+    targets = check_parameters(spec, loop, fmu_dir)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    factors = [(p.name, p.dist == "integers") for p in spec.factors]
+    store = Store(out, schema(factors, list(loop.metric_names)), list(spec.controllers))
+    _check_resume(spec, store, resume)
+    everything = tasks(spec)
+    done = store.done()
+    todo = [t for t in everything if t.run_id not in done]
+    tty = sys.stderr.isatty() if tty is None else tty
+    progress = ProgressLog(out / LOG, len(todo), None if tty else _stderr, log_every_s)
+    start = time.perf_counter()
+    if todo:
+        progress.line(f"campaign {spec.source}: {len(todo)} runs to do "
+                      f"({len(everything) - len(todo)} already in {out})")
+        try:
+            _submit(todo, spec, loop, targets, fmu_blobs(loop, fmu_dir), workers, scheduler,
+                    store, progress, tty, local_directory)
+        finally:
+            store.combine()  # also on an interrupt: every finished run in runs.parquet
+    else:
+        store.combine()
+    return Outcome(store, len(todo), len(everything) - len(todo),
+                   time.perf_counter() - start)
+
+
+def _client(workers: int | None, scheduler: str | None, local_directory: str | None):
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                           processes=True, dashboard_address=":0",
+                           local_directory=local_directory)
+    return Client(cluster), cluster
+
+
+def _submit(todo, spec, loop, targets, blobs, workers, scheduler, store, progress, tty,
+            local_directory) -> None:
+    from distributed import as_completed
+
+    client, cluster = _client(workers, scheduler, local_directory)
+    try:
+        progress.line(f"dashboard: {client.dashboard_link}")
+        shipment = FmuShipment(blobs)
+        client.register_plugin(shipment, name=shipment.name)
+        tag = design_tag(spec)
+        futures = [client.submit(run_on_worker, t, loop, targets, spec.fixed, shipment.name,
+                                 key=f"softarm-run-{tag}-{t.run_id}", pure=False)
+                   for t in todo]
+        by_key = {f.key: t for f, t in zip(futures, todo)}
+        if tty:
+            from distributed import progress as bar
+
+            threading.Thread(target=bar, args=(futures,), kwargs={"notebook": False},
+                             daemon=True).start()
+        for future in as_completed(futures):
+            task = by_key[future.key]
+            if future.status == "finished":
+                row = future.result()
+            else:  # the task itself raised or killed its workers: record, carry on
+                exc = future.exception()
+                row = {"run_id": task.run_id, "draw": task.draw, "controller": task.controller,
+                       "status": FAILED, "error": f"{type(exc).__name__}: {exc}",
+                       **task.values, "worker": None}
+            store.append(row)
+            progress.update(row)
+            future.release()
+        client.unregister_worker_plugin(shipment.name)  # its teardown removes the FMUs
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def design_tag(spec: CampaignSpec) -> str:
+    """A short hash of the spec's fingerprint: keeps Dask keys of two campaigns apart."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(fingerprint(spec), sort_keys=True).encode()).hexdigest()[:8]
