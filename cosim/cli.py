@@ -7,6 +7,7 @@
     softarm openloop [--out DIR]
     softarm bench [--json]
     softarm stability --study N --controller C [--step H] [--out DIR] [--json]
+    softarm campaign SPEC.toml --out DIR [--workers N] [--scheduler ADDRESS] [--resume]
 """
 
 from __future__ import annotations
@@ -109,6 +110,11 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("bench", help="benchmark the model and the FMUs (prints figures)")
     bench.add_arguments(p)
     p.set_defaults(func=bench.run)
+
+    # issue 14: robustness campaigns on Dask (registered by its own package)
+    from .campaign.cli import register as register_campaign
+
+    register_campaign(sub)
 
     args = parser.parse_args(argv)
     return args.func(args)
