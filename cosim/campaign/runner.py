@@ -97,6 +97,13 @@ def study_metrics(number: int, system: SystemSpec, result: Result) -> dict[str, 
     return {name: getattr(m, name) for name in STUDY_METRICS}
 
 
+def final_values(columns: tuple[str, ...], system: SystemSpec, result: Result
+                 ) -> dict[str, float]:
+    """Metrics = the recorded signals ``columns`` (``instance.variable``) at the stop time:
+    for loops that are not a study's (e.g. a function evaluated by an FMU)."""
+    return {c: float(result.column(c)[-1]) for c in columns}
+
+
 def study_loop(number: int, controllers: tuple[str, ...], step: float = 1e-3,
                stop: float | None = None) -> Loop:
     """The loop of study ``number`` (``cosim.scenarios``) for each controller."""
