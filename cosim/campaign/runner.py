@@ -21,6 +21,7 @@ import io
 import math
 import shutil
 import threading
+import warnings
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -238,7 +239,10 @@ def run_on_worker(task: Task, loop: Loop, targets: dict, fixed: dict, plugin: st
     """The Dask task: one run on this worker's copy of the FMUs; the row names the worker."""
     worker = get_worker()
     shipment = worker.plugins[plugin]
-    with shipment.lock:
+    with shipment.lock, warnings.catch_warnings():
+        # numpy's overflow warnings of a diverging plant would flood the workers' logs; the
+        # run's status and message already say what happened
+        warnings.simplefilter("ignore", RuntimeWarning)
         row = evaluate_run(task, loop, targets, shipment.fmu_dir, fixed)
     row["worker"] = worker.address
     return row

@@ -82,10 +82,11 @@ class Store:
         """Merge the parts into runs.parquet (atomically); returns the table."""
         _, parts = self._tables()
         table = self.rows()
+        parts = [p for p in parts if p.exists()]
         tmp = self.out / (RUNS + ".tmp")
         pq.write_table(table, tmp)
         os.replace(tmp, self.out / RUNS)
-        for p in parts:
+        for p in parts + sorted(self.parts.glob("*.tmp")):  # .tmp: cut off by a kill
             p.unlink()
         if not any(self.parts.iterdir()):
             self.parts.rmdir()

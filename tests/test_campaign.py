@@ -1,0 +1,431 @@
+"""Robustness campaigns (issue #14) on a real LocalCluster with 2 worker processes and the
+real FMUs, short horizons: rows, columns and statuses; reproducibility across worker counts;
+a worker killed mid-campaign and a campaign killed and resumed, each losing nothing; a Sobol
+design on the Ishigami function (a tiny test FMU) recovering its known indices."""
+
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from cosim.build import build_all
+from cosim.campaign import design, summary
+from cosim.campaign.driver import check_parameters, run_campaign, tasks
+from cosim.campaign.report import claim_sections
+from cosim.campaign.runner import (
+    STUDY_METRICS,
+    TIMING_METRICS,
+    Loop,
+    final_values,
+    study_loop,
+)
+from cosim.campaign.spec import CampaignSpec, Parameter, SpecError, load_spec, parse_spec
+from cosim.cli import main
+from cosim.system import ComponentSpec, SystemSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Statuses of every kind at a 0.3 s horizon: m < 0 is refused by the plant (failed), a
+# controller model 1e3-1e6 N/m with force bounds of 1e7 N throws the arm out of range
+# (diverged: discarded steps or tracking errors of kilometres), some runs stay ok.
+STATUS_SPEC = """
+study = 2
+controllers = ["pdfl", "passivity", "adaptive"]
+stop = 0.3
+samples = 10
+design = "monte-carlo"
+seed = 3
+[parameters]
+"plant.m" = { dist = "uniform", low = -0.04, high = 0.2 }
+"controller.K_hat" = { dist = "uniform", low = 1000.0, high = 1000000.0 }
+"plant.K[2]" = { dist = "normal", mean = 1700.0, std = 100.0 }
+"controller.tau_max" = { value = 1e7 }
+"""
+FACTORS = ["plant.m", "controller.K_hat", "plant.K[2]"]
+COMPARED = [m for m in STUDY_METRICS if m not in TIMING_METRICS]
+
+
+def write_spec(tmp_path, text, name="spec.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def campaign_cli(*args):
+    """``softarm campaign`` in a subprocess (the worktree's code), its CompletedProcess."""
+    env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'components'}")
+    return subprocess.run([sys.executable, "-m", "cosim.cli", "campaign", *map(str, args)],
+                          capture_output=True, text=True, env=env, timeout=300)
+
+
+def rows(out):
+    return pq.read_table(Path(out) / "runs.parquet").to_pandas()
+
+
+def assert_same_rows(a, b):
+    """Same run_ids in the same order, bit-identical drawn values, statuses and metrics."""
+    assert a["run_id"].tolist() == b["run_id"].tolist()
+    for column in ["draw", "controller", "status", *FACTORS]:
+        assert a[column].tolist() == b[column].tolist(), column
+    for m in COMPARED:
+        np.testing.assert_array_equal(a[m].to_numpy(), b[m].to_numpy(), err_msg=m)
+
+
+@pytest.fixture(scope="module")
+def spec_file(tmp_path_factory):
+    return write_spec(tmp_path_factory.mktemp("spec"), STATUS_SPEC)
+
+
+@pytest.fixture(scope="module")
+def two_workers(built_fmus, spec_file, tmp_path_factory):
+    """The status campaign through ``softarm campaign`` with 2 workers (in process)."""
+    out = tmp_path_factory.mktemp("two_workers")
+    code = main(["campaign", str(spec_file), "--out", str(out), "--workers", "2",
+                 "--fmus", str(built_fmus)])
+    assert code == 0
+    return out
+
+
+# -- the spec, checked before anything runs --------------------------------------------------
+@pytest.mark.parametrize("entry, message", [
+    ('"plant.KK[1]" = { dist = "uniform", low = 1.0, high = 2.0 }',
+     "parameter 'plant.KK[1]': the FMU SoftArmPlant (instance 'plant', controller 'pdfl') "
+     "has no variable 'KK[1]'"),
+    ('"sensor.seed" = { dist = "integers", low = 0, high = 10 }',
+     "parameter 'sensor.seed': the loop of study 2 (controller 'pdfl') has no instance "
+     "'sensor'; its instances: trajectory, controller, plant"),
+    ('"controller.Kp[1]" = { dist = "uniform", low = 1.0, high = 2.0 }',
+     "parameter 'controller.Kp[1]': the FMU PassivityController (instance 'controller', "
+     "controller 'passivity') has no variable 'Kp[1]'"),
+    ('"plant.q[1]" = { dist = "uniform", low = 0.0, high = 0.01 }',
+     "parameter 'plant.q[1]': SoftArmPlant.q[1] is an output, not a parameter"),
+    ('"plant.m" = { dist = "lognormal", mean = 1.0, std = 2.0 }',
+     "parameters.'plant.m'.dist = 'lognormal' must be one of uniform, normal, integers"),
+    ('"plant.m" = { dist = "uniform", low = 0.2, high = 0.1 }',
+     "parameters.'plant.m'.high = 0.1 must be > low = 0.2"),
+    ('"plant.hysteresis" = { dist = "uniform", low = 0.0, high = 1.0 }',
+     "SoftArmPlant.hysteresis is Boolean: give { value = true } or { value = false }"),
+])
+def test_a_bad_parameter_is_one_line_exit_2_before_anything_runs(built_fmus, tmp_path,
+                                                                  capsys, entry, message):
+    spec = write_spec(tmp_path, "\n".join([
+        "study = 2", 'controllers = ["pdfl", "passivity"]', "samples = 2",
+        'design = "monte-carlo"', "seed = 1", "[parameters]", entry]))
+    out = tmp_path / "out"
+    code = main(["campaign", str(spec), "--out", str(out), "--fmus", str(built_fmus)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith(f"error: {spec}: ") and err.count("\n") == 1, err
+    assert message in err
+    assert not out.exists()  # nothing ran, nothing written
+
+
+@pytest.mark.parametrize("text, message", [
+    ('study = 5\ncontrollers = ["pdfl"]', "study 5 does not exist"),
+    ('study = 2\ncontrollers = ["kinematic"]', "study 2 has no controller 'kinematic': "
+     "choose one of pdfl, passivity, adaptive"),
+    ('study = 2\ncontrollers = ["pdfl"]\nsamples = 0', "samples = 0 must be a finite number > 0"),
+    ('study = 2\ncontrollers = ["pdfl"]\ndesign = "grid"', "design = 'grid' must be one of"),
+    ('study = 2\ncontrollers = ["pdfl"]\nsamplez = 3', "unknown key(s) samplez"),
+])
+def test_top_level_keys_are_checked(tmp_path, text, message):
+    base = {"samples": "samples = 2", "design": 'design = "sobol"', "seed": "seed = 1"}
+    lines = [text] + [v for k, v in base.items() if f"{k} =" not in text]
+    lines += ["[parameters]", '"plant.m" = { dist = "uniform", low = 0.1, high = 0.2 }',
+              '"plant.g" = { dist = "uniform", low = 9.0, high = 10.0 }']
+    with pytest.raises(SpecError, match="^" + re.escape(str(tmp_path))) as info:
+        load_spec(write_spec(tmp_path, "\n".join(lines)))
+    assert message in str(info.value)
+
+
+def test_an_integer_parameter_takes_integers_only(built_fmus, tmp_path):
+    spec = load_spec(write_spec(tmp_path, "\n".join([
+        "study = 4", 'controllers = ["pdfl"]', "samples = 2", 'design = "monte-carlo"',
+        "seed = 1", "[parameters]",
+        '"sensor.seed" = { dist = "uniform", low = 0.0, high = 10.0 }'])))
+    with pytest.raises(SpecError, match="Sensor.seed is an Integer: use dist = \"integers\", "
+                                        "not 'uniform'"):
+        check_parameters(spec, study_loop(4, spec.controllers), built_fmus)
+
+
+def test_draws_depend_on_spec_and_seed_only_with_common_random_numbers():
+    data = {"study": 4, "controllers": ["pdfl", "passivity"], "samples": 16,
+            "design": "latin-hypercube", "seed": 7,
+            "parameters": {"plant.K": {"dist": "uniform", "low": 1020.0, "high": 2380.0},
+                           "sensor.seed": {"dist": "integers", "low": 0, "high": 1000}}}
+    spec = parse_spec(data)
+    first, again = tasks(spec), tasks(parse_spec(data))
+    assert first == again
+    assert tasks(parse_spec(data | {"seed": 8})) != first
+    for pdfl, passivity in zip(first[::2], first[1::2]):  # draw-major, one plant per draw
+        assert pdfl.draw == passivity.draw and pdfl.values == passivity.values
+    seeds = [t.values["sensor.seed"] for t in first]
+    assert all(type(s) is int and 0 <= s < 1000 for s in seeds)
+    # a Latin hypercube puts exactly one draw in each of the 16 strata of every factor
+    k = np.array([t.values["plant.K"] for t in first[::2]])
+    assert sorted(np.floor((k - 1020.0) / (1360.0 / 16)).astype(int)) == list(range(16))
+    sobol = parse_spec(data | {"design": "sobol", "samples": 8})
+    assert len(design.draws(sobol)) == 8 * (2 + 2)  # Saltelli, first and total order
+
+
+# -- a campaign on the real loop ---------------------------------------------------------
+def test_rows_columns_and_statuses(two_workers):
+    runs = rows(two_workers)
+    expected_ids = [f"{d:06d}-{c}" for d in range(10) for c in ("pdfl", "passivity", "adaptive")]
+    assert runs["run_id"].tolist() == expected_ids
+    assert list(runs.columns) == ["run_id", "draw", "controller", "status", "error", *FACTORS,
+                                  *STUDY_METRICS, "worker"]
+    assert set(runs["status"]) == {"ok", "failed", "diverged"}
+    for r in runs.to_dict("records"):
+        m, status, error = r["plant.m"], r["status"], r["error"]
+        if m < 0:
+            assert status == "failed"
+            assert "returned fmi2Error from fmi2ExitInitializationMode" in error
+            assert f"invalid parameters: m = {m!r} must be > 0" in error
+        elif status == "ok":
+            assert pd.isna(error)
+            assert 0 < r["rms_transient_m"] <= 1.0 and r["max_abs_tau_N"] > 0
+            assert math.isnan(r["rms_steady_m"])  # no sample of the 2-10 s window in 0.3 s
+        elif status == "diverged":
+            assert ("returned fmi2Discard from fmi2DoStep" in error
+                    or "beyond the divergence bound: rms_transient_m = " in error)
+        else:  # failed on a plant in range: an FMU error, with the FMU's own message
+            assert "returned fmi2Error from fmi2DoStep" in error
+    assert runs["worker"].str.startswith("tcp://").all() and runs["worker"].nunique() == 2
+    # every controller saw the same plant in each draw
+    assert (runs.groupby("draw")[FACTORS].nunique() == 1).all().all()
+
+
+def test_outputs_summary_report_and_figures(two_workers):
+    table = pd.read_csv(two_workers / "summary.csv")
+    runs = rows(two_workers)
+    assert table["controller"].tolist() == ["pdfl", "passivity", "adaptive"]
+    for c in table.itertuples():
+        mine = runs[runs["controller"] == c.controller]
+        assert c.n == 10 and c.n_failed == (mine["status"] != "ok").sum()
+        assert c.n_diverged == (mine["status"] == "diverged").sum()
+        ok = mine.loc[mine["status"] == "ok", "max_abs_tau_N"]
+        if len(ok):
+            assert c.max_abs_tau_N_q50 == pytest.approx(np.quantile(ok, 0.5))
+    for other in ("passivity", "adaptive"):
+        assert {f"p_beats_{other}", f"p_beats_{other}_low", f"p_beats_{other}_high"} <= set(
+            table.columns)
+    for name in ("distributions.png", "rms_steady_vs_parameters.png"):
+        assert (two_workers / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = (two_workers / "report.md").read_text()
+    assert "## Study 2 (parametric uncertainty)" in report
+    assert "Not checked: this campaign runs study 2's loop" in report
+    assert "runs stop at 0.3 s, not the paper's 10 s" in report
+    assert not (two_workers / "sobol.csv").exists()  # monte-carlo design
+    assert "dashboard: http://" in (two_workers / "campaign.log").read_text()
+
+
+def test_bit_identical_with_one_worker_and_no_fmu_folders_left(two_workers, built_fmus,
+                                                               spec_file, tmp_path):
+    spec = load_spec(spec_file)
+    scratch = tmp_path / "scratch"
+    outcome = run_campaign(spec, study_loop(2, spec.controllers, spec.step, spec.stop),
+                           built_fmus, tmp_path / "one", workers=1,
+                           local_directory=str(scratch))
+    one = outcome.store.rows().to_pandas()
+    assert one["worker"].nunique() == 1
+    assert_same_rows(one, rows(two_workers))
+    assert not list(scratch.rglob("softarm-fmus*/*"))  # the workers removed their copies
+
+
+def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(two_workers, built_fmus,
+                                                                   spec_file, tmp_path):
+    from distributed import Client, LocalCluster
+
+    spec = load_spec(spec_file)
+    out = tmp_path / "killed"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0", local_directory=str(tmp_path / "scratch")
+                      ) as cluster, Client(cluster) as client:
+        outcome = {}
+
+        def campaign():
+            outcome["value"] = run_campaign(
+                spec, study_loop(2, spec.controllers, spec.step, spec.stop), built_fmus, out,
+                scheduler=cluster.scheduler_address)
+
+        thread = threading.Thread(target=campaign)
+        thread.start()
+        deadline = time.monotonic() + 120
+        while len(list((out / "runs.parts").glob("*.parquet"))) < 3:
+            assert time.monotonic() < deadline and thread.is_alive()
+            time.sleep(0.02)
+        before = client.run(os.getpid)
+        victim = next(iter(before.values()))
+        os.kill(victim, signal.SIGKILL)
+        finished_at_kill = len(list((out / "runs.parts").glob("*.parquet")))
+        thread.join(timeout=180)
+        assert not thread.is_alive()
+        client.wait_for_workers(2, timeout=60)
+        after = client.run(os.getpid)
+    assert finished_at_kill < 30
+    assert victim not in after.values() and len(after) == 2  # the nanny replaced it
+    runs = outcome["value"].store.rows().to_pandas()
+    assert_same_rows(runs, rows(two_workers))  # every row once, the rerun one identical
+    log = (out / "campaign.log").read_text()
+    assert "campaign: 30/30 runs" in log  # each task stored once
+
+
+def test_a_killed_campaign_resumes_to_the_same_rows(two_workers, built_fmus, spec_file,
+                                                    tmp_path):
+    out = tmp_path / "resumed"
+    env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'components'}",
+               TMPDIR=str(tmp_path))  # the killed workers' scratch folders stay in tmp_path
+    process = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "campaign", str(spec_file), "--out", str(out),
+         "--workers", "2", "--fmus", str(built_fmus)],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(list((out / "runs.parts").glob("*.parquet"))) < 5:
+            assert time.monotonic() < deadline and process.poll() is None
+            time.sleep(0.02)
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)  # the campaign and its worker processes
+        process.wait()
+    kept = len(list((out / "runs.parts").glob("*.parquet")))
+    assert 5 <= kept < 30 and not (out / "runs.parquet").exists()
+    again = campaign_cli(spec_file, "--out", out, "--fmus", built_fmus, "--workers", "2")
+    assert again.returncode == 2
+    assert "already holds campaign results: add --resume" in again.stderr
+    resumed = campaign_cli(spec_file, "--out", out, "--fmus", built_fmus, "--workers", "2",
+                           "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{30 - kept} run now" in resumed.stdout and f"{kept} resumed" in resumed.stdout
+    assert_same_rows(rows(out), rows(two_workers))
+
+
+def test_resume_refuses_a_changed_spec(two_workers, built_fmus, tmp_path, capsys):
+    changed = write_spec(tmp_path, STATUS_SPEC.replace("seed = 3", "seed = 4"))
+    code = main(["campaign", str(changed), "--out", str(two_workers), "--resume",
+                 "--fmus", str(built_fmus)])
+    assert code == 2
+    assert "--resume with a spec that differs from the one" in capsys.readouterr().err
+
+
+# -- Sobol indices of a function with known indices ------------------------------------------
+def ishigami_indices(a=7.0, b=0.1):
+    """Exact S1 and ST of y = sin x1 + a sin^2 x2 + b x3^4 sin x1, x_i ~ U(-pi, pi)."""
+    pi = math.pi
+    v1 = 0.5 * (1 + b * pi**4 / 5) ** 2
+    v2 = a**2 / 8
+    v13 = b**2 * pi**8 * (1 / 18 - 1 / 50)
+    v = v1 + v2 + v13
+    return {"f.x1": (v1 / v, (v1 + v13) / v), "f.x2": (v2 / v, v2 / v),
+            "f.x3": (0.0, v13 / v)}
+
+
+@pytest.fixture(scope="module")
+def ishigami_fmus(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ishigami_fmu")
+    build_all(out, script_dir=ROOT / "tests" / "campaign_fmus", verbose=False)
+    return out
+
+
+def ishigami(samples=256, low=-math.pi):
+    spec = CampaignSpec(0, ("ishigami",), samples, "sobol", 1, tuple(
+        Parameter(f"f.x{i}", "uniform", (low, math.pi)) for i in (1, 2, 3)),
+        stop=1.0, step=1.0, source="ishigami")
+    system = SystemSpec("ishigami", [ComponentSpec("f", "Ishigami")], [], stop_time=1.0,
+                        step=1.0)
+    loop = Loop("the Ishigami function", {"ishigami": system}, ("f.y",),
+                partial(final_values, ("f.y",)), stop=1.0)
+    return spec, loop
+
+
+def test_declared_min_max_are_checked(ishigami_fmus):
+    spec, loop = ishigami(low=-4.0)
+    with pytest.raises(SpecError) as info:
+        check_parameters(spec, loop, ishigami_fmus)
+    assert str(info.value) == ("ishigami: parameter 'f.x1': values in [-4, 3.14159] fall "
+                               "outside Ishigami.x1's declared range [-3.14159, 3.14159]")
+
+
+def test_sobol_recovers_the_ishigami_indices(ishigami_fmus, tmp_path):
+    spec, loop = ishigami()
+    outcome = run_campaign(spec, loop, ishigami_fmus, tmp_path, workers=2,
+                           local_directory=str(tmp_path / "scratch"))
+    runs = outcome.store.rows().to_pandas()
+    assert len(runs) == 256 * 5 and (runs["status"] == "ok").all()
+    x = runs[["f.x1", "f.x2", "f.x3"]].to_numpy()
+    exact = np.sin(x[:, 0]) + 7 * np.sin(x[:, 1]) ** 2 + 0.1 * x[:, 2] ** 4 * np.sin(x[:, 0])
+    np.testing.assert_allclose(runs["f.y"], exact, rtol=1e-12, atol=1e-12)  # the FMU ran
+    table = summary.sobol(runs, spec, metric="f.y").set_index("parameter")
+    for name, (s1, st) in ishigami_indices().items():
+        row = table.loc[name]
+        assert abs(row.S1 - s1) <= row.S1_conf, (name, row.S1, s1, row.S1_conf)
+        assert abs(row.ST - st) <= row.ST_conf, (name, row.ST, st, row.ST_conf)
+        assert row.S1_conf < 0.2 and row.ST_conf < 0.2  # informative intervals
+
+
+# -- the statistics of summary.csv and report.md ---------------------------------------------
+def paired_runs(adaptive, passivity, pdfl):
+    out = []
+    for draw, values in enumerate(zip(adaptive, passivity, pdfl)):
+        for c, v in zip(("adaptive", "passivity", "pdfl"), values):
+            out.append({"draw": draw, "controller": c,
+                        "status": "ok" if np.isfinite(v) else "failed", "rms_steady_m": v,
+                        "chattering_N": 1.0})
+    return pd.DataFrame(out)
+
+
+def test_wilson_interval_and_paired_comparison():
+    p, low, high = summary.wilson(9, 10)
+    centre = (0.9 + 1.96**2 / 20) / (1 + 1.96**2 / 10)
+    assert p == 0.9 and (low + high) / 2 == pytest.approx(centre, rel=1e-3)
+    assert low == pytest.approx(0.5958, abs=1e-4) and high == pytest.approx(0.9821, abs=1e-4)
+    nan = math.nan
+    runs = paired_runs([1, 1, 3, nan, nan], [2, 2, 2, 1, nan], [3, 3, 1, 2, 2])
+    assert summary.beats(runs, "adaptive", "passivity") == (2, 4)  # a failed run loses
+    assert summary.beats(runs, "passivity", "adaptive") == (2, 4)  # the last draw left out
+    assert summary.all_best(runs, ["adaptive", "passivity", "pdfl"]) == (2, 3)
+
+
+def test_report_states_the_fraction_of_plants_with_its_interval():
+    spec = parse_spec({"study": 2, "controllers": ["pdfl", "passivity", "adaptive"],
+                       "samples": 10, "design": "monte-carlo", "seed": 1,
+                       "parameters": {"plant.m": {"dist": "uniform", "low": 0.1,
+                                                  "high": 0.2}}})
+    runs = paired_runs([1] * 9 + [3], [2] * 10, [3] * 9 + [1])
+    text = "\n".join(claim_sections(runs, spec))
+    assert ("adaptive passivity beats passivity on rms_steady_m in 90.0 % [59.6, 98.2] of "
+            "plants: holds") in text
+    assert "the full ranking adaptive passivity < passivity < PD+FL holds in 90.0 %" in text
+    assert "Verdict over the campaign: **holds**" in text
+
+
+def test_sobol_outputs_of_a_study_campaign(built_fmus, tmp_path):
+    """sobol.csv, its figure and the report's Sobol section on the real loop (tiny design)."""
+    spec = write_spec(tmp_path, "\n".join([
+        "study = 2", 'controllers = ["adaptive"]', "stop = 2.01", "samples = 2",
+        'design = "sobol"', "seed = 1", "[parameters]",
+        '"plant.K" = { dist = "uniform", low = 1020.0, high = 2380.0 }',
+        '"plant.m" = { dist = "uniform", low = 0.078, high = 0.182 }']))
+    out = tmp_path / "out"
+    assert main(["campaign", str(spec), "--out", str(out), "--workers", "2",
+                 "--fmus", str(built_fmus)]) == 0
+    runs = rows(out)
+    assert len(runs) == 2 * (2 + 2) and (runs["status"] == "ok").all()
+    assert np.isfinite(runs["rms_steady_m"]).all()  # 11 samples of the steady window
+    table = pd.read_csv(out / "sobol.csv")
+    assert list(table.columns) == ["controller", "parameter", "S1", "S1_conf", "ST", "ST_conf"]
+    assert table["parameter"].tolist() == ["plant.K", "plant.m"]
+    assert np.isfinite(table[["S1", "ST"]].to_numpy()).all()
+    assert (out / "sobol.png").read_bytes()[:4] == b"\x89PNG"
+    assert "## Sobol indices of rms_steady_m (sobol.csv)" in (out / "report.md").read_text()
