@@ -72,7 +72,6 @@ def fingerprint(spec: CampaignSpec) -> dict:
     """What decides the rows (the spec without its file name), for ``--resume``."""
     record = asdict(spec)
     record.pop("source")
-    record.pop("extra")
     return json.loads(json.dumps(record))
 
 
@@ -93,18 +92,20 @@ def _check_resume(spec: CampaignSpec, store: Store, resume: bool) -> None:
 
 class ProgressLog:
     """A line ``done/total, failed, diverged, rate`` every ``every_s`` seconds (and at the end)
-    into ``DIR/campaign.log``, echoed to ``echo`` (stderr when it is not a terminal)."""
+    into ``DIR/campaign.log``, echoed to ``echo`` unless on a terminal."""
 
     def __init__(self, path: Path, total: int, echo: Callable[[str], None] | None,
-                 every_s: float = 10.0) -> None:
+                 every_s: float = 10.0, tty: bool = False) -> None:
         self.path, self.total, self.echo, self.every_s = path, total, echo, every_s
+        self.tty = tty  # on a terminal Dask's progress bar replaces the periodic lines
         self.done = self.failed = self.diverged = 0
         self.start = self.last = time.monotonic()
 
-    def line(self, text: str) -> None:
+    def line(self, text: str, always: bool = False) -> None:
+        """Log ``text``; echo it when not on a terminal, or ``always`` (e.g. the dashboard)."""
         with open(self.path, "a") as f:
             f.write(time.strftime("%Y-%m-%dT%H:%M:%S ") + text + "\n")
-        if self.echo is not None:
+        if self.echo is not None and (always or not self.tty):
             self.echo(text)
 
     def update(self, row: dict) -> None:
@@ -146,11 +147,11 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
     done = store.done()
     todo = [t for t in everything if t.run_id not in done]
     tty = sys.stderr.isatty() if tty is None else tty
-    progress = ProgressLog(out / LOG, len(todo), None if tty else _stderr, log_every_s)
+    progress = ProgressLog(out / LOG, len(todo), _stderr, log_every_s, tty)
     start = time.perf_counter()
     if todo:
         progress.line(f"campaign {spec.source}: {len(todo)} runs to do "
-                      f"({len(everything) - len(todo)} already in {out})")
+                      f"({len(everything) - len(todo)} already in {out})", always=True)
         try:
             _submit(todo, spec, loop, targets, fmu_blobs(loop, fmu_dir), workers, scheduler,
                     store, progress, tty, local_directory)
@@ -179,7 +180,7 @@ def _submit(todo, spec, loop, targets, blobs, workers, scheduler, store, progres
 
     client, cluster = _client(workers, scheduler, local_directory)
     try:
-        progress.line(f"dashboard: {client.dashboard_link}")
+        progress.line(f"dashboard: {client.dashboard_link}", always=True)
         shipment = FmuShipment(blobs)
         client.register_plugin(shipment, name=shipment.name)
         tag = design_tag(spec)

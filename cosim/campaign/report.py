@@ -33,6 +33,10 @@ CLAIMS = [
       ("adaptive_sigma", "passivity")], []),
 ]
 CHATTER_CLAIM = (4, "pdfl")  # in study 4, PD+FL has the largest chattering_N in each draw
+#: the summary.csv columns that report.md shows (with the p_beats_<other> estimates)
+BRIEF = ("controller", "n", "n_failed", "n_diverged", "rms_steady_m_q05", "rms_steady_m_q50",
+         "rms_steady_m_q95", "rms_transient_m_q50", "max_abs_tau_N_q50",
+         "saturated_fraction_q50", "chattering_N_q50")
 
 
 def _label(c: str) -> str:
@@ -116,7 +120,7 @@ def write_report(out: Path, spec: CampaignSpec, runs: pd.DataFrame, summary: pd.
                  sobol: pd.DataFrame | None, wall_s: float | None = None) -> Path:
     """Write DIR/report.md; returns its path."""
     statuses = runs["status"].value_counts().to_dict()
-    horizon = "the study's horizon (10 s)" if spec.stop is None else f"{spec.stop:g} s"
+    horizon = "10 s (the study's)" if spec.stop is None else f"{spec.stop:g} s"
     lines = [
         "# Robustness campaign: the paper's claims over uncertain plants", "",
         f"Spec `{spec.source}`: study {spec.study}'s loop, controllers "
@@ -136,7 +140,10 @@ def write_report(out: Path, spec: CampaignSpec, runs: pd.DataFrame, summary: pd.
                   "window is 2-10 s (`cosim.studies`), so rms_steady_m covers less of it "
                   "(or none below 2 s).", ""]
     lines += claim_sections(runs, spec)
-    lines += ["## Summary (summary.csv)", ""] + markdown_table(summary) + [""]
+    lines += ["## Summary (the main columns of summary.csv)", ""]
+    lines += markdown_table(summary[[c for c in summary.columns if c in BRIEF
+                                     or (c.startswith("p_beats_") and not c.endswith(
+                                         ("_low", "_high")))]]) + [""]
     if sobol is not None:
         lines += [f"## Sobol indices of {RANKED} (sobol.csv)", ""] + markdown_table(sobol)
         lines.append("")

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 if sys.version_info >= (3, 11):
@@ -84,7 +84,6 @@ class CampaignSpec:
     stop: float | None = None
     step: float = 1e-3
     source: str = "<spec>"
-    extra: dict = field(default_factory=dict, compare=False)
 
     @property
     def factors(self) -> tuple[Parameter, ...]:
