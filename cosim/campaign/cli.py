@@ -1,8 +1,8 @@
 """``softarm campaign SPEC.toml --out DIR [--workers N] [--scheduler ADDRESS] [--resume]``.
 
-Exit status: 0 done (runs that failed or diverged are rows, not errors), 2 a bad spec or
-output folder (one line on stderr, nothing run), 130 interrupted (finished runs kept; run
-again with --resume).
+Exit status: 0 done (runs that failed or diverged are rows, not errors), 2 a bad spec, output
+folder or scheduler address (one line on stderr, nothing run), 130 interrupted (finished runs
+kept; run again with --resume).
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def write_outputs(out: Path, spec, metric_names: list[str], wall_s: float | None
 
 def run(args) -> int:
     from ..build import ensure_built
-    from .driver import run_campaign
+    from .driver import SchedulerError, run_campaign
     from .runner import study_loop
     from .spec import SpecError, load_spec
 
@@ -85,7 +85,7 @@ def run(args) -> int:
         outcome = run_campaign(spec, loop, fmu_dir, out, workers=args.workers,
                                scheduler=args.scheduler, resume=args.resume,
                                log_every_s=args.log_every)
-    except SpecError as exc:
+    except (SpecError, SchedulerError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

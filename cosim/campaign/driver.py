@@ -80,14 +80,13 @@ def _check_resume(spec: CampaignSpec, store: Store, resume: bool) -> None:
     if store.has_results() and not resume:
         raise SpecError(f"{store.out} already holds campaign results: add --resume to "
                         "complete them, or choose another --out")
-    if resume and record.is_file():
+    if resume and record.is_file():  # (written by run_campaign once everything is checked)
         saved = json.loads(record.read_text())
         if saved != fingerprint(spec):
             changed = sorted(k for k in saved.keys() | fingerprint(spec).keys()
                              if saved.get(k) != fingerprint(spec).get(k))
             raise SpecError(f"{spec.source}: --resume with a spec that differs from the one "
                             f"{store.out} was run with (keys: {', '.join(changed)})")
-    record.write_text(json.dumps(fingerprint(spec), indent=1) + "\n")
 
 
 class ProgressLog:
@@ -136,10 +135,13 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
                  workers: int | None = None, scheduler: str | None = None,
                  resume: bool = False, log_every_s: float = 10.0,
                  tty: bool | None = None, local_directory: str | None = None) -> Outcome:
-    """Run what is missing of the campaign into ``out``; returns the store and counts."""
+    """Run what is missing of the campaign into ``out``; returns the store and counts.
+
+    Everything that can be refused is checked before anything is written: the spec against
+    the FMUs, ``out`` against ``resume``, the scheduler's address (SpecError, SchedulerError).
+    """
     targets = check_parameters(spec, loop, fmu_dir)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     factors = [(p.name, p.dist == "integers") for p in spec.factors]
     store = Store(out, schema(factors, list(loop.metric_names)), list(spec.controllers))
     _check_resume(spec, store, resume)
@@ -147,69 +149,76 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
     done = store.done()
     todo = [t for t in everything if t.run_id not in done]
     tty = sys.stderr.isatty() if tty is None else tty
-    progress = ProgressLog(out / LOG, len(todo), _stderr, log_every_s, tty)
     start = time.perf_counter()
-    if todo:
-        progress.line(f"campaign {spec.source}: {len(todo)} runs to do "
-                      f"({len(everything) - len(todo)} already in {out})", always=True)
-        try:
-            _submit(todo, spec, loop, targets, fmu_blobs(loop, fmu_dir), workers, scheduler,
-                    store, progress, tty, local_directory)
-        finally:
-            store.combine()  # also on an interrupt: every finished run in runs.parquet
-    else:
-        store.combine()
+    client, cluster = _client(workers, scheduler, local_directory) if todo else (None, None)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / SPEC_RECORD).write_text(json.dumps(fingerprint(spec), indent=1) + "\n")
+    progress = ProgressLog(out / LOG, len(todo), _stderr, log_every_s, tty)
+    try:
+        if todo:
+            progress.line(f"campaign {spec.source}: {len(todo)} runs to do "
+                          f"({len(everything) - len(todo)} already in {out})", always=True)
+            _submit(client, todo, spec, loop, targets, fmu_blobs(loop, fmu_dir), store,
+                    progress, tty)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+        store.combine()  # also on an interrupt: every finished run in runs.parquet
     return Outcome(store, len(todo), len(everything) - len(todo),
                    time.perf_counter() - start)
+
+
+class SchedulerError(ConnectionError):
+    """The ``--scheduler`` address does not answer."""
 
 
 def _client(workers: int | None, scheduler: str | None, local_directory: str | None):
     from distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler), None
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SchedulerError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
     cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                            processes=True, dashboard_address=":0",
                            local_directory=local_directory)
     return Client(cluster), cluster
 
 
-def _submit(todo, spec, loop, targets, blobs, workers, scheduler, store, progress, tty,
-            local_directory) -> None:
+def _submit(client, todo: list[Task], spec: CampaignSpec, loop: Loop, targets: dict,
+            blobs: dict[str, bytes], store: Store, progress: ProgressLog, tty: bool) -> None:
+    """Submit one task per run, store each row as its task finishes."""
     from distributed import as_completed
 
-    client, cluster = _client(workers, scheduler, local_directory)
-    try:
-        progress.line(f"dashboard: {client.dashboard_link}", always=True)
-        shipment = FmuShipment(blobs)
-        client.register_plugin(shipment, name=shipment.name)
-        tag = design_tag(spec)
-        futures = [client.submit(run_on_worker, t, loop, targets, spec.fixed, shipment.name,
-                                 key=f"softarm-run-{tag}-{t.run_id}", pure=False)
-                   for t in todo]
-        by_key = {f.key: t for f, t in zip(futures, todo)}
-        if tty:
-            from distributed import progress as bar
+    progress.line(f"dashboard: {client.dashboard_link}", always=True)
+    shipment = FmuShipment(blobs)
+    client.register_plugin(shipment, name=shipment.name)
+    tag = design_tag(spec)
+    futures = [client.submit(run_on_worker, t, loop, targets, spec.fixed, shipment.name,
+                             key=f"softarm-run-{tag}-{t.run_id}", pure=False)
+               for t in todo]
+    by_key = {f.key: t for f, t in zip(futures, todo)}
+    if tty:
+        from distributed import progress as bar
 
-            threading.Thread(target=bar, args=(futures,), kwargs={"notebook": False},
-                             daemon=True).start()
-        for future in as_completed(futures):
-            task = by_key[future.key]
-            if future.status == "finished":
-                row = future.result()
-            else:  # the task itself raised or killed its workers: record, carry on
-                exc = future.exception()
-                row = {"run_id": task.run_id, "draw": task.draw, "controller": task.controller,
-                       "status": FAILED, "error": f"{type(exc).__name__}: {exc}",
-                       **task.values, "worker": None}
-            store.append(row)
-            progress.update(row)
-            future.release()
-        client.unregister_worker_plugin(shipment.name)  # its teardown removes the FMUs
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        threading.Thread(target=bar, args=(futures,), kwargs={"notebook": False},
+                         daemon=True).start()
+    for future in as_completed(futures):
+        task = by_key[future.key]
+        if future.status == "finished":
+            row = future.result()
+        else:  # the task itself raised or killed its workers: record, carry on
+            exc = future.exception()
+            row = {"run_id": task.run_id, "draw": task.draw, "controller": task.controller,
+                   "status": FAILED, "error": f"{type(exc).__name__}: {exc}",
+                   **task.values, "worker": None}
+        store.append(row)
+        progress.update(row)
+        future.release()
+    client.unregister_worker_plugin(shipment.name)  # its teardown removes the FMUs
 
 
 def design_tag(spec: CampaignSpec) -> str:

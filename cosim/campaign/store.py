@@ -86,8 +86,9 @@ class Store:
         tmp = self.out / (RUNS + ".tmp")
         pq.write_table(table, tmp)
         os.replace(tmp, self.out / RUNS)
-        for p in parts + sorted(self.parts.glob("*.tmp")):  # .tmp: cut off by a kill
-            p.unlink()
-        if not any(self.parts.iterdir()):
-            self.parts.rmdir()
+        if self.parts.is_dir():
+            for p in parts + sorted(self.parts.glob("*.tmp")):  # .tmp: cut off by a kill
+                p.unlink()
+            if not any(self.parts.iterdir()):
+                self.parts.rmdir()
         return table
