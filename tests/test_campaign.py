@@ -36,9 +36,9 @@ from cosim.system import ComponentSpec, SystemSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Statuses of every kind at a 0.3 s horizon: m < 0 is refused by the plant (failed), a
-# controller model 1e3-1e6 N/m with force bounds of 1e7 N throws the arm out of range
-# (diverged: discarded steps or tracking errors of kilometres), some runs stay ok.
+# Statuses of every kind at a 0.3 s horizon, each run as cheap as a normal one: m < 0 is
+# refused by the plant (failed); a circle centred more than ~1.4 m above the base (the arm is
+# 0.15 m long) leaves a tracking RMS past the 1 m divergence bound (diverged); the rest is ok.
 STATUS_SPEC = """
 study = 2
 controllers = ["pdfl", "passivity", "adaptive"]
@@ -48,11 +48,11 @@ design = "monte-carlo"
 seed = 3
 [parameters]
 "plant.m" = { dist = "uniform", low = -0.04, high = 0.2 }
-"controller.K_hat" = { dist = "uniform", low = 1000.0, high = 1000000.0 }
+"trajectory.centre[3]" = { dist = "uniform", low = 0.1, high = 3.0 }
 "plant.K[2]" = { dist = "normal", mean = 1700.0, std = 100.0 }
-"controller.tau_max" = { value = 1e7 }
+"controller.tau_max" = { value = 600.0 }
 """
-FACTORS = ["plant.m", "controller.K_hat", "plant.K[2]"]
+FACTORS = ["plant.m", "trajectory.centre[3]", "plant.K[2]"]
 COMPARED = [m for m in STUDY_METRICS if m not in TIMING_METRICS]
 
 
@@ -197,11 +197,10 @@ def test_rows_columns_and_statuses(two_workers):
             assert pd.isna(error)
             assert 0 < r["rms_transient_m"] <= 1.0 and r["max_abs_tau_N"] > 0
             assert math.isnan(r["rms_steady_m"])  # no sample of the 2-10 s window in 0.3 s
-        elif status == "diverged":
-            assert ("returned fmi2Discard from fmi2DoStep" in error
-                    or "beyond the divergence bound: rms_transient_m = " in error)
-        else:  # failed on a plant in range: an FMU error, with the FMU's own message
-            assert "returned fmi2Error from fmi2DoStep" in error
+        else:
+            assert status == "diverged" and r["trajectory.centre[3]"] > 1.0
+            assert error.startswith("beyond the divergence bound: rms_transient_m = ")
+            assert r["rms_transient_m"] > 1.0
     assert runs["worker"].str.startswith("tcp://").all() and runs["worker"].nunique() == 2
     # every controller saw the same plant in each draw
     assert (runs.groupby("draw")[FACTORS].nunique() == 1).all().all()
