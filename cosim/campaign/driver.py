@@ -22,7 +22,17 @@ from pathlib import Path
 from fmpy import read_model_description
 
 from . import design
-from .runner import DIVERGED, FAILED, FmuShipment, Loop, Task, fmu_blobs, run_id, run_on_worker
+from .runner import (
+    DIVERGED,
+    FAILED,
+    FmuShipment,
+    Loop,
+    Task,
+    by_model_name,
+    fmu_blobs,
+    run_id,
+    run_on_worker,
+)
 from .spec import CampaignSpec, SpecError, check_against, resolve
 from .store import Store, schema
 
@@ -45,7 +55,7 @@ def check_parameters(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path
                                 f"{loop.label} (controller {controller!r}) has no instance "
                                 f"{p.instance!r}; its instances: {', '.join(names)}")
             fmu = system.component(p.instance).fmu
-            path = Path(fmu) if fmu.endswith(".fmu") else Path(fmu_dir) / f"{fmu}.fmu"
+            path = system.fmu_path(system.component(p.instance), fmu_dir)
             if fmu not in descriptions:
                 if not path.is_file():
                     raise SpecError(f"{spec.source}: parameter {p.name!r}: FMU {path} not found "
@@ -197,6 +207,7 @@ def _submit(client, todo: list[Task], spec: CampaignSpec, loop: Loop, targets: d
     shipment = FmuShipment(blobs)
     client.register_plugin(shipment, name=shipment.name)
     tag = design_tag(spec)
+    loop = by_model_name(loop)
     futures = [client.submit(run_on_worker, t, loop, targets, spec.fixed, shipment.name,
                              key=f"softarm-run-{tag}-{t.run_id}", pure=False)
                for t in todo]

@@ -82,9 +82,6 @@ class Loop:
     stop: float | None = None
     bounds: dict[str, float] = field(default_factory=dict)
 
-    def fmu_names(self) -> list[str]:
-        return sorted({c.fmu for s in self.systems.values() for c in s.components})
-
 
 def study_metrics(number: int, system: SystemSpec, result: Result) -> dict[str, float]:
     """The ``softarm study`` metrics of one run (``cosim.studies.metrics``), the saturated
@@ -152,12 +149,12 @@ def evaluate_run(task: Task, loop: Loop, targets: dict, fmu_dir: str | Path,
         row["status"] = DIVERGED if " returned fmi2Discard from fmi2DoStep" in str(exc) else FAILED
         row["error"] = str(exc)
         return row
-    except Exception as exc:  # noqa: BLE001 - one run's failure must not stop the campaign
+    except Exception as exc:  # one run's failure must not stop the campaign
         row["status"], row["error"] = FAILED, f"{type(exc).__name__}: {exc}"
         return row
     try:
         row.update(loop.evaluate(system, result))
-    except Exception as exc:  # noqa: BLE001 - as above
+    except Exception as exc:  # as above
         row["status"], row["error"] = FAILED, f"metrics: {type(exc).__name__}: {exc}"
         return row
     reason = _not_finite(result)
@@ -174,10 +171,19 @@ def evaluate_run(task: Task, loop: Loop, targets: dict, fmu_dir: str | Path,
 def fmu_blobs(loop: Loop, fmu_dir: str | Path) -> dict[str, bytes]:
     """The bytes of every FMU the loop's systems use, by model name."""
     out = {}
-    for name in loop.fmu_names():
-        path = Path(name) if name.endswith(".fmu") else Path(fmu_dir) / f"{name}.fmu"
-        out[Path(name).stem] = path.read_bytes()
+    for system in loop.systems.values():
+        for c in system.components:
+            out[Path(c.fmu).stem] = system.fmu_path(c, fmu_dir).read_bytes()
     return out
+
+
+def by_model_name(loop: Loop) -> Loop:
+    """The loop with every component's FMU named by its model name (a path's stem), as the
+    workers find them in their own folder (:class:`FmuShipment`)."""
+    systems = {c: replace(s, components=[replace(k, fmu=Path(k.fmu).stem)
+                                         for k in s.components])
+               for c, s in loop.systems.items()}
+    return replace(loop, systems=systems)
 
 
 def digest(blobs: dict[str, bytes]) -> str:
