@@ -116,6 +116,8 @@ def two_workers(built_fmus, spec_file, tmp_path_factory):
      "parameters.'plant.m'.high = 0.1 must be > low = 0.2"),
     ('"plant.hysteresis" = { dist = "uniform", low = 0.0, high = 1.0 }',
      "SoftArmPlant.hysteresis is Boolean: give { value = true } or { value = false }"),
+    ('"plant.m" = { value = true }\n"plant.g" = { dist = "uniform", low = 9.0, high = 10.0 }',
+     "parameter 'plant.m': SoftArmPlant.m is Real, not Boolean: value = true must be a number"),
 ])
 def test_a_bad_parameter_is_one_line_exit_2_before_anything_runs(built_fmus, tmp_path,
                                                                   capsys, entry, message):

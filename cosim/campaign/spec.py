@@ -249,6 +249,9 @@ def check_against(spec: CampaignSpec, parameter: Parameter, variables: dict,
                 isinstance(parameter.value, bool) or not isinstance(parameter.value, int)):
             raise SpecError(f"{where}: {fmu_name}.{var.name} is an Integer: value = "
                             f"{parameter.value!r} must be an integer")
+        if var.type != "Boolean" and isinstance(parameter.value, bool):
+            raise SpecError(f"{where}: {fmu_name}.{var.name} is {var.type}, not Boolean: "
+                            f"value = {str(parameter.value).lower()} must be a number")
         if var.type not in ("Real", "Integer", "Boolean"):
             raise SpecError(f"{where}: {fmu_name}.{var.name} has type {var.type}, which "
                             "campaigns cannot vary")
