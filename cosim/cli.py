@@ -7,6 +7,7 @@
     softarm openloop [--out DIR]
     softarm bench [--json]
     softarm stability --study N --controller C [--step H] [--out DIR] [--json]
+    softarm campaign SPEC.toml --out DIR [--workers N] [--scheduler ADDRESS] [--resume]
 
 Exit codes: 0 done, 1 a simulation failed, 2 a mistake in the input (one line on stderr naming
 the file, component, parameter, option or value), 130 interrupted (Ctrl-C; rows kept).
@@ -164,6 +165,11 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("bench", help="benchmark the model and the FMUs (prints figures)")
     bench.add_arguments(p)
     p.set_defaults(func=bench.run)
+
+    # issue 14: robustness campaigns on Dask (registered by its own package)
+    from .campaign.cli import register as register_campaign
+
+    register_campaign(sub)
 
     args = parser.parse_args(argv)
     try:

@@ -51,9 +51,12 @@ _LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
 
 def load_description(fmu_path: str | Path):
     """(modelDescription, unzip directory) of an FMU, extracted once per process into a
-    scratch folder (bounded, removed at exit: :mod:`cosim.scratch`). FileNotFoundError or
+    scratch folder (bounded, removed at exit: :mod:`cosim.scratch`); an FMU already extracted
+    (a folder, e.g. a campaign worker's copy) is used in place. FileNotFoundError or
     ValueError (scratch.ArchiveError) name the file and what is wrong with it."""
     key = str(Path(fmu_path).resolve())
+    if key not in _UNZIPPED and Path(key).is_dir():
+        _UNZIPPED[key] = (read_model_description(key), key)
     if key not in _UNZIPPED:
         if not Path(key).is_file():
             raise FileNotFoundError(f"FMU not found: {key} (build the FMUs with 'softarm build')")

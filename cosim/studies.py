@@ -40,7 +40,7 @@ from . import cliargs, scenarios, scratch
 from .build import ensure_built
 from .master import CoSimulationError, Interrupted, Master, Result, check_times
 from .outputs import CsvStream, check_folder, read_json, write_atomic, write_json
-from .system import vector
+from .system import SystemSpec, vector
 
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
                   "saturated_fraction", "chattering_N", "wall_s"]
@@ -184,6 +184,17 @@ def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float
         result.columns, result.rows = list(TRACE_COLUMNS), sink.trace
     trace_result = Result(list(TRACE_COLUMNS), sink.trace, wall_time=result.wall_time)
     return metrics(number, controller, trace_result), result
+
+
+def simulate(system: SystemSpec, fmu_dir: str | Path, stop: float | None) -> Result:
+    """Run a study's loop (feedthrough ordering, stop time in s or the system's) and append
+    the ``tip_error`` column (m) that :func:`metrics` reads; CoSimulationError on failure."""
+    result = Master(system, fmu_dir, progress=False).run(stop_time=stop)
+    error = tip_error(result)
+    result.columns.append("tip_error")
+    for row, e in zip(result.rows, error.tolist()):
+        row.append(e)
+    return result
 
 
 _STOP = None  # in a pool worker: the parent's stop event (set by _init_worker)
