@@ -234,9 +234,12 @@ def test_adaptive_step_that_would_make_the_estimates_infinite_is_discarded(built
     assert call(inst, inst.fmu.doStep, 0.0, 1e-3)[0] == OK  # ... the estimates did not
 
 
-def test_plant_overflow_at_1e9_newton_is_a_discard_not_an_error(built_fmus, closing):
-    """README: a state the model cannot represent is fmi2Discard, so --rollback can act."""
-    inst = _started(built_fmus, closing, "SoftArmPlant")
+@pytest.mark.parametrize("method", [1, 2])
+def test_plant_overflow_at_1e9_newton_is_a_discard_not_an_error(built_fmus, closing, method):
+    """README: a state the model cannot represent is fmi2Discard, so --rollback can act.
+    The fixed ROS2 step (method 2) overflows; the error-controlled default resolves the
+    violent transient in ever smaller steps until the work bound discards the step."""
+    inst = _started(built_fmus, closing, "SoftArmPlant", {"method": method})
     inst.set({f"tau[{i}]": 1e9 for i in (1, 2, 3)})
     t, status = 0.0, OK
     while status == OK and t < 0.05:
@@ -246,7 +249,11 @@ def test_plant_overflow_at_1e9_newton_is_a_discard_not_an_error(built_fmus, clos
     assert status == DISCARD
     line, = lines
     assert line.startswith(f"fmi2DoStep: t = {t:.9g}, h = 0.001: step rejected: ")
-    assert ("OverflowError" in line or "ZeroDivisionError" in line or "not finite" in line)
+    if method == 1:
+        assert line.endswith(": step rejected: more than 1020 internal steps in one call of "
+                             "0.001 s (the work bound per step); state unchanged"), line
+    assert ("OverflowError" in line or "ZeroDivisionError" in line or "not finite" in line
+            or method == 1)
     assert line.endswith("; state unchanged")
     assert state_bytes(inst) == before
 
