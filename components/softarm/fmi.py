@@ -72,7 +72,7 @@ Never fmi2OK with a non-finite value
 
 Work per doStep
     A block with a ``max_step`` parameter integrates in substeps of at most ``max_step``; a
-    doStep needing more than ``max_substeps`` (class attribute, default 1e5) of them is
+    doStep needing more than ``max_substeps`` (class attribute, default 1e4) of them is
     rejected up front with fmi2Discard naming the limit (``substeps(h)`` is the hook).
 
 FMU state (no pickle: see softarm/fmustate.py)
@@ -262,7 +262,7 @@ class BlockSlave(Fmi2Slave):
         self.last_error: tuple[Fmi2Status, str] | None = None
 
     #: the most internal substeps one doStep may take (see ``substeps``)
-    max_substeps: int = 100_000
+    max_substeps: int = 10_000
 
     @property
     def _initialized(self) -> bool:

@@ -236,7 +236,9 @@ def test_adaptive_step_that_would_make_the_estimates_infinite_is_discarded(built
 
 def test_plant_overflow_at_1e9_newton_is_a_discard_not_an_error(built_fmus, closing):
     """README: a state the model cannot represent is fmi2Discard, so --rollback can act."""
-    inst = _started(built_fmus, closing, "SoftArmPlant")
+    # method 2 (fixed-step ROS2) meets the overflow in a few steps; the error-controlled
+    # default first shrinks its step down to its own work bound (1e5 tries), which is slow
+    inst = _started(built_fmus, closing, "SoftArmPlant", {"method": 2})
     inst.set({f"tau[{i}]": 1e9 for i in (1, 2, 3)})
     t, status = 0.0, OK
     while status == OK and t < 0.05:

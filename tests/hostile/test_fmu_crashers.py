@@ -298,12 +298,12 @@ def test_valid_state_round_trips_bit_identically_in_a_fresh_process(built_fmus):
 
 @pytest.mark.parametrize("model, h, steps", [("SoftArmPlant", 1e6, "1e+09"),
                                              ("HighGainObserver", 1e6, "1e+09"),
-                                             ("SoftArmPlant", 100.001, "1e+05")])
+                                             ("SoftArmPlant", 10.001, "1e+04")])
 def test_huge_step_is_discarded_naming_the_limit(built_fmus, model, h, steps):
     code, result, err = run_case("huge_step", built_fmus, model, h, timeout=30)
     assert code == 0, err
     assert result["status"] == DISCARD and result["unchanged"]
     assert result["lines"] == [
         f"fmi2DoStep: t = 0, h = {h:.3g}: step rejected: it needs {steps} internal steps "
-        "(h / max_step, max_step = 0.001 s), more than the limit of 100000 per fmi2DoStep; "
-        "use communication steps of at most 100 s"]
+        "(h / max_step, max_step = 0.001 s), more than the limit of 10000 per fmi2DoStep; "
+        "use communication steps of at most 10 s"]

@@ -28,9 +28,11 @@ hostile_floats = st.one_of(
     st.sampled_from([0.0, -0.0, 1e308, -1e308, 1e200, -1e200, 5e-324, math.nan, math.inf]),
     st.floats(-2.0, 2.0),
 )
-step_sizes = st.one_of(st.sampled_from([1e-3, 1e-3, 5e-4, 0.0, -1e-3, math.nan, math.inf, 1e6,
-                                        1e-300]),
-                       st.floats(allow_nan=True, allow_infinity=True))
+# finite random steps stay short (a 10 s step of the plant is 1e4 internal steps: allowed, but
+# seconds of work); the hostile ones are the specials
+step_sizes = st.one_of(st.sampled_from([1e-3, 1e-3, 5e-4, 0.0, -0.0, -1e-3, math.nan, math.inf,
+                                        -math.inf, 1e6, 1e300, 1e-300, 5e-324]),
+                       st.floats(-0.02, 0.02))
 
 
 def _finite_or_refused(inst, where):
