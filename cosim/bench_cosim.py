@@ -33,6 +33,9 @@ Each is the median over ``repeats`` runs (the ratios' two sides timed in the sam
 
 from __future__ import annotations
 
+import os
+import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -215,9 +218,31 @@ class BarePlant(Fmi2Slave):
 '''
 
 
-def exchange_call_us(fmu_path: Path, calls: int = 5000, repeats: int = 5) -> float:
+def pythonfmu_safe_extraction(fmu_path: Path) -> Path:
+    """``fmu_path`` extracted where a *stock* pythonfmu FMU (no status shim) can run: it
+    decodes only %20 of its resource URI and crashes the host on any other escape (a '+' or
+    a non-ASCII letter in the path), so the folder goes under /tmp when the temporary folder's
+    path has such characters. The project's FMUs need no such care (their shim decodes)."""
+    root = tempfile.gettempdir()
+    if not re.fullmatch(r"[A-Za-z0-9/_.\- ]+", root) and os.access("/tmp", os.W_OK):
+        root = "/tmp"
+    folder = Path(tempfile.mkdtemp(prefix="stock_pythonfmu_", dir=root))
+    with zipfile.ZipFile(fmu_path) as archive:
+        archive.extractall(folder)
+    return folder
+
+
+def exchange_call_us(fmu_path: Path, calls: int = 5000, repeats: int = 5,
+                     stock_pythonfmu: bool = False) -> float:
     """One master step's FMI calls on one FMU through fmpy (setReal of its inputs, doStep,
-    getReal of its outputs), us, median over ``repeats``."""
+    getReal of its outputs), us, median over ``repeats``. ``stock_pythonfmu``: the FMU has
+    no status shim (see :func:`pythonfmu_safe_extraction`)."""
+    if stock_pythonfmu:
+        folder = pythonfmu_safe_extraction(fmu_path)
+        try:
+            return exchange_call_us(folder, calls, repeats)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
     inst = FmuInstance(fmu_path, "calls", logging=False)
     fmu = inst.fmu
     fmu.setupExperiment(startTime=0.0)
@@ -400,7 +425,7 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
                                       logging=False).run().loop_time)
         floor_plant = next(c.fmu for c in floor.components if "SoftArmPlant" in c.fmu)
         floor_plant_calls = exchange_call_us(Path(floor_plant))
-        bare_calls = exchange_call_us(bare_pythonfmu_fmu(Path(tmp)))
+        bare_calls = exchange_call_us(bare_pythonfmu_fmu(Path(tmp)), stock_pythonfmu=True)
         bare_c = bare_c_fmu(Path(tmp))
         bare_c_calls = exchange_call_us(bare_c) if bare_c else None
     wall, loop, direct_loop, floor_loop = (float(np.median(w)) for w in

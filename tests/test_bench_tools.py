@@ -86,10 +86,12 @@ def test_bare_fmus_have_the_plants_interface(built_fmus, tmp_path):
     bare_c = bare_c_fmu(tmp_path)
     if bare_c is None:
         pytest.skip("no C compiler, or not 64-bit Linux: no bare C FMU")
-    for fmu in (bare_pythonfmu_fmu(tmp_path), bare_c):
+    stock = bare_pythonfmu_fmu(tmp_path)
+    for fmu in (stock, bare_c):
         assert validate_fmu(str(fmu)) == [], fmu.name
         assert counts(read_model_description(str(fmu))) == counts(plant) == [3, 12]
-        exchange_call_us(fmu, calls=10, repeats=1)  # fmpy raises unless every call is OK
+        # fmpy raises unless every call is OK; the stock FMU away from '+' or 'é' in TMPDIR
+        exchange_call_us(fmu, calls=10, repeats=1, stock_pythonfmu=fmu is stock)
 
 
 def test_bench_jit_without_numba_says_so_before_measuring(monkeypatch, capsys, tmp_path):
