@@ -40,6 +40,7 @@ wheel with the environment the project's FMUs need (see :func:`ecos_environment`
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
 import os
 import shutil
@@ -396,13 +397,29 @@ TRACE_SOURCE = Path(__file__).with_name("fmi_trace.c")
 
 
 def _trace_library(out_dir: Path) -> Path:
-    """Compile the FMI call tracer (fmi_trace.c) into ``out_dir``."""
+    """The FMI call tracer (fmi_trace.c) compiled where LD_PRELOAD can name it: ld.so splits
+    LD_PRELOAD at spaces and colons and has no escape, so a folder with either in its path
+    (``out_dir`` under a TMPDIR such as ``/tmp/a b``) would silently preload nothing. The
+    library then goes to the per-user cache, under a name keyed by its source."""
     cc = c_compiler()
     if cc is None:
         raise CrossToolError("no C compiler (cc) to build the FMI call tracer")
+    folders = [out_dir, Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+               / "softarm-cosim", Path("/tmp") / f"softarm-cosim-{os.getuid()}"]
+    folder = next((f for f in folders if not any(c in str(f) for c in " \t\n:")), None)
+    if folder is None:
+        raise CrossToolError(f"no folder for the FMI call tracer without a space or colon in "
+                             f"its path (LD_PRELOAD cannot carry one): {folders}")
+    digest = hashlib.sha256(TRACE_SOURCE.read_bytes()).hexdigest()[:12]
+    target = folder / f"fmi_trace-{digest}.so"
+    if target.is_file():
+        return target
     try:
-        return compile_library(TRACE_SOURCE, out_dir / "fmi_trace.so", cc)
-    except BuildError as exc:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = compile_library(TRACE_SOURCE, folder / f"fmi_trace-{digest}.{os.getpid()}.so", cc)
+        tmp.replace(target)  # atomic: concurrent first builds are safe
+        return target
+    except (BuildError, OSError) as exc:
         raise CrossToolError(str(exc)) from None
 
 
