@@ -452,6 +452,7 @@ def run_ecos_cli(ssp: str | os.PathLike, steps: int, h: float,
     with tempfile.TemporaryDirectory(prefix="softarm_ecos_") as tmp:
         work = Path(tmp)
         env = ecos_environment()
+        env["TMPDIR"] = str(work)  # ecos extracts the SSP into TMPDIR and never removes it
         trace_file = work / "fmi_trace.txt"
         if trace:
             env["LD_PRELOAD"] = " ".join(filter(None, [str(_trace_library(work)),
