@@ -256,10 +256,12 @@ def exchange_call_us(fmu_path: Path, calls: int = 5000, repeats: int = 5,
     out_refs = (fmi2ValueReference * len(outs))(*inst.refs(outs))
     out_values = (fmi2Real * len(outs))()
     component = fmu.component
+    clock = [0.0]  # each doStep starts where the last ended (the FMI calling sequence)
 
     def exchange():
         fmu.fmi2SetReal(component, in_refs, len(ins), in_values)
-        fmu.fmi2DoStep(component, 0.0, 1e-3, fmi2True)
+        fmu.fmi2DoStep(component, clock[0], 1e-3, fmi2True)
+        clock[0] += 1e-3
         fmu.fmi2GetReal(component, out_refs, len(outs), out_values)
 
     us = median_us(exchange, calls, repeats)
