@@ -148,6 +148,8 @@ class _FmpyPlant:
         """Internal steps per doStep so far, from a state-free replay of this run on the
         class (the FMU's counters are not FMI variables)."""
         slave = slave_class("SoftArmPlant")(instance_name="count")
+        slave.setup_experiment(0.0)
+        slave.enter_initialization_mode()  # the FMI calling sequence, which the class enforces
         slave.exit_initialization_mode()
         refs = [v.value_reference for v in slave.vars.values() if v.name.startswith("tau[")]
         for k in range(self.steps):
