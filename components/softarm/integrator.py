@@ -50,7 +50,7 @@ METHODS = {METHOD_ROS34PW2: "ROS34PW2, error-controlled (rtol, atol; max_step ca
 DEFAULT_RTOL = 1e-3
 DEFAULT_ATOL = 1e-6
 #: Work bound per call of :func:`advance_adaptive` (accepted + rejected tries): this many,
-#: plus 20 per step at the cap (``interval / max_step``). A healthy 1 ms call takes 1-5;
+#: plus 20 per step at the cap (``interval / max_step``). A 1 ms call takes 1-15 tries;
 #: a diverging loop would otherwise shrink its steps without end instead of being discarded.
 MAX_TRIES_PER_CALL = 1000
 
