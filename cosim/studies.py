@@ -189,11 +189,9 @@ def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float
 def simulate(system: SystemSpec, fmu_dir: str | Path, stop: float | None) -> Result:
     """Run a study's loop (feedthrough ordering, stop time in s or the system's) and append
     the ``tip_error`` column (m) that :func:`metrics` reads; CoSimulationError on failure."""
-    result = Master(system, fmu_dir, progress=False).run(stop_time=stop)
-    error = tip_error(result)
-    result.columns.append("tip_error")
-    for row, e in zip(result.rows, error.tolist()):
-        row.append(e)
+    result = Master(system, fmu_dir, progress=False).run(stop_time=stop,
+                                                         sink=_StudySink(None))
+    result.columns.append("tip_error")  # the sink appended it to every row, as in run_one
     return result
 
 
