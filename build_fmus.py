@@ -3,7 +3,8 @@
 
     python build_fmus.py [Name ...] [-o DIR] [--no-validate]
 
-The logic lives in cosim/build.py (also behind ``softarm build``); ``build_all`` is re-exported.
+The logic lives in cosim/runtime/build.py (also behind ``softarm build``); ``build_all`` is
+re-exported.
 """
 
 import sys
@@ -11,7 +12,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cosim.build import build_all, main  # noqa: E402
+from cosim.runtime.build import build_all, main  # noqa: E402
 
 __all__ = ["build_all", "main"]
 

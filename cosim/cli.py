@@ -18,16 +18,20 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from . import bench, build, cliargs, openloop, studies
+from cosim import cliargs
+from cosim.bench import suite as bench
+from cosim.runtime import build
+from cosim.studies import openloop
+from cosim.studies import paper as studies
 
 
 def _run_system(args) -> int:
     """``softarm run``: checks everything (system file, times, FMUs, ``--out``) before the
     first step, then streams the rows to ``results.csv`` and writes ``run.json`` last.
     Exit codes: 0 completed, 1 an FMU failed, 2 a mistake in the input, 130 interrupted."""
-    from .master import CoSimulationError, Interrupted, Master, SetupError, check_times
-    from .outputs import CsvStream, OutputError, check_folder
-    from .ssp import SSPError, read_system
+    from cosim.runtime.master import CoSimulationError, Interrupted, Master, SetupError, check_times
+    from cosim.runtime.outputs import CsvStream, OutputError, check_folder
+    from cosim.runtime.ssp import SSPError, read_system
 
     try:
         system, _ = read_system(args.system)
@@ -90,7 +94,7 @@ def _user_error(message: str) -> int:
 
 
 def _write_manifest(path: Path, data: dict) -> None:
-    from .outputs import write_json
+    from cosim.runtime.outputs import write_json
 
     try:
         write_json(path, data)
@@ -99,9 +103,9 @@ def _write_manifest(path: Path, data: dict) -> None:
 
 
 def _export_ssp(args) -> int:
-    from . import scenarios
-    from .outputs import OutputError, check_file
-    from .ssp import write_ssp
+    from cosim.runtime.outputs import OutputError, check_file
+    from cosim.runtime.ssp import write_ssp
+    from cosim.studies import scenarios
 
     try:
         system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
@@ -157,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=openloop.run)
 
     p = sub.add_parser("stability", help="linear stability analysis of a study's closed loop")
-    from . import stability_report
+    from cosim.analysis import stability_report
 
     stability_report.add_arguments(p)
     p.set_defaults(func=stability_report.run)

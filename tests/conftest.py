@@ -2,7 +2,7 @@
 
 import pytest
 
-from cosim.build import build_all
+from cosim.runtime.build import build_all
 
 
 @pytest.fixture(scope="session")

@@ -2,7 +2,7 @@
 
 import pytest
 
-from cosim.fmu import DISCARD, ERROR, FATAL, OK, WARNING, FMICallException, FmuInstance
+from cosim.runtime.fmu import DISCARD, ERROR, FATAL, OK, WARNING, FMICallException, FmuInstance
 
 __all__ = ["Slave", "status_of", "OK", "WARNING", "DISCARD", "ERROR", "FATAL"]
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from cosim import scenarios
-from cosim.bench_cosim import DirectLoop, floor_system, heaviest_system
-from cosim.master import Master
+from cosim.bench.fmi_cost import DirectLoop, floor_system, heaviest_system
+from cosim.runtime.master import Master
+from cosim.studies import scenarios
 
 
 def test_direct_loop_reproduces_the_cosimulation(built_fmus):
@@ -52,7 +52,7 @@ def test_the_jit_port_is_the_plant_model():
     """``softarm bench --jit`` times numba's compilation of the plant step; its gain is the
     model's only if the compiled step is the model's step: with and without hysteresis, over
     1 s of 1 ms steps, to rounding. A 1 % error in one stiffness is seen."""
-    from cosim.bench_jit import _K, compiled_kernels, departure
+    from cosim.bench.jit import _K, compiled_kernels, departure
     from softarm.parameters import ArmParameters
     from softarm.plant import SoftArmModel
 
@@ -75,7 +75,7 @@ def test_bare_fmus_have_the_plants_interface(built_fmus, tmp_path):
     with the plant's."""
     from fmpy.validation import validate_fmu
 
-    from cosim.bench_cosim import bare_c_fmu, bare_pythonfmu_fmu, exchange_call_us
+    from cosim.bench.fmi_cost import bare_c_fmu, bare_pythonfmu_fmu, exchange_call_us
 
     plant = read_model_description(str(built_fmus / "SoftArmPlant.fmu"))
 
@@ -98,10 +98,10 @@ def test_bench_jit_without_numba_says_so_before_measuring(monkeypatch, capsys, t
     """No numba: exit status 2 and the install command, before any FMU is built or timed."""
     import argparse
 
-    import cosim.bench_jit
-    from cosim import bench
+    import cosim.bench.jit
+    from cosim.bench import suite as bench
 
-    monkeypatch.setattr(cosim.bench_jit, "numba_available", lambda: False)
+    monkeypatch.setattr(cosim.bench.jit, "numba_available", lambda: False)
     parser = argparse.ArgumentParser()
     bench.add_arguments(parser)
     args = parser.parse_args(["--jit", "--fmus", str(tmp_path / "none")])

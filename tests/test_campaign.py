@@ -19,7 +19,6 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-from cosim.build import build_all
 from cosim.campaign import design, summary
 from cosim.campaign.driver import check_parameters, run_campaign, tasks
 from cosim.campaign.report import claim_sections
@@ -32,7 +31,8 @@ from cosim.campaign.runner import (
 )
 from cosim.campaign.spec import CampaignSpec, Parameter, SpecError, load_spec, parse_spec
 from cosim.cli import main
-from cosim.system import ComponentSpec, SystemSpec
+from cosim.runtime.build import build_all
+from cosim.runtime.system import ComponentSpec, SystemSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 

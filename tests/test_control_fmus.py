@@ -6,8 +6,8 @@ from fmi_testing import ERROR, Slave, status_of
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim.master import Master
-from cosim.system import ComponentSpec, SystemSpec, connect, vector
+from cosim.runtime.master import Master
+from cosim.runtime.system import ComponentSpec, SystemSpec, connect, vector
 from softarm.controllers import (
     AdaptivePassivityController,
     KinematicController,

@@ -1,8 +1,8 @@
-"""Cross-tool proof: one SSP, written by cosim.ssp, run unchanged in the project's master
+"""Cross-tool proof: one SSP, written by cosim.runtime.ssp, run unchanged in the project's master
 (Jacobi), in libcosim (libcosimpy) and Ecos (ecospy) in process, and in the ``ecos``
 command-line simulator (a C++ host); the plant trajectories agree to 1e-9 at every sample.
 
-How each tool maps time is in cosim/crosstool.py; the conventions these tests pin down:
+How each tool maps time is in cosim/crosstool/hosts.py; the conventions these tests pin down:
 sample k holds the outputs at t_k = k h (after initialization for k = 0) in every tool;
 state outputs agree everywhere; Ecos reports direct-feedthrough outputs one step ahead.
 """
@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 from fmpy.ssp.ssd import read_ssd
 
-from cosim import crosstool, scenarios
-from cosim.build import c_compiler
-from cosim.ssp import NS, PARAMETER_SET, read_system, write_ssp
-from cosim.system import ComponentSpec, SystemSpec, connect, vector
+from cosim.crosstool import hosts as crosstool
+from cosim.runtime.build import c_compiler
+from cosim.runtime.ssp import NS, PARAMETER_SET, read_system, write_ssp
+from cosim.runtime.system import ComponentSpec, SystemSpec, connect, vector
+from cosim.studies import scenarios
 
 H = 1e-3
 STEPS = 300  # 0.3 s

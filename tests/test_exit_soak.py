@@ -1,11 +1,11 @@
 """Issue 10 point 7: no heap corruption at process exit.
 
 pythonfmu 0.7's library releases its interpreter guard twice at exit, the second time in freed
-memory; the status shim releases it once, before (see cosim/fmi_shim.c). The valgrind test
+memory; the status shim releases it once, before (see cosim/runtime/fmi_shim.c). The valgrind test
 shows the freed-memory access is gone (deterministic); the soak shows that repeated exits of
 every kind of host that aborted before (Python hosts with and without fmpy's logger proxy, a
 numba FMU, the ecos CLI; output piped or to a file; a new path length per launch) never abort.
-Every launch is its own process (cosim/exit_soak.py).
+Every launch is its own process (cosim/crosstool/exit_soak.py).
 """
 
 import shutil
@@ -13,8 +13,8 @@ import sysconfig
 
 import pytest
 
-from cosim import exit_soak
-from cosim.build import c_compiler, linux64
+from cosim.crosstool import exit_soak
+from cosim.runtime.build import c_compiler, linux64
 
 pytestmark = pytest.mark.skipif(not linux64() or c_compiler() is None,
                                 reason="the fault and its guard are in the Linux status shim")

@@ -9,7 +9,7 @@ from fmi_testing import DISCARD, ERROR, OK, Slave, status_of
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim.build import BuildError, build_all, bundled_names, rewrite_imports
+from cosim.runtime.build import BuildError, build_all, bundled_names, rewrite_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 U, Y, INTEGRAL = ([f"{n}[{i}]" for i in (1, 2, 3)] for n in ("u", "y", "integral"))

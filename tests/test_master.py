@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from cosim import scenarios
-from cosim.master import AlgebraicLoopError, CoSimulationError, Master
-from cosim.ssp import read_system, write_ssd, write_ssp
-from cosim.system import ComponentSpec, Connection, SystemSpec, connect, vector
+from cosim.runtime.master import AlgebraicLoopError, CoSimulationError, Master
+from cosim.runtime.ssp import read_system, write_ssd, write_ssp
+from cosim.runtime.system import ComponentSpec, Connection, SystemSpec, connect, vector
+from cosim.studies import scenarios
 from softarm.controllers import PDFLController, Reference
 
 X0 = [1.0, -2.0, 0.5]

@@ -1,4 +1,5 @@
-"""Linear stability analysis (cosim.stability, cosim.linear_blocks): the analytic poles, the
+"""Linear stability analysis (cosim.analysis.stability, cosim.analysis.linear_blocks): the analytic
+poles, the
 sampled-data step limit against the real co-simulation, and the FMU-level linearisation."""
 
 import json
@@ -8,9 +9,7 @@ import control
 import numpy as np
 import pytest
 
-from cosim import scenarios
-from cosim.cli import main
-from cosim.linear_blocks import (
+from cosim.analysis.linear_blocks import (
     FROZEN,
     LOADING,
     UNLOADING,
@@ -18,8 +17,7 @@ from cosim.linear_blocks import (
     name_map,
     pc_name,
 )
-from cosim.ssp import write_ssp
-from cosim.stability import (
+from cosim.analysis.stability import (
     INTEGRATOR,
     ORDERINGS,
     analyse,
@@ -28,8 +26,11 @@ from cosim.stability import (
     analysis_system,
     pc_connections,
 )
-from cosim.stability_checks import fmu_check, run_check
-from cosim.stability_report import margin_row
+from cosim.analysis.stability_checks import fmu_check, run_check
+from cosim.analysis.stability_report import margin_row
+from cosim.cli import main
+from cosim.runtime.ssp import write_ssp
+from cosim.studies import scenarios
 from softarm.controllers import KinematicController, Reference
 from softarm.dynamics import ArmDynamics
 from softarm.hysteresis import bouc_wen_rate

@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from cosim import scenarios
-from cosim.report import write_report
-from cosim.studies import METRIC_COLUMNS, run_study
+from cosim.studies import scenarios
+from cosim.studies.paper import METRIC_COLUMNS, run_study
+from cosim.studies.report import write_report
 
 
 @pytest.fixture(scope="session")

@@ -3,12 +3,12 @@
 Every (study, controller) cell runs through the real FMUs and master on a shortened horizon
 (3 s: the steady window is t >= 2 s) at the default tolerances and at both tightened tenfold;
 each steady RMS tracking error moves by less than 0.5 %. The full 10 s table is
-``python -m cosim.convergence`` (closing note of #11).
+``python -m cosim.studies.convergence`` (closing note of #11).
 """
 
 import pytest
 
-from cosim import convergence
+from cosim.studies import convergence
 
 STOP = 3.0  # s
 

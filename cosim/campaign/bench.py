@@ -22,7 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..build import ensure_built
+from cosim.runtime.build import ensure_built
+
 from .driver import run_campaign
 from .runner import study_loop
 from .spec import parse_spec

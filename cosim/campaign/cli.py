@@ -68,7 +68,8 @@ def write_outputs(out: Path, spec, metric_names: list[str], wall_s: float | None
 
 
 def run(args) -> int:
-    from ..build import ensure_built
+    from cosim.runtime.build import ensure_built
+
     from .driver import SchedulerError, run_campaign
     from .runner import study_loop
     from .spec import SpecError, load_spec

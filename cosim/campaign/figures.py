@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..figures import LABELS, _plt
+from cosim.studies.figures import LABELS, _plt
+
 from .runner import OK
 from .summary import RANKED
 

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..figures import LABELS
+from cosim.studies.figures import LABELS
+
 from .runner import OK
 from .spec import CampaignSpec
 from .summary import RANKED, all_best, beats, scores, wilson
@@ -137,7 +138,7 @@ def write_report(out: Path, spec: CampaignSpec, runs: pd.DataFrame, summary: pd.
         ""]
     if spec.stop is not None and spec.stop < 10.0:
         lines += [f"Note: runs stop at {spec.stop:g} s, not the paper's 10 s; the steady "
-                  "window is 2-10 s (`cosim.studies`), so rms_steady_m covers less of it "
+                  "window is 2-10 s (`cosim.studies.paper`), so rms_steady_m covers less of it "
                   "(or none below 2 s).", ""]
     lines += claim_sections(runs, spec)
     lines += ["## Summary (the main columns of summary.csv)", ""]

@@ -1,4 +1,5 @@
-"""One campaign run = one full co-simulation of the real FMUs through :class:`cosim.master.Master`,
+"""One campaign run = one full co-simulation of the real FMUs through
+:class:`cosim.runtime.master.Master`,
 and the Dask side of it: the FMUs shipped to workers, the task that runs on them.
 
 Statuses of a run (the ``status`` column):
@@ -31,11 +32,11 @@ from pathlib import Path
 import numpy as np
 from distributed import WorkerPlugin, get_worker
 
+from cosim.runtime.master import CoSimulationError, Master, Result
+from cosim.runtime.system import ComponentSpec, SystemSpec, vector
+from cosim.studies import paper as studies
+from cosim.studies import scenarios
 from softarm.controllers import Saturation
-
-from .. import scenarios, studies
-from ..master import CoSimulationError, Master, Result
-from ..system import ComponentSpec, SystemSpec, vector
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"
 STUDY_METRICS = tuple(studies.METRIC_COLUMNS[2:])  # the metrics columns of ``softarm study``
@@ -84,7 +85,7 @@ class Loop:
 
 
 def study_metrics(number: int, system: SystemSpec, result: Result) -> dict[str, float]:
-    """The ``softarm study`` metrics of one run (``cosim.studies.metrics``), the saturated
+    """The ``softarm study`` metrics of one run (``cosim.studies.paper.metrics``), the saturated
     fraction counted at the controller's own bounds as set in ``system``."""
     params = system.component("controller").parameters
     default = Saturation()
@@ -104,7 +105,7 @@ def final_values(columns: tuple[str, ...], system: SystemSpec, result: Result
 
 def study_loop(number: int, controllers: tuple[str, ...], step: float = 1e-3,
                stop: float | None = None) -> Loop:
-    """The loop of study ``number`` (``cosim.scenarios``) for each controller."""
+    """The loop of study ``number`` (``cosim.studies.scenarios``) for each controller."""
     systems = {c: scenarios.system(number, c, step=step) for c in controllers}
     return Loop(f"study {number}", systems, STUDY_METRICS, partial(study_metrics, number),
                 simulate=studies.simulate, stop=stop, bounds=dict(DIVERGENCE_BOUNDS))

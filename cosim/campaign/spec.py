@@ -146,7 +146,7 @@ def _parameter(where: str, name: str, entry) -> Parameter:
 
 def parse_spec(data: dict, source: str = "<spec>") -> CampaignSpec:
     """A :class:`CampaignSpec` from the TOML's dict (SpecError on any problem)."""
-    from .. import scenarios
+    from cosim.studies import scenarios
 
     where = source
     unknown = set(data) - TOP_KEYS

@@ -1,6 +1,7 @@
 """Shared helpers of the hostile FMU tests: real built FMUs driven through fmpy.
 
-In process: :func:`instance` / :func:`started` give a :class:`cosim.fmu.FmuInstance` (logging
+In process: :func:`instance` / :func:`started` give a :class:`cosim.runtime.fmu.FmuInstance`
+(logging
 on, messages captured), :func:`call` runs one FMI call and returns its status and the log
 lines it produced, :func:`state_bytes` the serialized FMU state (to check that a refused call
 changed nothing).
@@ -35,7 +36,7 @@ for _p in (ROOT, ROOT / "components"):  # this checkout, also in a subprocess
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
-from cosim.fmu import FmuInstance  # noqa: E402
+from cosim.runtime.fmu import FmuInstance  # noqa: E402
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 MODELS = ("AdaptivePassivityController", "Gain", "HighGainObserver", "KinematicController",

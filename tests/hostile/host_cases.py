@@ -12,8 +12,8 @@ import time
 import zipfile
 from pathlib import Path
 
-from cosim import scenarios
-from cosim.ssp import ssd_xml
+from cosim.runtime.ssp import ssd_xml
+from cosim.studies import scenarios
 
 ROOT = Path(__file__).resolve().parents[2]
 #: the worktree's code first, in the children too (the editable install may point elsewhere)

@@ -297,7 +297,7 @@ def test_trajectory_parameters_giving_a_non_finite_path_are_refused(built_fmus, 
 
 def test_two_builds_of_one_fmu_each_run_their_own_code(built_fmus, tmp_path, closing):
     """A second build of Gain whose law differs (y = 3 k u) loaded next to the first one."""
-    from cosim.build import build_all
+    from cosim.runtime.build import build_all
 
     scripts = tmp_path / "scripts"
     scripts.mkdir()
@@ -321,7 +321,7 @@ def test_two_builds_of_one_fmu_each_run_their_own_code(built_fmus, tmp_path, clo
 def test_state_of_one_build_is_refused_by_the_other(built_fmus, tmp_path, closing):
     out = tmp_path / "copy"
     out.mkdir()
-    from cosim.build import build_all
+    from cosim.runtime.build import build_all
 
     build_all(out, names=["Gain"], verbose=False)  # same sources, a new GUID
     a, b = _started(built_fmus, closing, "Gain"), _started(out, closing, "Gain")

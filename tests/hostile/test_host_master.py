@@ -10,9 +10,9 @@ import math
 
 import pytest
 
-from cosim import scenarios
-from cosim.master import Interrupted, Master, check_value, time_grid
-from cosim.outputs import CsvStream
+from cosim.runtime.master import Interrupted, Master, check_value, time_grid
+from cosim.runtime.outputs import CsvStream
+from cosim.studies import scenarios
 
 
 def _old_grid(t0, stop, step):

@@ -19,9 +19,9 @@ from host_cases import (
     write_archive,
 )
 
-from cosim import scratch
-from cosim.master import Master
-from cosim.ssp import SSPError, read_system
+from cosim.runtime import scratch
+from cosim.runtime.master import Master
+from cosim.runtime.ssp import SSPError, read_system
 
 SEED = '<ssv:Parameter name="seed">\n                    <ssv:Integer value="1" />'
 HYST = '<ssv:Parameter name="hysteresis">\n                    <ssv:Boolean value="true" />'

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .outputs import save_figure
+from cosim.runtime.outputs import save_figure
 
 LABELS = {"kinematic": "kinematic", "pdfl": "PD+FL", "pdfl_hc": "PD+FL + hyst. comp.",
           "passivity": "passivity", "adaptive": "adaptive passivity",

@@ -46,12 +46,12 @@ from pathlib import Path
 import numpy as np
 from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
-from . import scenarios
-from .bench import median_us
-from .build import build_all, c_compiler, compile_library, linux64, slave_class
-from .fmu import FmuInstance, load_description
-from .master import FEEDTHROUGH, Master, exchange_plan, real_interface
-from .system import ComponentSpec, SystemSpec
+from cosim.bench.suite import median_us
+from cosim.runtime.build import build_all, c_compiler, compile_library, linux64, slave_class
+from cosim.runtime.fmu import FmuInstance, load_description
+from cosim.runtime.master import FEEDTHROUGH, Master, exchange_plan, real_interface
+from cosim.runtime.system import ComponentSpec, SystemSpec
+from cosim.studies import scenarios
 
 HEAVIEST = (4, "adaptive_sigma")
 
@@ -61,7 +61,7 @@ class DirectLoop:
     """The feedthrough-ordered master's exchange and stepping, calling the slaves directly.
 
     It follows the master's own plan (``exchange_plan``) and makes the same get/set/step
-    calls as :class:`cosim.master.Master` with ordering "feedthrough", so its results are
+    calls as :class:`cosim.runtime.master.Master` with ordering "feedthrough", so its results are
     the co-simulation's, bit for bit (tested), minus the FMI layer.
     """
 
@@ -379,7 +379,7 @@ except (OSError, StopIteration):
 
 def peak_rss_mb(fmu_dir: Path, stop: float) -> float:
     """Peak RSS (MB) of a child process running the heaviest study-4 loop."""
-    code = ("from cosim.studies import run_one; "
+    code = ("from cosim.studies.paper import run_one; "
             f"run_one({HEAVIEST[0]}, '{HEAVIEST[1]}', r'{fmu_dir}', 1e-3, {stop}, None)\n"
             + _PEAK_RSS_KB)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -1,12 +1,13 @@
 """Do the studies' numbers depend on the integration tolerances? (MODEL.md: "Accurate means")
 
 For each (study, controller) cell the steady RMS tracking error is computed by the real
-co-simulation (the FMUs through ``cosim.master``) at several integration settings of the plant
+co-simulation (the FMUs through ``cosim.runtime.master``) at several integration settings of the
+plant
 and observer FMUs (``scenarios.with_integration``): the old fixed ROS2 step, the defaults, and
 both tolerances tightened tenfold. A cell is converged when tightening moves its steady RMS by
 less than ``TOLERANCE_CHANGE`` (0.5 %).
 
-    python -m cosim.convergence [--fmus DIR] [--stop T] [--studies 1,2,3,4] [--json]
+    python -m cosim.studies.convergence [--fmus DIR] [--stop T] [--studies 1,2,3,4] [--json]
 """
 
 from __future__ import annotations
@@ -22,12 +23,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from cosim.runtime.build import ensure_built
+from cosim.runtime.master import Master
+from cosim.studies import scenarios
+from cosim.studies.paper import TRANSIENT_END, tip_error
 from softarm.integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS2
-
-from . import scenarios
-from .build import ensure_built
-from .master import Master
-from .studies import TRANSIENT_END, tip_error
 
 #: Largest relative change of a steady RMS under tenfold tighter tolerances (issue #11).
 TOLERANCE_CHANGE = 0.005
@@ -113,7 +113,8 @@ def _change(cell: Cell | None, tight: Cell | None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cosim.convergence", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m cosim.studies.convergence",
+                                     description=__doc__)
     parser.add_argument("--fmus", default="fmus", help="folder of built FMUs (built if absent)")
     parser.add_argument("--stop", type=float, default=None, help="horizon, s (study's: 10)")
     parser.add_argument("--studies", default="1,2,3,4")

@@ -31,11 +31,10 @@ import time
 
 import numpy as np
 
+from cosim.bench.suite import TAU, median_us
 from softarm.integrator import GAMMA
 from softarm.kinematics import SQRT3
 from softarm.plant import SoftArmModel
-
-from .bench import TAU, median_us
 
 #: the constants vector of the compiled kernels: (name, length) in order
 _LAYOUT = (("L0", 1), ("r", 1), ("m", 1), ("Ixx", 1), ("mg", 1), ("K", 3), ("D", 3),

@@ -1,4 +1,4 @@
-"""Tables, plots and the command line of the stability analysis (``cosim.stability``).
+"""Tables, plots and the command line of the stability analysis (``cosim.analysis.stability``).
 
     softarm stability --study N --controller C [--step H] [--out DIR] [--json]
         [--tip X Y Z] [--hysteresis loading|unloading|frozen] [--h-star path|zero|h1,h2,h3]
@@ -23,10 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cliargs, scenarios
-from .master import FEEDTHROUGH, JACOBI
-from .outputs import check_folder
-from .stability import (
+from cosim import cliargs
+from cosim.analysis.stability import (
     FROZEN,
     HYSTERESIS_MODES,
     LOADING,
@@ -40,7 +38,10 @@ from .stability import (
     finite,
     pole_table,
 )
-from .stability_checks import fmu_check, observed_max_step
+from cosim.analysis.stability_checks import fmu_check, observed_max_step
+from cosim.runtime.master import FEEDTHROUGH, JACOBI
+from cosim.runtime.outputs import check_folder
+from cosim.studies import scenarios
 
 
 def _fmt(x, spec=".3g", unit_scale=1.0):
@@ -288,7 +289,7 @@ def run(args) -> int:
                 {k: (finite(v) if isinstance(v, float) else v) for k, v in r.items()}
                 for r in rows]
         if args.fmu_check or args.observe:
-            from .build import ensure_built
+            from cosim.runtime.build import ensure_built
 
             fmu_dir = ensure_built(args.fmus)
         if args.fmu_check:

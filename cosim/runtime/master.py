@@ -20,7 +20,7 @@ Orderings
     direct-feedthrough hops (N = number of blocks), the inputs are set once more, and all
     blocks leave initialization mode; the first step then starts from the outputs read after
     that. The plant trajectories then agree with libcosim and Ecos to rounding
-    (tests/test_cross_tool.py, cosim/crosstool.py).
+    (tests/test_cross_tool.py, cosim/crosstool/hosts.py).
 
 Step rejection (``rollback=True``): the FMU states are saved before each step; if any FMU
 returns fmi2Discard, all are restored and the interval is redone in 2, 4, ... equal
@@ -39,7 +39,7 @@ without a binary for this platform), with one line naming the culprit, and lists
 that nothing drives (they keep their start values) as warnings.
 
 Results: rows are kept in memory (``Result.rows``, the in-memory API) and/or handed to a
-``sink`` as they are computed (``cosim.outputs.CsvStream``: the CLI streams to disk, so its
+``sink`` as they are computed (``cosim.runtime.outputs.CsvStream``: the CLI streams to disk, so its
 memory stays flat with simulated time). The communication points are generated lazily.
 """
 
@@ -60,8 +60,14 @@ from fmpy import platform, sharedLibraryExtension
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
-from .fmu import DISCARD, STATUS_NAMES, FmuInstance, load_description
-from .system import ComponentSpec, Connection, InvalidSystem, SystemSpec, check_structure
+from cosim.runtime.fmu import DISCARD, STATUS_NAMES, FmuInstance, load_description
+from cosim.runtime.system import (
+    ComponentSpec,
+    Connection,
+    InvalidSystem,
+    SystemSpec,
+    check_structure,
+)
 
 FEEDTHROUGH = "feedthrough"
 JACOBI = "jacobi"
@@ -393,7 +399,7 @@ class Master:
     """Run a :class:`SystemSpec` with fixed communication steps.
 
     Args:
-        system: the system (e.g. from :func:`cosim.ssp.read_system` or a scenario).
+        system: the system (e.g. from :func:`cosim.runtime.ssp.read_system` or a scenario).
         fmu_dir: folder resolving components given by FMU name.
         ordering: "feedthrough" or "jacobi".
         step: communication step (s); default the system's.
@@ -471,7 +477,7 @@ class Master:
 
         Args:
             sink: receives ``header(columns)`` once, then ``write(row)`` for every row as it
-                is computed (e.g. ``cosim.outputs.CsvStream``).
+                is computed (e.g. ``cosim.runtime.outputs.CsvStream``).
             keep_rows: also keep the rows in ``Result.rows`` (the in-memory API).
             stop_requested: polled before every step; True stops the run as Ctrl-C does.
 

@@ -1,6 +1,7 @@
-"""Checks of the linear analysis against the real thing (``cosim.stability``).
+"""Checks of the linear analysis against the real thing (``cosim.analysis.stability``).
 
-    run_check / observed_max_step   short real co-simulations (``cosim.master``) started at the
+    run_check / observed_max_step   short real co-simulations (``cosim.runtime.master``) started at
+    the
                                     operating point with a small offset of q: does the error
                                     decay or grow, and at which step does that change?
     fmu_check                       the plant FMU's one-step map, differentiated by finite
@@ -17,11 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cosim.analysis.stability import PLANT_MODEL, StabilityAnalysis, plant_component, zoh
+from cosim.runtime.master import CoSimulationError, Master
+from cosim.runtime.system import SystemSpec, vector
 from softarm import fmustate
-
-from .master import CoSimulationError, Master
-from .stability import PLANT_MODEL, StabilityAnalysis, plant_component, zoh
-from .system import SystemSpec, vector
 
 #: relative error level of the rounding floor (excluded from the growth-rate estimate)
 FLOOR = 1e-6
@@ -94,7 +94,7 @@ class RunCheck:
 
 def run_check(a: StabilityAnalysis, step: float, ordering: str, fmu_dir, steps: int = 400,
               offset: float = 1e-5) -> RunCheck:
-    """Run the real co-simulation (``cosim.master``) for ``steps`` communication steps of
+    """Run the real co-simulation (``cosim.runtime.master``) for ``steps`` communication steps of
     ``step`` s from the operating point with q offset, and measure the error growth."""
     system = hold_run_system(a, offset)
     master = Master(system, fmu_dir, ordering=ordering, step=step, progress=False)
@@ -171,7 +171,7 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
     The saved state carries the step-size proposal too, so every evaluation starts the
     error control alike (at the cap: a fresh plant proposes ``max_step``).
     """
-    from .fmu import FmuInstance
+    from cosim.runtime.fmu import FmuInstance
 
     comp = plant_component(a.system)
     plant_block = next(b for b in a.blocks if b.name == comp.name)

@@ -12,11 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.runtime.outputs import write_atomic
+from cosim.studies.figures import LABELS
+from cosim.studies.paper import VARIANT_DIR, overshoot, read_metrics
 from softarm.integrator import DEFAULT_ATOL, DEFAULT_RTOL
-
-from .figures import LABELS
-from .outputs import write_atomic
-from .studies import VARIANT_DIR, overshoot, read_metrics
 
 
 def _by(rows, study):
@@ -120,7 +119,7 @@ def claims(out: Path) -> list[tuple[str, str, list[str]]]:
 def _sampled_stability_line(controller: str = "adaptive_sigma") -> list[str]:
     """The linear analysis' largest stable communication step of a study-4 loop."""
     try:
-        from .stability import analyse
+        from cosim.analysis.stability import analyse
 
         limit = analyse(4, controller).max_stable_step()
     except Exception as exc:  # the report still stands without this line

@@ -23,7 +23,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 
-from . import scratch
+from cosim.runtime import scratch
 
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
 STATUS_NAMES = ("fmi2OK", "fmi2Warning", "fmi2Discard", "fmi2Error", "fmi2Fatal", "fmi2Pending")
@@ -51,7 +51,8 @@ _LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
 
 def load_description(fmu_path: str | Path):
     """(modelDescription, unzip directory) of an FMU, extracted once per process into a
-    scratch folder (bounded, removed at exit: :mod:`cosim.scratch`); an FMU already extracted
+    scratch folder (bounded, removed at exit: :mod:`cosim.runtime.scratch`); an FMU already
+    extracted
     (a folder, e.g. a campaign worker's copy) is used in place. FileNotFoundError or
     ValueError (scratch.ArchiveError) name the file and what is wrong with it."""
     key = str(Path(fmu_path).resolve())

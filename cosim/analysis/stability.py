@@ -2,7 +2,7 @@
 
 ``softarm stability --study N --controller C [--step H] [--out DIR] [--json]``, or in Python::
 
-    from cosim.stability import analyse
+    from cosim.analysis.stability import analyse
     a = analyse(1, "kinematic")      # a StabilityAnalysis: python-control objects throughout
     a.closed_loop                    # control.InterconnectedSystem (nonlinear, continuous)
     a.operating_point                # control.OperatingPoint (find_operating_point)
@@ -11,7 +11,8 @@
     a.discrete_loop(1e-3, "jacobi")  # control.StateSpace (dt = step), sampled closed loop
 
 Method
- 1. Blocks (``cosim.linear_blocks``): every component of the study's :class:`SystemSpec` is a
+ 1. Blocks (``cosim.analysis.linear_blocks``): every component of the study's :class:`SystemSpec`
+ is a
     ``control.nlsys`` that calls the FMU's own slave class; the closed loop is
     ``control.interconnect`` with the system's connections translated 1:1
     (``plant.q[1] -> controller.q[1]`` becomes ``["controller.q_1", "plant.q_1"]``).
@@ -37,7 +38,7 @@ Method
     communication step (the master holds every input over a step). ``feedthrough``: the
     blocks' direct terms are solved at the same instant (u_k = P y_k, as the master's
     topological exchange does). ``jacobi``: every block's output is read with the inputs of
-    the previous communication point, y_k = C x_k + D u_{k-1} (cosim/master.py reads all
+    the previous communication point, y_k = C x_k + D u_{k-1} (cosim/runtime/master.py reads all
     outputs, then sets all inputs, then steps), modelled by extra states u_{k-1} on the
     blocks with direct feedthrough; a static controller then acts with a one-step delay,
     while state outputs (plant q, observer q_hat) are not delayed. Both are assembled with
@@ -46,14 +47,15 @@ Method
     ``plant_map="integrator"`` replaces the plant's exact ZOH map by the linearised step of
     its own integrator (``SoftArmModel.advance_at_cap``, as the FMU runs it): the difference is
     the FMU's integration error, which matters only for the kinematic controller's fast loop.
- 6. Hysteresis: see ``cosim.linear_blocks`` (per loading branch, or frozen). The default
+ 6. Hysteresis: see ``cosim.analysis.linear_blocks`` (per loading branch, or frozen). The default
     operating value h* is the force reached by driving each actuator monotonically from the
     plant's q0 (the paper's start) to the set-point, on which the loading branch is active.
  7. Saturation: an actuator force at a bound at the operating point has zero slope there;
     ``saturated_channels`` names such inputs (study 2's PD+FL sits at tau[2] = 0).
 
-Checks against the real co-simulation and the plant FMU: ``cosim.stability_checks``; tables,
-plots and the command line: ``cosim.stability_report``.
+Checks against the real co-simulation and the plant FMU: ``cosim.analysis.stability_checks``;
+tables,
+plots and the command line: ``cosim.analysis.stability_report``.
 """
 
 from __future__ import annotations
@@ -67,10 +69,7 @@ import control
 import numpy as np
 import scipy.linalg
 
-from softarm.trajectory import TipPath
-
-from . import scenarios
-from .linear_blocks import (
+from cosim.analysis.linear_blocks import (
     FROZEN,
     HYSTERESIS_MODES,
     LOADING,
@@ -81,8 +80,10 @@ from .linear_blocks import (
     path_hysteresis,
     pc_name,
 )
-from .master import FEEDTHROUGH, JACOBI
-from .system import Connection, SystemSpec, vector
+from cosim.runtime.master import FEEDTHROUGH, JACOBI
+from cosim.runtime.system import Connection, SystemSpec, vector
+from cosim.studies import scenarios
+from softarm.trajectory import TipPath
 
 ORDERINGS = (FEEDTHROUGH, JACOBI)
 ZOH, INTEGRATOR = "zoh", "integrator"
@@ -741,8 +742,8 @@ def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
 
 def analyse_ssp(path, tip=None, hysteresis: str = LOADING, h_star="path") -> StabilityAnalysis:
     """Analysis of the closed loop in an SSP file (``softarm export-ssp``), its connections
-    and parameter bindings as read by ``cosim.ssp.read_system``."""
-    from .ssp import read_system
+    and parameter bindings as read by ``cosim.runtime.ssp.read_system``."""
+    from cosim.runtime.ssp import read_system
 
     system, _ = read_system(path)
     return analyse_system(hold_at(system, DEFAULT_TIP if tip is None else tip), hysteresis,

@@ -12,8 +12,8 @@ Each figure is the median over repeated timing runs, taken side by side in one p
     fmi_overhead_ratio        plant_step_us / plant_step_direct_us
     plant_exchange_us         a master's whole step: setReal tau, doStep, getReal 12 outputs
     plant_exchange_direct_us  the same three calls on the class directly
-with ``--jit``, the figures of ``cosim.bench_jit`` (the plant step compiled by numba),
-and the co-simulation figures of ``cosim.bench_cosim`` (study 4's heaviest loop, its FMI
+with ``--jit``, the figures of ``cosim.bench.jit`` (the plant step compiled by numba),
+and the co-simulation figures of ``cosim.bench.fmi_cost`` (study 4's heaviest loop, its FMI
 floor, its in-process twin, the solve_ivp peer, peak memory). ``--scaling`` adds the wall
 time against simulated time and against the communication step, as a table and a PNG.
 """
@@ -32,12 +32,11 @@ from pathlib import Path
 import numpy as np
 from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
+from cosim import cliargs
+from cosim.runtime.build import ensure_built, slave_class
+from cosim.runtime.fmu import FmuInstance
 from softarm.integrator import METHOD_ROS2
 from softarm.plant import SoftArmModel
-
-from . import cliargs
-from .build import ensure_built, slave_class
-from .fmu import FmuInstance
 
 TAU = [40.0, 5.0, 3.0]
 
@@ -170,8 +169,8 @@ def machine() -> str:
 
 
 def run(args) -> int:
-    from .bench_cosim import bench_cosim, plot_scaling, scaling
-    from .bench_jit import bench_jit, numba_available
+    from cosim.bench.fmi_cost import bench_cosim, plot_scaling, scaling
+    from cosim.bench.jit import bench_jit, numba_available
 
     if args.jit and not numba_available():  # before anything is measured
         print("softarm bench --jit: numba is not installed; install the jit extra: "

@@ -1,7 +1,8 @@
 """Exit soak: launch many processes that load and free FMUs, and count the ones that abort
 at exit (issue 10, point 7: "corrupted double-linked list" at process exit).
 
-    python -m cosim.exit_soak --fmus fmus --runs 40 [--settings host,host-noproxy,numba,ecos]
+    python -m cosim.crosstool.exit_soak --fmus fmus --runs 40 [--settings
+    host,host-noproxy,numba,ecos]
                               [--outputs pipe,file]
 
 Settings (each launch is its own process):
@@ -16,7 +17,7 @@ Settings (each launch is its own process):
 Outputs: ``pipe`` (the child's stdout and stderr are pipes, as in ``subprocess.run(...,
 capture_output=True)``) or ``file`` (both go to a regular file).
 
-What the exit corruption hits depends on the heap layout (see cosim/fmi_shim.c), so launch
+What the exit corruption hits depends on the heap layout (see cosim/runtime/fmi_shim.c), so launch
 ``k`` of a setting puts its FMUs (extracted, or the SSP) under a folder whose name is ``k``
 characters longer than launch 0's: the sweep covers ``--runs`` path lengths.
 
@@ -25,12 +26,12 @@ messages (``corrupted``, ``double free``, ``free():``, ``malloc():``); any other
 exit is a *failure* (counted, with its message). The command exits with 1 if any launch
 aborted or failed.
 
-    python -m cosim.exit_soak --fmus fmus --valgrind
+    python -m cosim.crosstool.exit_soak --fmus fmus --valgrind
 
 runs instead the Python host on the first FMU (one is enough: the fault is in every FMU's
 copy of pythonfmu's library) and the ecos CLI on study 4, once each under valgrind's memcheck,
 and lists the invalid accesses whose innermost frame is in an FMU binary. That check is
-deterministic where the soak is statistical: before the fix in cosim/fmi_shim.c every exit
+deterministic where the soak is statistical: before the fix in cosim/runtime/fmi_shim.c every exit
 reads and writes freed memory in ``finalizePythonInterpreter``, whether or not that write
 then aborts the process.
 """
@@ -165,16 +166,16 @@ def fmu_files(fmu_dir: Path) -> list[Path]:
 
 def child_environment() -> dict[str, str]:
     """This environment with the project's root first on PYTHONPATH, so that the child's
-    ``python -m cosim.exit_soak`` is this module."""
+    ``python -m cosim.crosstool.exit_soak`` is this module."""
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
     return env
 
 
 def host_command(fmus: Sequence[Path], extract_root: Path, proxy: bool) -> list[str]:
     """The child Python host's command line (see :func:`run_host`)."""
-    cmd = [sys.executable, "-m", "cosim.exit_soak", "--child-host", str(extract_root)]
+    cmd = [sys.executable, "-m", "cosim.crosstool.exit_soak", "--child-host", str(extract_root)]
     return cmd + ([] if proxy else ["--no-proxy"]) + [str(f) for f in fmus]
 
 
@@ -272,7 +273,7 @@ def valgrind_host(fmus: Sequence[Path], work: Path, proxy: bool = True) -> tuple
 
 def valgrind_ecos(ssp: Path, work: Path) -> tuple[Launch, list[str]]:
     """The ecos CLI on ``ssp`` (:data:`ECOS_STEPS` steps) under :func:`under_valgrind`."""
-    from .crosstool import ecos_command, ecos_environment
+    from cosim.crosstool.hosts import ecos_command, ecos_environment
 
     work.mkdir(parents=True, exist_ok=True)
     env = {**ecos_environment(), "TMPDIR": str(work)}  # what ecos extracts stays in work
@@ -282,7 +283,7 @@ def valgrind_ecos(ssp: Path, work: Path) -> tuple[Launch, list[str]]:
 def build_numba_fmu(out_dir: Path) -> Path:
     """Build the soak's numba FMU (:data:`NUMBA_SCRIPT`) into ``out_dir`` with the project's
     build (status shim included); returns the .fmu."""
-    from .build import build_all
+    from cosim.runtime.build import build_all
 
     with tempfile.TemporaryDirectory(prefix="soak_script_") as tmp:
         (Path(tmp) / f"{NUMBA_MODEL}.py").write_text(NUMBA_SCRIPT)
@@ -292,8 +293,8 @@ def build_numba_fmu(out_dir: Path) -> Path:
 def write_study4_ssp(fmu_dir: Path, path: Path) -> Path:
     """Study 4's closed loop (adaptive controller with sigma modification, sensor and
     observer) as an SSP holding the FMUs of ``fmu_dir``."""
-    from .scenarios import system
-    from .ssp import write_ssp
+    from cosim.runtime.ssp import write_ssp
+    from cosim.studies.scenarios import system
 
     spec = system(4, "adaptive_sigma", step=ECOS_STEP)
     spec.stop_time = ECOS_STEPS * ECOS_STEP
@@ -317,7 +318,7 @@ def soak_hosts(fmus: Sequence[Path], setting: str, output: str, runs: int,
 def soak_ecos(ssp: Path, output: str, runs: int, work: Path) -> SoakResult:
     """``runs`` launches of the ecos CLI on copies of ``ssp``, launch k at a path k
     characters longer."""
-    from .crosstool import ecos_command, ecos_environment
+    from cosim.crosstool.hosts import ecos_command, ecos_environment
 
     result = SoakResult("ecos", output)
     base = ecos_environment()
@@ -369,7 +370,7 @@ def _csv(text: str, allowed: Sequence[str], what: str) -> list[str]:
 
 def _valgrind_main(fmu_dir: Path) -> int:
     """``--valgrind``: the Python host on the first FMU, then the ecos CLI on study 4."""
-    from .crosstool import CrossToolError
+    from cosim.crosstool.hosts import CrossToolError
 
     failed = False
     try:

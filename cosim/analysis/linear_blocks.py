@@ -1,6 +1,6 @@
 """The co-simulation blocks as python-control nonlinear I/O systems, built from the FMU code.
 
-One source of truth: every block of a :class:`~cosim.system.SystemSpec` becomes a
+One source of truth: every block of a :class:`~cosim.runtime.system.SystemSpec` becomes a
 ``control.nlsys`` by instantiating the *FMU's own slave class* (``components/fmus/<Model>.py``,
 the script the FMU is built from) with the component's parameter values set by FMI variable
 name, and running its ``exitInitializationMode`` (validation, construction of the law
@@ -53,10 +53,9 @@ from pathlib import Path
 import control
 import numpy as np
 
+from cosim.runtime.build import slave_class
+from cosim.runtime.system import ComponentSpec
 from softarm.hysteresis import bouc_wen_rate, bouc_wen_slopes
-
-from .build import slave_class
-from .system import ComponentSpec
 
 LOADING, UNLOADING, FROZEN = "loading", "unloading", "frozen"
 HYSTERESIS_MODES = (LOADING, UNLOADING, FROZEN)

@@ -34,13 +34,14 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim import cliargs
+from cosim.runtime import scratch
+from cosim.runtime.build import ensure_built
+from cosim.runtime.master import CoSimulationError, Interrupted, Master, Result, check_times
+from cosim.runtime.outputs import CsvStream, check_folder, read_json, write_atomic, write_json
+from cosim.runtime.system import SystemSpec, vector
+from cosim.studies import scenarios
 from softarm.controllers import Saturation
-
-from . import cliargs, scenarios, scratch
-from .build import ensure_built
-from .master import CoSimulationError, Interrupted, Master, Result, check_times
-from .outputs import CsvStream, check_folder, read_json, write_atomic, write_json
-from .system import SystemSpec, vector
 
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
                   "saturated_fraction", "chattering_N", "wall_s"]
@@ -339,7 +340,7 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
             failures.append(f"{o.controller}: {o.error}")
     write_metrics(out / "metrics.csv", rows)
     if traces and not interrupted:
-        from .figures import study_figures
+        from cosim.studies.figures import study_figures
 
         study_figures(number, s.title, traces, out)
         record.setdefault("figures", {})[f"study{number}"] = {
@@ -456,7 +457,7 @@ def run(args) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
     if not args.no_report and (Path(args.out) / "metrics.csv").is_file():
-        from .report import write_report
+        from cosim.studies.report import write_report
 
         path = write_report(Path(args.out))
         print(f"claims report: {path}")

@@ -36,15 +36,21 @@ from xml.etree import ElementTree as ET
 
 from fmpy import read_model_description
 
-from . import scratch
-from .system import ComponentSpec, Connection, InvalidSystem, SystemSpec, check_structure
+from cosim.runtime import scratch
+from cosim.runtime.system import (
+    ComponentSpec,
+    Connection,
+    InvalidSystem,
+    SystemSpec,
+    check_structure,
+)
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 NS = {"ssd": SSD, "ssc": SSC, "ssv": SSV, "osp": OSP}
-ANNOTATION_TYPE = "org.softarm-cosim.master"
+ANNOTATION_TYPE = "org.softarm-cosim.runtime.master"
 #: libcosim's annotation type: its fixed-step algorithm reads the step from it.
 OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
 #: The name of every component's ParameterSet (Ecos applies a set only when asked by name).

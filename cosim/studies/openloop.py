@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cliargs
-from .build import ensure_built
-from .fmu import FmuInstance
-from .outputs import OutputError, check_folder, save_figure, write_atomic
+from cosim import cliargs
+from cosim.runtime.build import ensure_built
+from cosim.runtime.fmu import FmuInstance
+from cosim.runtime.outputs import OutputError, check_folder, save_figure, write_atomic
 
 SIGNALS = [f"{n}[{i}]" for n in ("q", "qd", "h", "tip") for i in (1, 2, 3)]
 TAU = ["tau[1]", "tau[2]", "tau[3]"]

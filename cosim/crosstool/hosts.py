@@ -1,6 +1,6 @@
 """Run one SSP file in other co-simulation tools, for the cross-tool check.
 
-Each ``run_*`` function runs an ``.ssp`` archive (as written by :func:`cosim.ssp.write_ssp`)
+Each ``run_*`` function runs an ``.ssp`` archive (as written by :func:`cosim.runtime.ssp.write_ssp`)
 for ``steps`` communication steps of size ``h`` from the start time 0 and returns a
 :class:`Trajectory`: the outputs of the requested variables (default: the plant's ``q``,
 ``qd``, ``h`` and ``tip``) at every communication point the tool reports, indexed by the
@@ -30,10 +30,10 @@ Tools
     ``run_ecos_cli``  Ecos's ``ecos`` command-line simulator, a C++ host without Python of its
                       own, in a subprocess (see :func:`ecos_command`).
 
-``python -m cosim.crosstool ecos ARGS...`` runs the ``ecos`` binary shipped in the ecospy
+``python -m cosim.crosstool.hosts ecos ARGS...`` runs the ``ecos`` binary shipped in the ecospy
 wheel with the environment the project's FMUs need (see :func:`ecos_environment`), e.g.::
 
-    python -m cosim.crosstool ecos simulate --path sys.ssp --stepSize 0.001 --stopTime 0.2 \\
+    python -m cosim.crosstool.hosts ecos simulate --path sys.ssp --stepSize 0.001 --stopTime 0.2 \\
         --parameterSet parameters
 """
 
@@ -56,9 +56,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .build import BuildError, c_compiler, compile_library
-from .ssp import PARAMETER_SET
-from .system import vector
+from cosim.runtime.build import BuildError, c_compiler, compile_library
+from cosim.runtime.ssp import PARAMETER_SET
+from cosim.runtime.system import vector
 
 #: What the cross-tool check compares: the plant's state outputs and tip position.
 DEFAULT_VARIABLES: tuple[str, ...] = tuple(
@@ -161,15 +161,15 @@ def _ssp_path(ssp: str | os.PathLike) -> Path:
 def run_master(ssp: str | os.PathLike, steps: int, h: float,
                variables: Sequence[str] = DEFAULT_VARIABLES, ordering: str = "jacobi"
                ) -> Trajectory:
-    """The project's master (:class:`cosim.master.Master`) on the SSP, read back with
-    :func:`cosim.ssp.read_system`.
+    """The project's master (:class:`cosim.runtime.master.Master`) on the SSP, read back with
+    :func:`cosim.runtime.ssp.read_system`.
 
     Time: communication points ``t_k = t0 + k h`` computed (never accumulated), passed to
     fmi2DoStep; row ``k`` is labelled ``t_k`` and holds the outputs read after the step that
     ends at ``t_k`` (row 0: after initialization).
     """
-    from .master import Master
-    from .ssp import read_system
+    from cosim.runtime.master import Master
+    from cosim.runtime.ssp import read_system
 
     _check_steps(steps, h)
     system, base = read_system(_ssp_path(ssp))
@@ -282,7 +282,8 @@ def run_ecospy(ssp: str | os.PathLike, steps: int, h: float,
     """Ecos through ecospy (``EcosSimulation(ssp_path=..., step_size=h)``), in process.
 
     Ecos applies a parameter set only when named: ``init(parameter_set=...)`` with the name
-    the project's writer gives every component's set (``cosim.ssp.PARAMETER_SET``). Time is a
+    the project's writer gives every component's set (``cosim.runtime.ssp.PARAMETER_SET``). Time is
+    a
     double accumulated as ``t += h`` by Ecos (so ``t_k`` can differ from ``k h`` in the last
     bits, and that accumulated value is what the FMUs get as currentCommunicationPoint);
     sample ``k`` is read with ``get_real`` after the ``k``-th ``step()`` (after ``init`` for
@@ -359,7 +360,7 @@ def ecos_binary() -> Path:
 def ecos_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     """The environment for running the project's FMUs in a C/C++ host such as ``ecos``.
 
-    libpython: nothing to do; the FMU binary (the status shim, cosim/fmi_shim.c) loads the
+    libpython: nothing to do; the FMU binary (the status shim, cosim/runtime/fmi_shim.c) loads the
     build interpreter's libpython with RTLD_GLOBAL when the host has none.
     Packages: the embedded interpreter starts from the base installation, not a virtual
     environment, so this environment's site-packages (where numpy and scipy live) are put in
@@ -535,7 +536,7 @@ def _components(ssp: Path) -> tuple[list[tuple[str, str]], dict[tuple[str, str],
 
     from fmpy import read_model_description
 
-    from .ssp import NS
+    from cosim.runtime.ssp import NS
 
     components, refs = [], {}
     with zipfile.ZipFile(ssp) as z, tempfile.TemporaryDirectory() as tmp:
@@ -624,11 +625,11 @@ def _match_instances(instantiated: dict[int, str], samples: dict[int, Samples],
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cosim.crosstool ecos ARGS...``: run the ecos CLI with ARGS."""
+    """``python -m cosim.crosstool.hosts ecos ARGS...``: run the ecos CLI with ARGS."""
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] != "ecos":
         print(__doc__.split("\n\n")[-1].strip(), file=sys.stderr)
-        print("usage: python -m cosim.crosstool ecos simulate --path SYSTEM.ssp "
+        print("usage: python -m cosim.crosstool.hosts ecos simulate --path SYSTEM.ssp "
               "--stepSize H --stopTime T [--parameterSet parameters]", file=sys.stderr)
         return 2
     cmd = [str(ecos_binary()), *argv[1:]]

@@ -13,9 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from cosim.runtime.system import ComponentSpec, Connection, SystemSpec, connect, vector
 from softarm.observer import gains_from_eps
-
-from .system import ComponentSpec, Connection, SystemSpec, connect, vector
 
 CONTROLLER_FMUS = {
     "kinematic": "KinematicController",

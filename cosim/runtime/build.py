@@ -51,7 +51,7 @@ class BuildError(RuntimeError):
 
 def project_root() -> Path:
     """The checkout holding ``components/``: next to this package, else above the cwd."""
-    candidates = [Path(__file__).resolve().parents[1], *Path.cwd().resolve().parents]
+    candidates = [Path(__file__).resolve().parents[2], *Path.cwd().resolve().parents]
     candidates.insert(1, Path.cwd().resolve())
     for root in candidates:
         if (root / "components" / "fmus").is_dir() and (root / "components" / PACKAGE).is_dir():
@@ -117,8 +117,10 @@ def linux64() -> bool:
 def compile_library(source: Path, target: Path, cc: str, flags: Iterable[str] = ()) -> Path:
     """``cc -shared -fPIC -O2 flags -o target source -ldl -pthread``; BuildError with the
     compiler's messages when it fails."""
-    result = subprocess.run([cc, "-shared", "-fPIC", "-O2", *flags, "-o", str(target),
-                             str(source), "-ldl", "-pthread"], capture_output=True, text=True)
+    # every C source includes fmi2_types.h, which lives beside the shim
+    result = subprocess.run([cc, "-shared", "-fPIC", "-O2", f"-I{SHIM_SOURCE.parent}", *flags,
+                             "-o", str(target), str(source), "-ldl", "-pthread"],
+                            capture_output=True, text=True)
     if result.returncode != 0:
         raise BuildError(f"compiling {source.name} failed:\n{result.stderr}")
     return target

@@ -1,0 +1,3 @@
+"""Cross-checks in independent FMI hosts: libcosim and Ecos (``hosts``), and the exit-time soak
+(``exit_soak``).
+"""
