@@ -36,7 +36,7 @@ def _run_system(args) -> int:
     try:
         system, _ = read_system(args.system)
         master = Master(system, args.fmus, ordering=args.ordering, step=args.step,
-                        rollback=args.rollback)
+                        rollback=args.rollback, output_interval=args.output_interval)
         stop = system.stop_time if args.stop is None else args.stop
         check_times(system.start_time, stop, master.step)
         warnings = master.check()
@@ -139,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rollback", action="store_true",
                    help="redo discarded steps in smaller substeps (FMU state)")
     p.add_argument("--fmus", default="fmus", help="FMU folder for components named by model")
+    p.add_argument("--output-interval", type=cliargs.count, default=1, metavar="K",
+                   help="record every K-th communication step (and the last); the rows are "
+                        "those of K = 1 (default 1)")
     p.set_defaults(func=_run_system)
 
     p = sub.add_parser("study", help="run one of the paper's studies (1-4) or all")

@@ -27,9 +27,10 @@ def test_direct_loop_reproduces_the_cosimulation(built_fmus):
                                rtol=1e-13, atol=1e-14)
 
 
-def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path):
+@pytest.mark.parametrize("stock", [False, True], ids=["base_class", "stock_pythonfmu"])
+def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path, stock):
     system = heaviest_system(stop=0.01)
-    floor = floor_system(system, built_fmus, tmp_path)
+    floor = floor_system(system, built_fmus, tmp_path, stock=stock)
     for real, fake in zip(system.components, floor.components):
         md_real = read_model_description(str(system.fmu_path(real, built_fmus)))
         md_fake = read_model_description(fake.fmu)
@@ -46,6 +47,8 @@ def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path):
         assert feedthrough(md_real) == feedthrough(md_fake), real.name
     result = Master(floor, built_fmus, progress=False).run()
     assert len(result.rows) == 11
+    real_columns = Master(system, built_fmus, progress=False).run(stop_time=0.001).columns
+    assert result.columns == real_columns  # the same plan: same outputs, same order
 
 
 def test_the_jit_port_is_the_plant_model():

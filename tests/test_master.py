@@ -136,6 +136,30 @@ def test_failure_keeps_the_partial_results_and_names_the_fmu(built_fmus, tmp_pat
     assert rows[0][0] == "time" and "A.integral[1]" in rows[0]
 
 
+@pytest.mark.parametrize("ordering", ["feedthrough", "jacobi"])
+def test_output_interval_records_every_kth_row_of_the_full_run(built_fmus, ordering):
+    """Between recorded points only connected outputs are read: the FMUs see the same calls
+    with the same values, so the rows are those of the full record, bit for bit, and the
+    last point (not a multiple of k) is always recorded."""
+    system = scenarios.system(4, "adaptive_sigma")
+    system.stop_time = 0.0505
+    full = Master(system, built_fmus, ordering=ordering, progress=False).run()
+    sparse = Master(system, built_fmus, ordering=ordering, progress=False,
+                    output_interval=7).run()
+    assert sparse.columns == full.columns
+    expected = full.rows[::7] + ([full.rows[-1]] if (len(full.rows) - 1) % 7 else [])
+    assert sparse.rows == expected
+    assert sparse.rows[-1][0] == 0.0505
+
+
+@pytest.mark.parametrize("value", [0, -3, 2.5, True])
+def test_output_interval_must_be_a_positive_integer(built_fmus, value):
+    with pytest.raises(ValueError) as info:
+        Master(integrator_loop(0.5, 0.01, 1.0), built_fmus, output_interval=value)
+    assert str(info.value) == (f"output interval = {value!r} must be an integer >= 1 "
+                               "(record every k-th step)")
+
+
 def test_same_seed_same_numbers(built_fmus):
     runs = []
     for seed in (3, 3, 4):
@@ -167,6 +191,14 @@ def test_ssp_round_trip_and_cli_run(built_fmus, tmp_path):
     assert header[0] == "time"
     assert {"plant.tip[1]", "controller.tau[3]", "controller.theta_hat[6]",
             "trajectory.qdd_d[2]"} <= set(header)
+    sparse = tmp_path / "sparse"
+    cli = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(path), "--stop", "0.02",
+                          "--out", str(sparse), "--output-interval", "5"],
+                         capture_output=True, text=True)
+    assert cli.returncode == 0, cli.stderr
+    with open(out / "results.csv") as full, open(sparse / "results.csv") as every_5th:
+        assert list(csv.reader(every_5th)) == [r for i, r in enumerate(csv.reader(full))
+                                               if i == 0 or (i - 1) % 5 == 0]
 
 
 def test_bare_ssd_with_fmus_beside_it_runs_like_the_archive(built_fmus, tmp_path):

@@ -7,10 +7,26 @@
     study4_loop_s            the stepping loop alone (no instantiation)
     study4_inprocess_wall_s  the same FMU classes called directly, in the master's order
                              (``DirectLoop``), without FMI: its stepping loop
-    fmi_floor_us_per_step    the same system made of trivial pythonfmu FMUs (same variables;
-                             each output vector depends on whole input vectors where the
-                             real one depends on any of their elements, so the master's
-                             plan is the same; no computation), per step
+    study4_us_per_step       the stepping loop per 1 ms step, wall; study4_cpu_us_per_step
+                             the same in the thread's CPU time, study4_cpu_rtf its rtf
+    floor_us_per_step        the same system made of trivial pythonfmu FMUs answering the
+                             per-step calls with pythonfmu's own Fmi2Slave code (same
+                             variables and ModelStructure, no computation, no softarm base
+                             class) through the same master, per step (wall; and
+                             floor_cpu_us_per_step in thread CPU time): the unavoidable cost
+                             of five pythonfmu FMUs
+    cosim_over_floor         study4_cpu_us_per_step / floor_cpu_us_per_step
+    yardstick_us_per_step    the whole loop compiled in process by numba from the FMUs' own
+                             kernels (``cosim.bench.yardstick``), per step, thread CPU time;
+                             cosim_over_yardstick = study4_cpu_us_per_step / it
+    startup_warm_s           a new process that imports the master, instantiates and
+                             initialises study 4's five FMUs and makes one step, wall time
+                             from exec to exit, with the caches warm (the second launch)
+    load_average_before/after  the machine's 1-min load average around these runs
+    fmi_floor_us_per_step    the same system made of trivial FMUs on the project's base
+                             class (same variables; each output vector depends on whole
+                             input vectors where the real one depends on any of their
+                             elements, so the master's plan is the same; no computation)
     fmi_tax_ratio            (study4_loop - inprocess) / (floor x steps), stepping loops
                              only: 1.0 means the master adds nothing to what the FMI interface
                              itself costs
@@ -139,6 +155,7 @@ class DirectLoop:
 _FLOOR_SCRIPT = '''"""Trivial stand-in for {model}: same interface, no computation."""
 
 import numpy as np
+from pythonfmu import Fmi2Slave
 
 from softarm.fmi import BlockSlave
 
@@ -152,6 +169,17 @@ class {cls}(BlockSlave):
 
     def step(self, t, h):
         pass
+{stock}'''
+
+# The stock floor keeps the declarations (and so the modelDescription, whose ModelStructure the
+# master's ordering needs) but answers the per-step calls with pythonfmu's own Fmi2Slave code:
+# the cost of a pythonfmu FMU as such, without the project's base class and its checks.
+_STOCK_ENTRY_POINTS = '''
+    get_real = Fmi2Slave.get_real
+    set_real = Fmi2Slave.set_real
+
+    def do_step(self, current_time, step_size):
+        return True
 '''
 
 
@@ -163,7 +191,9 @@ def _vectors(names: list[str]) -> dict[str, int]:
     return sizes
 
 
-def floor_script(fmu_path: Path, cls: str) -> str:
+def floor_script(fmu_path: Path, cls: str, stock: bool = False) -> str:
+    """A trivial FMU script with the interface of ``fmu_path`` (``stock``: its per-step FMI
+    calls answered by pythonfmu's own Fmi2Slave, see ``_STOCK_ENTRY_POINTS``)."""
     md, _ = load_description(fmu_path)
     ins = [v.name for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
     lines = [f'        self.input("{b}", np.zeros({n}), "1", "input")'
@@ -177,20 +207,25 @@ def floor_script(fmu_path: Path, cls: str) -> str:
         spec = sorted(deps[base])
         lines.append(f'        self.output("{base}", np.zeros({n}), "1", "output", '
                      f'depends_on={spec if spec else None})')
-    return _FLOOR_SCRIPT.format(model=md.modelName, cls=cls, declarations="\n".join(lines))
+    return _FLOOR_SCRIPT.format(model=md.modelName, cls=cls, declarations="\n".join(lines),
+                                stock=_STOCK_ENTRY_POINTS if stock else "")
 
 
-def floor_system(system: SystemSpec, fmu_dir: Path, out_dir: Path) -> SystemSpec:
-    """The system with every component replaced by its trivial stand-in (built here)."""
-    scripts = out_dir / "floor_scripts"
+def floor_system(system: SystemSpec, fmu_dir: Path, out_dir: Path,
+                 stock: bool = False) -> SystemSpec:
+    """The system with every component replaced by its trivial stand-in (built here), on the
+    project's base class, or (``stock``) answering the per-step calls with pythonfmu's own
+    code: the floor of ``floor_us_per_step``."""
+    scripts = out_dir / ("stock_floor_scripts" if stock else "floor_scripts")
     scripts.mkdir(parents=True, exist_ok=True)
     components = []
     for comp in system.components:
         md, _ = load_description(system.fmu_path(comp, fmu_dir))
         model = md.coSimulation.modelIdentifier
-        cls = f"Floor{model}"
+        cls = f"{'Stock' if stock else ''}Floor{model}"
         if not (scripts / f"{cls}.py").exists():
-            (scripts / f"{cls}.py").write_text(floor_script(system.fmu_path(comp, fmu_dir), cls))
+            (scripts / f"{cls}.py").write_text(floor_script(system.fmu_path(comp, fmu_dir), cls,
+                                                            stock))
         components.append(ComponentSpec(comp.name, str(out_dir / f"{cls}.fmu")))
     build_all(out_dir, script_dir=scripts, verbose=False)
     return SystemSpec(f"floor_{system.name}", components, system.connections,
@@ -386,6 +421,36 @@ def peak_rss_mb(fmu_dir: Path, stop: float) -> float:
     return int(out.stdout.strip().splitlines()[-1]) / 1024.0
 
 
+_STARTUP = """
+from pathlib import Path
+from cosim.bench.fmi_cost import heaviest_system
+from cosim.runtime.master import Master
+Master(heaviest_system(stop=0.001), Path({fmu_dir!r}), progress=False, logging=False).run()
+"""
+
+
+def startup_s(fmu_dir: Path, launches: int = 2) -> float:
+    """Wall time (s) of the last of ``launches`` new processes that each import the master,
+    instantiate and initialise study 4's five FMUs and step once (the first fills the
+    caches, e.g. numba's)."""
+    code = _STARTUP.format(fmu_dir=str(Path(fmu_dir).resolve()))
+    for _ in range(launches):
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+        elapsed = time.perf_counter() - start
+    return elapsed
+
+
+def yardstick_us_per_step(stop: float) -> float | None:
+    """Per-step thread CPU time (us) of the whole loop compiled in process
+    (``cosim.bench.yardstick``), or None when numba is not importable."""
+    try:
+        from cosim.bench.yardstick import loop_us_per_step
+    except ImportError:
+        return None
+    return loop_us_per_step(stop)
+
+
 def internal_steps(loop: DirectLoop, intervals: int) -> dict:
     """Accepted and rejected internal steps per communication step of the plant and the
     observer of a finished in-process run (the error-controlled integrator's work)."""
@@ -411,29 +476,36 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
     """The co-simulation figures (see module doc); medians over ``repeats`` runs."""
     system = heaviest_system(stop=stop)
     steps = int(round(stop / system.step))
-    walls, loops, direct_loops, floor_loops = [], [], [], []
+    load_before = os.getloadavg()[0]
+    walls, loops, cpus, direct_loops, floor_loops, stock = [], [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="floor_fmus_") as tmp:
         floor = floor_system(system, fmu_dir, Path(tmp))
-        for _ in range(repeats):
+        stock_floor = floor_system(system, fmu_dir, Path(tmp), stock=True)
+        for _ in range(repeats):  # the setups interleaved, so that load hits them alike
             result = Master(system, fmu_dir, ordering=FEEDTHROUGH, progress=False,
                             logging=False).run()
             walls.append(result.wall_time)
             loops.append(result.loop_time)
+            cpus.append(result.loop_cpu_time)
             direct = DirectLoop(system, fmu_dir)
             direct.run(stop, system.step)
             direct_loops.append(direct.loop_time)
             internal = internal_steps(direct, steps)
             floor_loops.append(Master(floor, fmu_dir, progress=False,
                                       logging=False).run().loop_time)
+            bare = Master(stock_floor, fmu_dir, progress=False, logging=False).run()
+            stock.append((bare.loop_time, bare.loop_cpu_time))
         floor_plant = next(c.fmu for c in floor.components if "SoftArmPlant" in c.fmu)
         floor_plant_calls = exchange_call_us(Path(floor_plant))
         bare_calls = exchange_call_us(bare_pythonfmu_fmu(Path(tmp)), stock_pythonfmu=True)
         bare_c = bare_c_fmu(Path(tmp))
         bare_c_calls = exchange_call_us(bare_c) if bare_c else None
-    wall, loop, direct_loop, floor_loop = (float(np.median(w)) for w in
-                                           (walls, loops, direct_loops, floor_loops))
+    wall, loop, cpu, direct_loop, floor_loop = (float(np.median(w)) for w in
+                                                (walls, loops, cpus, direct_loops, floor_loops))
     floor_us = floor_loop / steps * 1e6
-
+    stock_wall_us, stock_cpu_us = (float(np.median(v)) / steps * 1e6 for v in zip(*stock))
+    cosim_cpu_us = cpu / steps * 1e6
+    yardstick_us = yardstick_us_per_step(stop)
     # the peer on a shorter horizon, at matched accuracy against a tight reference
     short = heaviest_system(stop=peer_horizon)
     cosim = Master(short, fmu_dir, progress=False, logging=False).run()
@@ -459,6 +531,15 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "study4_loop_s": loop,
         "study4_inprocess_wall_s": direct_loop,
         **internal,
+        "study4_us_per_step": loop / steps * 1e6,
+        "study4_cpu_us_per_step": cosim_cpu_us,
+        "study4_cpu_rtf": stop / cpu,
+        "floor_us_per_step": stock_wall_us,
+        "floor_cpu_us_per_step": stock_cpu_us,
+        "cosim_over_floor": cosim_cpu_us / stock_cpu_us,
+        "yardstick_us_per_step": yardstick_us,
+        "cosim_over_yardstick": (cosim_cpu_us / yardstick_us if yardstick_us else None),
+        "startup_warm_s": startup_s(fmu_dir),
         "fmi_floor_us_per_step": floor_us,
         "fmi_tax_ratio": (loop - direct_loop) / floor_loop,
         "floor_plant_calls_us": floor_plant_calls,
@@ -469,6 +550,8 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "solve_ivp_rtol": peer_rtol,
         "cosim_tip_error_vs_reference_m": float(cosim_error),
         "peak_rss_mb": float(np.median([peak_rss_mb(fmu_dir, stop) for _ in range(repeats)])),
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg()[0],
     }
 
 

@@ -38,6 +38,10 @@ of the wrong type such as ``seed = 2.7`` or ``hysteresis = 0.5``, a corrupt FMU 
 without a binary for this platform), with one line naming the culprit, and lists the inputs
 that nothing drives (they keep their start values) as warnings.
 
+Stepping is lean: every FMI call of the loop goes straight to the FMU's ctypes function with
+preallocated value-reference and value buffers (see ``_Block``), and with ``output_interval=k``
+only every k-th point is recorded, the points between reading only connected outputs.
+
 Results: rows are kept in memory (``Result.rows``, the in-memory API) and/or handed to a
 ``sink`` as they are computed (``cosim.runtime.outputs.CsvStream``: the CLI streams to disk, so its
 memory stays flat with simulated time). The communication points are generated lazily.
@@ -46,6 +50,7 @@ memory stays flat with simulated time). The communication points are generated l
 from __future__ import annotations
 
 import csv
+import ctypes
 import math
 import signal
 import sys
@@ -106,6 +111,7 @@ class Result:
     error: str | None = None
     wall_time: float = 0.0  # s, the whole run: instantiation, initialization, stepping
     loop_time: float = 0.0  # s, the stepping loop alone (exchange, record, doStep)
+    loop_cpu_time: float = 0.0  # s, the calling thread's CPU time in the stepping loop
     count: int = 0  # rows recorded
     last_time: float = math.nan  # s, time of the last recorded row
     warnings: list[str] = field(default_factory=list)
@@ -144,6 +150,14 @@ class Result:
         return path
 
 
+_WARNING = 1  # fmi2Warning: the worst status a step may return and go on
+
+
+def _pointer(values: np.ndarray):
+    """A ``fmi2Real *`` into a float64 array (which must outlive the pointer)."""
+    return values.ctypes.data_as(ctypes.POINTER(fmi2Real))
+
+
 class _CallFailed(Exception):
     """An FMI call of one instance returned an error status (raised with its context)."""
 
@@ -153,49 +167,71 @@ class _CallFailed(Exception):
 
 
 class _Block:
-    """One instance with its batched value references and preallocated ctypes buffers.
+    """One instance, stepped through the raw FMI functions with preallocated buffers.
 
-    Each FMI call is wrapped so that a failure says which call of which instance failed;
-    try/except costs nothing on the hot path when nothing is raised.
+    The lean stepping path: fmpy's wrappers (a Python frame per call that formats and checks)
+    are bypassed, each call goes straight to the ctypes function and its status is checked
+    here, so a failure still says which call of which instance failed. Outputs are read
+    straight into this block's slice of the master's bus (one float64 array holding every
+    block's outputs, in the result row's order); inputs are gathered from the bus with one
+    ``np.take`` into a preallocated array that fmi2SetReal reads in place.
     """
 
-    def __init__(self, instance: FmuInstance, outputs: list[str], inputs: list[str]) -> None:
+    def __init__(self, instance: FmuInstance, outputs: list[str], inputs: list[str],
+                 bus: np.ndarray, offset: int, linked: set[str]) -> None:
         self.instance = instance
         self.fmu = instance.fmu
         self.outputs = outputs
         self.inputs = inputs
+        self.offset = offset
+        self.view = bus[offset:offset + len(outputs)]
+        functions, self.component = self.fmu._functions, self.fmu.component
+        self._get_real = functions["fmi2GetReal"]
+        self._set_real = functions["fmi2SetReal"]
+        self._do_step = functions["fmi2DoStep"]
         self.out_refs = (fmi2ValueReference * len(outputs))(*instance.refs(outputs))
-        self.out_values = (fmi2Real * len(outputs))()
+        self.out_ptr = _pointer(self.view)
+        # the outputs that feed a connection: all that is read between recorded samples
+        link = [i for i, name in enumerate(outputs) if name in linked]
+        self.all_linked = len(link) == len(outputs)
+        self.link_refs = (fmi2ValueReference * len(link))(*(self.out_refs[i] for i in link))
+        self.link_values = np.zeros(len(link))
+        self.link_ptr = _pointer(self.link_values)
+        self.link_positions = np.array([offset + i for i in link], dtype=np.intp)
         self.in_refs = (fmi2ValueReference * len(inputs))(*instance.refs(inputs))
-        self.in_values = (fmi2Real * len(inputs))()
-        self.sources: list[tuple[int, int]] = []  # per input: (block index, output position)
-        self.cache: list[float] = [0.0] * len(outputs)
+        self.in_values = np.zeros(len(inputs))
+        self.in_ptr = _pointer(self.in_values)
+        self.sources = np.zeros(len(inputs), dtype=np.intp)  # per input: its bus position
         self.feedthrough = True  # some output depends on an input (set by Master._wire)
 
-    def read(self) -> list[float]:
-        if self.outputs:
-            try:
-                self.fmu.fmi2GetReal(self.fmu.component, self.out_refs, len(self.outputs),
-                                     self.out_values)
-            except FMICallException as exc:
-                raise _CallFailed(exc.status, "fmi2GetReal", self.instance) from None
-            self.cache = self.out_values[:]
-        return self.cache
+    def read(self, bus: np.ndarray, linked_only: bool = False) -> None:
+        """Read the outputs into the bus (``linked_only``: only those feeding connections)."""
+        if not self.outputs:
+            return
+        if linked_only and not self.all_linked:
+            if len(self.link_values):
+                status = self._get_real(self.component, self.link_refs, len(self.link_values),
+                                        self.link_ptr)
+                if status > _WARNING:
+                    raise _CallFailed(status, "fmi2GetReal", self.instance)
+                bus[self.link_positions] = self.link_values
+            return
+        status = self._get_real(self.component, self.out_refs, len(self.outputs), self.out_ptr)
+        if status > _WARNING:
+            raise _CallFailed(status, "fmi2GetReal", self.instance)
 
-    def write(self, blocks: list[_Block]) -> None:
-        if self.inputs:
-            self.in_values[:] = [blocks[b].cache[o] for b, o in self.sources]
-            try:
-                self.fmu.fmi2SetReal(self.fmu.component, self.in_refs, len(self.inputs),
-                                     self.in_values)
-            except FMICallException as exc:
-                raise _CallFailed(exc.status, "fmi2SetReal", self.instance) from None
+    def write(self, bus: np.ndarray) -> None:
+        if len(self.in_values):
+            np.take(bus, self.sources, out=self.in_values)
+            status = self._set_real(self.component, self.in_refs, len(self.in_values),
+                                    self.in_ptr)
+            if status > _WARNING:
+                raise _CallFailed(status, "fmi2SetReal", self.instance)
 
     def step(self, t: float, h: float) -> None:
-        try:
-            self.fmu.fmi2DoStep(self.fmu.component, t, h, fmi2True)
-        except FMICallException as exc:
-            raise _CallFailed(exc.status, "fmi2DoStep", self.instance) from None
+        status = self._do_step(self.component, t, h, fmi2True)
+        if status > _WARNING:
+            raise _CallFailed(status, "fmi2DoStep", self.instance)
 
     def call(self, name: str, fn, *args):
         """Any other FMI call of this instance (initialization, FMU state)."""
@@ -406,12 +442,17 @@ class Master:
         rollback: redo discarded steps in smaller substeps through FMU state.
         progress: show a progress bar on stderr (default: when stderr is a terminal).
         logging: instantiate the FMUs with loggingOn.
+        output_interval: record every k-th communication point (and the last); between
+            recorded points only the outputs that feed connections are read. The FMUs see
+            the same calls with the same values, so the recorded rows are those of
+            ``output_interval=1`` (bit for bit).
     """
 
     def __init__(self, system: SystemSpec, fmu_dir: str | Path = "fmus",
                  ordering: str = FEEDTHROUGH, step: float | None = None,
                  rollback: bool = False, max_halvings: int = 4,
-                 progress: bool | None = None, logging: bool = True) -> None:
+                 progress: bool | None = None, logging: bool = True,
+                 output_interval: int = 1) -> None:
         if ordering not in (FEEDTHROUGH, JACOBI):
             raise ValueError(f"ordering = {ordering!r} must be 'feedthrough' or 'jacobi'")
         self.system = system
@@ -422,6 +463,11 @@ class Master:
                 math.isfinite(self.step) and self.step > 0):
             raise ValueError(f"step = {self.step!r} must be a finite number > 0")
         self.step = float(self.step)
+        if isinstance(output_interval, bool) or not isinstance(output_interval, int) or (
+                output_interval < 1):
+            raise ValueError(f"output interval = {output_interval!r} must be an integer >= 1 "
+                             "(record every k-th step)")
+        self.output_interval = output_interval
         self.rollback = rollback
         self.max_halvings = max_halvings
         self.progress = sys.stderr.isatty() if progress is None else progress
@@ -503,7 +549,7 @@ class Master:
                 sink.header(result.columns)
             blocks, visit = self._wire(instances, depends, outputs)
             self._initialize(blocks, visit, t0, stop)
-            loop_start = time.perf_counter()
+            loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
             self._stepping = True
             with _DeferredInterrupt() as interrupt:
                 def stop_now() -> bool:
@@ -513,6 +559,7 @@ class Master:
                 self._loop(blocks, visit, time_grid(t0, stop, self.step), stop, result,
                            sink, keep_rows, stop_now)
             result.loop_time = time.perf_counter() - loop_start
+            result.loop_cpu_time = time.thread_time() - loop_cpu_start
         except _CallFailed as failure:
             if self._stepping:
                 result.error = self._describe_failure(failure)
@@ -535,20 +582,28 @@ class Master:
         return result
 
     def _wire(self, instances, depends, outputs):
-        """The blocks (in the system's order) with their sources, the visiting order, and
-        the blocks written after the visit (``self._rewrite``, see ``exchange_plan``)."""
+        """The blocks (in the system's order) over one bus, with their sources, the visiting
+        order, and the blocks written after the visit (``self._rewrite``, see
+        ``exchange_plan``)."""
         names = [c.name for c in self.system.components]
         inputs: dict[str, list[str]] = {n: [] for n in names}
-        for con in self.system.connections:
-            inputs[con.target].append(con.input)
-        blocks = [_Block(instances[n], outputs[n], inputs[n]) for n in names]
-        index = {n: i for i, n in enumerate(names)}
+        linked: dict[str, set[str]] = {n: set() for n in names}
         for con in self.system.connections:
             if con.output not in outputs[con.source]:
                 raise ValueError(f"connection {con}: {con.output} is not a Real output of "
                                  f"{con.source}")
-            blocks[index[con.target]].sources.append(
-                (index[con.source], outputs[con.source].index(con.output)))
+            inputs[con.target].append(con.input)
+            linked[con.source].add(con.output)
+        offsets = dict(zip(names, np.cumsum([0] + [len(outputs[n]) for n in names])))
+        self._bus = np.zeros(sum(len(outputs[n]) for n in names))
+        blocks = [_Block(instances[n], outputs[n], inputs[n], self._bus, int(offsets[n]),
+                         linked[n]) for n in names]
+        index = {n: i for i, n in enumerate(names)}
+        filled = dict.fromkeys(names, 0)
+        for con in self.system.connections:
+            blocks[index[con.target]].sources[filled[con.target]] = (
+                offsets[con.source] + outputs[con.source].index(con.output))
+            filled[con.target] += 1
         if self.ordering != FEEDTHROUGH:
             self._rewrite = []
             return blocks, blocks
@@ -587,42 +642,45 @@ class Master:
         for block in blocks:
             block.call("fmi2ExitInitializationMode", block.fmu.exitInitializationMode)
 
-    def _exchange(self, blocks, visit):
+    def _exchange(self, blocks, visit, record: bool = True):
+        """Exchange the values of one communication point. ``record``: read every output
+        (the row is recorded); else only the outputs that feed connections."""
+        bus, linked_only = self._bus, not record
         if self.ordering == FEEDTHROUGH:
             for block in visit:
                 if block.feedthrough:
-                    block.write(blocks)
-                block.read()
+                    block.write(bus)
+                block.read(bus, linked_only)
             # the blocks without feedthrough (e.g. the plant), and the inputs of the others
             # fed by blocks visited later
             for block, reread in self._rewrite:
-                block.write(blocks)
-                if reread:  # an unconnected output depends on that input: keep the record exact
-                    block.read()
+                block.write(bus)
+                if reread and record:  # an unconnected output depends on that input
+                    block.read(bus)
         else:
             for block in blocks:
-                block.read()
+                block.read(bus, linked_only)
             for block in blocks:
-                block.write(blocks)
+                block.write(bus)
 
     def _loop(self, blocks, visit, times, stop, result, sink, keep_rows, stop_requested):
-        t0 = self._time
-        bar = _Progress(t0, stop) if self.progress else None
-        rows = result.rows
-        t = next(times)
+        bar = _Progress(self._time, stop) if self.progress else None
+        rows, bus, every = result.rows, self._bus, self.output_interval
+        t, k = next(times), 0
         while True:
             self._time = t
-            self._exchange(blocks, visit)
-            row = [t]
-            for block in blocks:
-                row.extend(block.cache)
-            if keep_rows:
-                rows.append(row)
-            if sink is not None:
-                sink.write(row)
-            result.count += 1
-            result.last_time = t
             t_next = next(times, None)
+            record = t_next is None or k % every == 0  # every k-th point, and the last
+            self._exchange(blocks, visit, record)
+            if record:
+                row = [t]
+                row += bus.tolist()
+                if keep_rows:
+                    rows.append(row)
+                if sink is not None:
+                    sink.write(row)
+                result.count += 1
+                result.last_time = t
             if t_next is None:
                 break
             if stop_requested():
@@ -630,7 +688,7 @@ class Master:
             self._advance(blocks, visit, t, t_next - t)
             if bar is not None:
                 bar.update(t_next)
-            t = t_next
+            t, k = t_next, k + 1
         if bar is not None:
             bar.close()
 
@@ -658,7 +716,7 @@ class Master:
                     for block, state in zip(blocks, saved):
                         block.call("fmi2SetFMUstate", block.fmu.setFMUState, state)
                     for block in blocks:  # the restored outputs, for the substep exchange
-                        block.read()
+                        block.read(self._bus)
                     self._time = t
         finally:
             for block, state in zip(blocks, saved):

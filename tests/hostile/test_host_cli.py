@@ -76,6 +76,8 @@ RUN_CASES = [
     (["--step", "inf"], _arg("run", "--step", "'inf' must be a finite number")),
     (["--step", "nan"], _arg("run", "--step", "'nan' must be a finite number")),
     (["--step", "1ms"], _arg("run", "--step", "'1ms' is not a number")),
+    (["--output-interval", "0"], _arg("run", "--output-interval", "'0' must be >= 1")),
+    (["--output-interval", "2.5"], _arg("run", "--output-interval", "'2.5' is not an integer")),
     (["--ordering", "random"], _arg("run", "--ordering", "invalid choice: 'random' "
                                     "(choose from 'feedthrough', 'jacobi')")),
     (["--stop", "-1"], "error: {ssp}: stop time -1.0 must be after the start time 0.0"),
