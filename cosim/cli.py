@@ -103,6 +103,7 @@ def _write_manifest(path: Path, data: dict) -> None:
 
 
 def _export_ssp(args) -> int:
+    from cosim.runtime import registry
     from cosim.runtime.outputs import OutputError, check_file
     from cosim.runtime.ssp import write_ssp
     from cosim.studies import scenarios
@@ -113,7 +114,9 @@ def _export_ssp(args) -> int:
         out = check_file(args.out)
     except (ValueError, OutputError) as exc:
         return _user_error(str(exc))
-    fmu_dir = build.ensure_built(args.fmus)
+    for line in scenarios.unconnected_inputs(system):
+        print(f"warning: {line}", file=sys.stderr)
+    fmu_dir = registry.ensure_built(args.fmus)
     try:
         path = write_ssp(system, fmu_dir, out)
     except OSError as exc:

@@ -5,8 +5,15 @@ import numpy as np
 from softarm.blocks import DEFAULTS, ControllerBlock
 from softarm.controllers import SIGMA_TO_INITIAL, SIGMA_TO_ZERO
 from softarm.controllers import AdaptivePassivityController as Law
+from softarm.registry import controller
 
 
+@controller("adaptive", study_parameters={"gamma": "adaptive_gamma"},
+            description="adaptive passivity control (Eqs. 15-17)")
+@controller("adaptive_sigma",
+            study_parameters={"gamma": "sigma_gamma", "sigma": "sigma",
+                              "sigma_toward_initial": "sigma_toward_initial"},
+            description="adaptive passivity control with sigma modification (Eq. 20)")
 class AdaptivePassivityController(ControllerBlock):
     """Adaptive passivity control: tau = M a + C v + G + Y theta_hat - K_G r, theta_hat adapted."""
 

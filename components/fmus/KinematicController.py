@@ -2,8 +2,10 @@
 
 from softarm.blocks import ControllerBlock
 from softarm.controllers import KinematicController as Law
+from softarm.registry import controller
 
 
+@controller("kinematic", description="kinematic control (Eq. 10)")
 class KinematicController(ControllerBlock):
     """Kinematic control: tau = K_kin (q_d - q), saturated."""
 

@@ -2,8 +2,13 @@
 
 from softarm.blocks import ControllerBlock
 from softarm.controllers import PDFLController as Law
+from softarm.registry import controller
 
 
+@controller("pdfl", hysteresis_compensation=False,
+            description="PD + feedback linearisation (Eq. 11)")
+@controller("pdfl_hc", hysteresis_compensation=True,
+            description="PD + feedback linearisation with hysteresis compensation (Eq. 19)")
 class PDFLController(ControllerBlock):
     """PD + feedback linearisation: tau = M (qdd_d - Kd qd~ - Kp q~) + C qd + D qd + K q + G."""
 

@@ -2,8 +2,10 @@
 
 from softarm.blocks import ControllerBlock
 from softarm.controllers import PassivityController as Law
+from softarm.registry import controller
 
 
+@controller("passivity", description="passivity-based control (Eq. 13)")
 class PassivityController(ControllerBlock):
     """Passivity control: tau = M a + C v + G + K_hat q + D_hat v - K_G r."""
 

@@ -53,9 +53,10 @@ from pathlib import Path
 import control
 import numpy as np
 
-from cosim.runtime.build import slave_class
+from cosim.runtime.registry import slave_class
 from cosim.runtime.system import ComponentSpec
 from softarm.hysteresis import bouc_wen_rate, bouc_wen_slopes
+from softarm.registry import variants
 
 LOADING, UNLOADING, FROZEN = "loading", "unloading", "frozen"
 HYSTERESIS_MODES = (LOADING, UNLOADING, FROZEN)
@@ -284,11 +285,16 @@ def _adaptive_rate(slave) -> np.ndarray:
 
 
 def controller_block(comp: ComponentSpec) -> Block:
-    """A controller FMU: static law, or adaptive with states theta_hat."""
+    """A controller FMU (a ``softarm.blocks.ControllerBlock``: its law is ``slave.controller``):
+    static law, or adaptive with states theta_hat."""
     slave = make_slave(fmu_model(comp), comp.name, comp.parameters)
     inputs, outputs = _variables(slave, "input"), _variables(slave, "output")
     adapter = _Adapter(slave, inputs, outputs)
-    law = slave.controller
+    law = getattr(slave, "controller", None)
+    if not callable(getattr(law, "state", None)):
+        raise ValueError(f"{comp.name}: the FMU {fmu_model(comp)} has no control law "
+                         "'controller' with state(): derive it from "
+                         "softarm.blocks.ControllerBlock")
     # theta_hat is a state only where it moves: passivity is the adaptive law with
     # gamma = sigma = 0, whose estimates are constants (switched off, not linear-model states)
     adapts = np.any(getattr(law, "gamma", 0.0)) or np.any(getattr(law, "sigma", 0.0))
@@ -345,16 +351,12 @@ def static_block(comp: ComponentSpec, overrides: dict | None = None, notes: str 
                  [v.name for v in outputs], [], system, np.zeros(0), {}, notes)
 
 
-CONTROLLER_MODELS = ("KinematicController", "PDFLController", "PassivityController",
-                     "AdaptivePassivityController")
-
-
 def make_block(comp: ComponentSpec, hysteresis: str = LOADING, h_star=None) -> Block:
     """The python-control system of one component, by its FMU model."""
     model = fmu_model(comp)
     if model == "SoftArmPlant":
         return plant_block(comp, hysteresis, h_star)
-    if model in CONTROLLER_MODELS:
+    if variants(slave_class(model)):  # a registered controller (softarm.registry)
         return controller_block(comp)
     if model == "HighGainObserver":
         return observer_block(comp)

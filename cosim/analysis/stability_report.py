@@ -223,7 +223,8 @@ def plots(a: StabilityAnalysis, out: Path, step: float, prefix: str) -> list[Pat
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--study", required=True, help="study number 1-4, or 'all'")
     p.add_argument("--controller", required=True,
-                   help="kinematic, pdfl, pdfl_hc, passivity, adaptive, adaptive_sigma, or 'all'"
+                   help="a registered controller (built in: kinematic, pdfl, pdfl_hc, passivity, "
+                        "adaptive, adaptive_sigma), or 'all'"
                         " (the study's controllers)")
     p.add_argument("--step", type=cliargs.positive, default=1e-3,
                    help="communication step, s")
@@ -253,7 +254,7 @@ def _pairs(study: str, controller: str) -> list[tuple[int, str]]:
         s = scenarios.study(n)
         if controller == "all":
             pairs += [(n, c) for c in s.controllers]
-        elif controller in s.controllers or study != "all":
+        elif controller in scenarios.study_controllers(s) or study != "all":
             pairs.append((n, controller))
     if not pairs:
         raise ValueError(f"no study has the controller {controller!r}")
@@ -269,7 +270,9 @@ def run(args) -> int:
             if len(h_star) != 3:
                 raise ValueError(f"--h-star {args.h_star!r}: give path, zero or h1,h2,h3")
         for n, c in pairs:
-            scenarios.system(n, c)  # validates the pair (ValueError names the choices)
+            # validates the pair (ValueError names the choices)
+            for line in scenarios.unconnected_inputs(scenarios.system(n, c)):
+                print(f"warning: {line}", file=sys.stderr)
         out = check_folder(args.out)
     except argparse.ArgumentTypeError as exc:
         print(f"error: --h-star {args.h_star!r}: {exc}", file=sys.stderr)
@@ -289,7 +292,7 @@ def run(args) -> int:
                 {k: (finite(v) if isinstance(v, float) else v) for k, v in r.items()}
                 for r in rows]
         if args.fmu_check or args.observe:
-            from cosim.runtime.build import ensure_built
+            from cosim.runtime.registry import ensure_built
 
             fmu_dir = ensure_built(args.fmus)
         if args.fmu_check:

@@ -272,33 +272,45 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
 
 
 @functools.cache
-def slave_class(model: str) -> type:
-    """The exported Fmi2Slave class of ``components/fmus/<model>.py`` (the FMU's own
-    script), imported in-process once: for running the blocks without FMI (benchmarks, the
-    linear analysis)."""
-    path = project_root() / "components" / "fmus" / f"{model}.py"
+def script_class(path: Path) -> type:
+    """The exported Fmi2Slave class of the FMU script ``path`` (the class named like the
+    file), imported in-process once: for running the blocks without FMI (benchmarks, the
+    linear analysis, the controller registry)."""
+    path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no FMU script {path} for the FMU model {model!r}")
-    module_name = f"_softarm_script_{model}"
+        raise FileNotFoundError(f"no FMU script {path} for the FMU model {path.stem!r}")
+    # one module per script file: two folders may not share a module name
+    tag = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:8]
+    module_name = f"_softarm_script_{path.stem}_{tag}"
     spec = importlib.util.spec_from_file_location(module_name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[module_name] = module
     spec.loader.exec_module(module)
-    return getattr(module, model)
+    if not hasattr(module, path.stem):
+        raise BuildError(f"{path}: no class {path.stem!r} (the FMU class is named like the "
+                         "file)")
+    return getattr(module, path.stem)
 
 
-def ensure_built(out_dir: str | os.PathLike = "fmus") -> Path:
+def slave_class(model: str) -> type:
+    """The exported Fmi2Slave class of the built-in ``components/fmus/<model>.py``."""
+    return script_class(project_root() / "components" / "fmus" / f"{model}.py")
+
+
+def ensure_built(out_dir: str | os.PathLike = "fmus",
+                 extra_scripts: Iterable[Path] = ()) -> Path:
     """Build the FMUs into ``out_dir`` unless every one is newer than all of its sources
-    (the scripts, the shared package and the shim); returns the folder."""
+    (the scripts, the shared package and the shim); returns the folder. ``extra_scripts``
+    are FMU scripts outside ``components/fmus`` (users' controllers) built the same way."""
     root = project_root()
     out = Path(out_dir) if Path(out_dir).is_absolute() else root / out_dir
     script_dir, package_dir = root / "components" / "fmus", root / "components" / PACKAGE
     newest_shared = max(p.stat().st_mtime for p in [*package_dir.glob("*.py"), SHIM_SOURCE])
-    stale = [s.stem for s in fmu_scripts(script_dir)
+    stale = [s for s in [*fmu_scripts(script_dir), *extra_scripts]
              if not (out / f"{s.stem}.fmu").is_file()
              or (out / f"{s.stem}.fmu").stat().st_mtime < max(newest_shared, s.stat().st_mtime)]
-    if stale:
-        build_all(out, names=stale)
+    for folder in dict.fromkeys(s.parent for s in stale):
+        build_all(out, names=[s.stem for s in stale if s.parent == folder], script_dir=folder)
     return out
 
 

@@ -36,9 +36,9 @@ import numpy as np
 
 from cosim import cliargs
 from cosim.runtime import scratch
-from cosim.runtime.build import ensure_built
 from cosim.runtime.master import CoSimulationError, Interrupted, Master, Result, check_times
 from cosim.runtime.outputs import CsvStream, check_folder, read_json, write_atomic, write_json
+from cosim.runtime.registry import ensure_built
 from cosim.runtime.system import SystemSpec, vector
 from cosim.studies import scenarios
 from softarm.controllers import Saturation
@@ -304,6 +304,9 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     chosen = list(controllers) if controllers else list(s.controllers)
     for c in chosen:
         scenarios.check_controller(s, c)
+        if verbose:
+            for line in scenarios.unconnected_inputs(scenarios.system(number, c, step=step)):
+                print(f"warning: {line}", file=sys.stderr)
     check_times(0.0, s.stop_time if stop is None else stop, step)
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
@@ -373,7 +376,7 @@ def write_metrics(path: Path, rows: list[Metrics],
             existing = [r for r in csv.DictReader(f)
                         if (int(r["study"]), r["controller"]) not in gone]
     new = [{k: v for k, v in asdict(m).items() if k in METRIC_COLUMNS} for m in rows]
-    merged = sorted(existing + new, key=lambda r: (int(r["study"]), _order(r)))
+    merged = sorted(existing + new, key=lambda r: (int(r["study"]), *_order(r)))
 
     def write(f):
         writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
@@ -383,9 +386,11 @@ def write_metrics(path: Path, rows: list[Metrics],
     write_atomic(path, write)
 
 
-def _order(row) -> int:
-    names = list(scenarios.CONTROLLER_FMUS)
-    return names.index(row["controller"]) if row["controller"] in names else len(names)
+def _order(row) -> tuple[int, str]:
+    """Rows of a study in the study's order of its controllers, others after by name."""
+    names = scenarios.study(int(row["study"])).controllers
+    c = row["controller"]
+    return (names.index(c), "") if c in names else (len(names), c)
 
 
 def read_metrics(path: str | Path) -> list[dict]:
@@ -424,7 +429,7 @@ def run(args) -> int:
                     scenarios.check_controller(s, c)
             check_times(0.0, s.stop_time if args.stop is None else args.stop, args.step)
         if controllers and len(numbers) > 1:
-            known = {c for n in numbers for c in scenarios.study(n).controllers}
+            known = {c for n in numbers for c in scenarios.study_controllers(scenarios.study(n))}
             unknown = [c for c in controllers if c not in known]
             if unknown:
                 raise ValueError(f"no study has the controller {unknown[0]!r}")
@@ -433,7 +438,8 @@ def run(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     status = 0
-    runs = [(n, Path(args.out), [c for c in controllers if c in scenarios.study(n).controllers]
+    runs = [(n, Path(args.out), [c for c in controllers
+                                 if c in scenarios.study_controllers(scenarios.study(n))]
              if controllers else None, args.jobs,
              True if args.sigma_toward_initial else None) for n in numbers]
     if 4 in numbers and not args.sigma_toward_initial and (

@@ -4,27 +4,30 @@ Each (study, controller) pair becomes a :class:`SystemSpec` with the study's par
 (MODEL.md, "The paper's four studies"); ``softarm export-ssp`` writes it as SSP, the master
 runs it, and the stability analysis linearises the same description.
 
-Controller names (the ``controller`` column of ``metrics.csv``):
-    kinematic, pdfl, pdfl_hc (PD+FL with hysteresis compensation; study 4's ideal case, on the
-    exact model with an exact-model observer), passivity, adaptive, adaptive_sigma.
+Controllers are registered by their FMU scripts (``@softarm.registry.controller``; see
+:mod:`cosim.runtime.registry`): a study runs any registered controller. The built-in names
+(the ``controller`` column of ``metrics.csv``): kinematic, pdfl, pdfl_hc (PD+FL with
+hysteresis compensation; study 4's ideal case, on the exact model with an exact-model
+observer), passivity, adaptive, adaptive_sigma.
+
+The controller's inputs are wired from the FMU's declared inputs by signal name: ``q_d``,
+``qd_d``, ``qdd_d``, ``tip_d``, ... from the trajectory's outputs, ``q``, ``qd``, ``h``, ``tip``
+from the plant's (in study 4 ``q`` and ``qd`` are the observer's estimates ``q_hat``,
+``qd_hat``); an input that matches no signal stays unconnected and
+:func:`unconnected_inputs` reports it.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, replace
 
+from cosim.runtime import registry
 from cosim.runtime.system import ComponentSpec, Connection, SystemSpec, connect, vector
 from softarm.observer import gains_from_eps
 
-CONTROLLER_FMUS = {
-    "kinematic": "KinematicController",
-    "pdfl": "PDFLController",
-    "pdfl_hc": "PDFLController",
-    "passivity": "PassivityController",
-    "adaptive": "AdaptivePassivityController",
-    "adaptive_sigma": "AdaptivePassivityController",
-}
 UNCERTAIN_K, UNCERTAIN_D = 1020.0, 77.0  # the controllers' model in studies 2 and 4 (paper)
+_INDEXED = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\[(\d+)\]$")
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,8 @@ class Study:
     sigma: float = 1e3
     sigma_toward_initial: bool = False
     stop_time: float = 10.0
+    #: controllers run on the exact model (with an exact-model observer): study 4's ideal case
+    exact_model: tuple[str, ...] = ()
 
 
 STUDIES = {
@@ -53,7 +58,7 @@ STUDIES = {
     4: Study(4, "Practical: hysteresis, uncertainty, noise, no velocity measurement",
              ("pdfl_hc", "pdfl", "passivity", "adaptive", "adaptive_sigma"),
              hysteresis=True, uncertain=True, observer=True, noise_std=1e-4,
-             adaptive_gamma=1e3),
+             adaptive_gamma=1e3, exact_model=("pdfl_hc",)),
 }
 
 #: Observer eps (s): on the uncertain model, and for the exact model of study 4's ideal case.
@@ -87,27 +92,97 @@ def _triple(name: str, value: float) -> dict[str, float]:
     return {n: float(value) for n in vector(name)}
 
 
+def variables(model: str, causality: str) -> list[str]:
+    """FMI names of the FMU ``model``'s variables of ``causality`` (its class's declaration)."""
+    slave = registry.slave_class(model)(instance_name="declaration")
+    return [v.name for v in slave.vars.values()
+            if v.causality is not None and v.causality.name == causality]
+
+
+def _expand(values: dict, declared: list[str], where: str) -> dict:
+    """FMI parameter values: a vector's base name (``gamma``) sets each element."""
+    out: dict = {}
+    for name, value in values.items():
+        elements = [n for n in declared if n == name or n.startswith(f"{name}[")]
+        if not elements:
+            raise ValueError(f"{where}: the FMU has no parameter {name!r}")
+        out |= {n: value for n in elements}
+    return out
+
+
 def controller_parameters(s: Study, controller: str) -> dict:
-    """Parameter values of the controller FMU in study ``s``."""
-    ideal = controller == "pdfl_hc" and s.observer  # study 4's ideal: exact model
+    """Parameter values of the controller FMU in study ``s``: the study's model of the arm
+    (``K_hat``, ``D_hat`` when uncertain, where the FMU declares them), the registration's
+    fixed values and the study's values of its ``study_parameters``."""
+    entry = registry.controller(controller)
+    declared = variables(entry.model, "parameter")
+    where = f"controller {controller!r} ({entry.script.name})"
     params: dict = {}
-    if s.uncertain and not ideal:
-        params |= _triple("K_hat", UNCERTAIN_K) | _triple("D_hat", UNCERTAIN_D)
-    if controller in ("pdfl", "pdfl_hc"):
-        params["hysteresis_compensation"] = controller == "pdfl_hc"
-    if controller == "adaptive":
-        params |= _triple("gamma", s.adaptive_gamma)
-    if controller == "adaptive_sigma":
-        params |= _triple("gamma", s.sigma_gamma) | _triple("sigma", s.sigma)
-        params["sigma_toward_initial"] = s.sigma_toward_initial
+    if s.uncertain and controller not in s.exact_model:
+        params |= {n: v for n, v in (_triple("K_hat", UNCERTAIN_K)
+                                     | _triple("D_hat", UNCERTAIN_D)).items() if n in declared}
+    params |= _expand(dict(entry.variant.parameters), declared, where)
+    for name, attribute in entry.variant.study_parameters.items():
+        if not hasattr(s, attribute):
+            raise ValueError(f"{where}: study_parameters {name!r} names {attribute!r}, which is"
+                             " not a study setting")
+        params |= _expand({name: getattr(s, attribute)}, declared, where)
     return params
+
+
+def builtin_controllers() -> set[str]:
+    """The controllers that some study of the paper compares."""
+    return {c for st in STUDIES.values() for c in st.controllers}
+
+
+def study_controllers(s: Study) -> list[str]:
+    """The controllers study ``s`` runs: its own (the paper's comparison), then every
+    registered controller that no study of the paper uses (users' controllers)."""
+    builtin = builtin_controllers()
+    return [*s.controllers, *[c for c in registry.controllers() if c not in builtin]]
 
 
 def check_controller(s: Study, controller: str) -> None:
     """ValueError naming the study and its controllers unless ``controller`` is one."""
-    if controller not in s.controllers:
+    choices = study_controllers(s)
+    if controller not in choices:
         raise ValueError(f"study {s.number} has no controller {controller!r}: choose one of "
-                         f"{', '.join(s.controllers)}")
+                         f"{', '.join(choices)}")
+
+
+def _split(name: str) -> tuple[str, str]:
+    """(base, index suffix) of an FMI name: ``q[2] -> ("q", "[2]")``, scalars ``("x", "")``."""
+    m = _INDEXED.match(name)
+    return (m.group(1), f"[{m.group(2)}]") if m else (name, "")
+
+
+def wire_inputs(target: str, inputs: list[str],
+                sources: dict[str, tuple[str, str, list[str]]]) -> list[Connection]:
+    """Connections driving ``target``'s ``inputs`` by signal name: ``sources`` maps a signal
+    (base name) to (instance, its variable's base name, that instance's outputs)."""
+    connections = []
+    for name in inputs:
+        base, index = _split(name)
+        if base in sources:
+            instance, variable, outputs = sources[base]
+            if variable + index in outputs:
+                connections.append(Connection(instance, variable + index, target, name))
+    return connections
+
+
+def unconnected_inputs(system: SystemSpec) -> list[str]:
+    """One line per component naming its declared inputs that no connection drives (they
+    keep their start values)."""
+    driven = {(c.target, c.input) for c in system.connections}
+    lines = []
+    for comp in system.components:
+        model = comp.fmu[:-4].rsplit("/", 1)[-1] if comp.fmu.endswith(".fmu") else comp.fmu
+        loose = [n for n in variables(model, "input")
+                 if (comp.name, n) not in driven and n not in comp.parameters]
+        if loose:
+            lines.append(f"{system.name}: inputs of {comp.name} ({model}) not connected, they "
+                         f"keep their start values: {', '.join(loose)}")
+    return lines
 
 
 def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
@@ -121,23 +196,25 @@ def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
     if sigma_toward_initial is not None:
         s = replace(s, sigma_toward_initial=sigma_toward_initial)
     check_controller(s, controller)
-    fmu = CONTROLLER_FMUS[controller]
+    fmu = registry.controller(controller).model
     components = [
         ComponentSpec("trajectory", "TrajectoryGenerator"),
         ComponentSpec("controller", fmu, controller_parameters(s, controller)),
         ComponentSpec("plant", "SoftArmPlant", {"hysteresis": s.hysteresis}),
     ]
-    connections: list[Connection] = []
-    for signal in ("q_d", "qd_d", "qdd_d"):
-        connections += connect("trajectory", signal, "controller", signal)
-    connections += connect("controller", "tau", "plant", "tau")
-    if fmu == "PDFLController":
-        connections += connect("plant", "h", "controller", "h")
+    if "tau[1]" not in variables(fmu, "output"):
+        raise ValueError(f"controller {controller!r}: the FMU {fmu} declares no output tau[1..3]"
+                         " (the plant's actuator forces)")
+    connections = connect("controller", "tau", "plant", "tau")
+    trajectory, plant = (variables(m, "output") for m in ("TrajectoryGenerator", "SoftArmPlant"))
+    # the signals a controller may take, by name: the reference and the plant's outputs
+    sources = {_split(n)[0]: ("trajectory", _split(n)[0], trajectory) for n in trajectory}
+    sources |= {_split(n)[0]: ("plant", _split(n)[0], plant) for n in plant}
     if s.observer:
-        ideal = controller == "pdfl_hc"
-        g1, g2 = gains_from_eps(IDEAL_OBSERVER_EPS if ideal else OBSERVER_EPS)
-        observer = {"g1": g1, "g2": g2, "use_hysteresis": ideal}
-        if s.uncertain and not ideal:
+        exact = controller in s.exact_model
+        g1, g2 = gains_from_eps(IDEAL_OBSERVER_EPS if exact else OBSERVER_EPS)
+        observer = {"g1": g1, "g2": g2, "use_hysteresis": exact}
+        if s.uncertain and not exact:
             observer |= _triple("K", UNCERTAIN_K) | _triple("D", UNCERTAIN_D)
         components += [
             ComponentSpec("sensor", "Sensor", {"noise_std": s.noise_std, "seed": int(seed)}),
@@ -147,11 +224,10 @@ def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
         connections += connect("sensor", "y", "observer", "y")
         connections += connect("controller", "tau", "observer", "tau")
         connections += connect("plant", "h", "observer", "h")
-        connections += connect("observer", "q_hat", "controller", "q")
-        connections += connect("observer", "qd_hat", "controller", "qd")
-    else:
-        connections += connect("plant", "q", "controller", "q")
-        connections += connect("plant", "qd", "controller", "qd")
+        # no velocity measurement: the controller sees the observer's estimates
+        estimates = variables("HighGainObserver", "output")
+        sources |= {"q": ("observer", "q_hat", estimates), "qd": ("observer", "qd_hat", estimates)}
+    connections += wire_inputs("controller", variables(fmu, "input"), sources)
     return SystemSpec(f"study{number}_{controller}", components, connections,
                       stop_time=s.stop_time, step=step,
                       description=f"Study {number} ({s.title}), controller {controller}")
