@@ -125,3 +125,17 @@ def test_the_docs_dependencies_are_in_the_docs_and_test_extras():
     for extra in ("docs", "test"):
         names = {re.split(r"[<>=\[;]", d)[0] for d in extras[extra]}
         assert {"mkdocs", "mkdocs-material", "mkdocstrings"} <= names, extra
+
+
+def test_the_master_example_runs_as_written(built_fmus, tmp_path):
+    """The Python block of docs/master.md, from a folder with fmus/: study 1's PD+FL loop
+    for 1 s writes an SSP, reads it back and follows the circle (0.029 mm measured)."""
+    (tmp_path / "fmus").symlink_to(built_fmus)
+    (block,) = re.findall(r"```python\n(.*?)```", (DOCS / "master.md").read_text(), re.S)
+    done = subprocess.run([sys.executable, "-c", block], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300, env=_env())
+    assert done.returncode == 0, done.stderr
+    rows, error = re.fullmatch(r"(\d+) rows; tip error at 1 s: ([\d.]+) mm\n",
+                               done.stdout).groups()
+    assert int(rows) == 1001 and float(error) < 0.1
+    assert (tmp_path / "loop.ssp").is_file()
