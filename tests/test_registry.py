@@ -203,6 +203,18 @@ def test_a_bad_registration_or_path_is_one_clear_line(tmp_path, monkeypatch):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_broken_user_script_is_named_not_a_traceback(tmp_path):
+    _script(tmp_path / "mine", "Broken", "class Broken(:\n")
+    done = subprocess.run([sys.executable, "-m", "cosim.cli", "export-ssp", "--study", "1",
+                           "--controller", "pdfl", "--out", str(tmp_path / "x.ssp")],
+                          capture_output=True, text=True, cwd=tmp_path,
+                          env=_env(SOFTARM_FMU_PATH="mine"), timeout=300)
+    assert done.returncode == 2
+    assert re.fullmatch(r"error: \S+/mine/Broken.py cannot be imported: SyntaxError: .*\n",
+                        done.stderr), done.stderr
+    assert not (tmp_path / "x.ssp").exists()
+
+
 def test_an_entry_point_registers_an_installed_controller(tmp_path, monkeypatch):
     site = tmp_path / "site"
     _script(site, "ProbeController", PROBE)

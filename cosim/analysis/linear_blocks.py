@@ -48,12 +48,11 @@ import math
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import control
 import numpy as np
 
-from cosim.runtime.registry import slave_class
+from cosim.runtime.registry import model_name, slave_class
 from cosim.runtime.system import ComponentSpec
 from softarm.hysteresis import bouc_wen_rate, bouc_wen_slopes
 from softarm.registry import variants
@@ -86,7 +85,7 @@ def name_map(fmi_names: list[str], where: str) -> dict[str, str]:
 # ---------------------------------------------------------------------------- FMU slaves
 def fmu_model(comp: ComponentSpec) -> str:
     """The FMU model name of a component (``SoftArmPlant`` for ``fmus/SoftArmPlant.fmu``)."""
-    return Path(comp.fmu).stem if comp.fmu.endswith(".fmu") else comp.fmu
+    return model_name(comp.fmu)
 
 
 def make_slave(model: str, instance: str, parameters: dict):

@@ -98,6 +98,22 @@ def scripts() -> dict[str, Path]:
     return found
 
 
+def model_name(fmu: str) -> str:
+    """The FMU model name of a component's ``fmu`` (``SoftArmPlant`` for
+    ``fmus/SoftArmPlant.fmu`` and for ``SoftArmPlant``)."""
+    return Path(fmu).stem if fmu.endswith(".fmu") else fmu
+
+
+def load(path: Path) -> type:
+    """The FMU class of the script ``path``; ValueError naming the file when a user's script
+    cannot be imported (a syntax error, a missing module, no class named like the file)."""
+    try:
+        return build.script_class(path)
+    except Exception as exc:  # anything the script raises: name the file, keep one line
+        detail = " ".join(str(exc).split())
+        raise ValueError(f"{path} cannot be imported: {type(exc).__name__}: {detail}") from exc
+
+
 def slave_class(model: str) -> type:
     """The FMU class of ``model``, wherever its script is."""
     found = scripts()
@@ -105,14 +121,14 @@ def slave_class(model: str) -> type:
         raise FileNotFoundError(f"no FMU script for the FMU model {model!r} (in "
                                 f"components/fmus, {FMU_PATH_ENV} or the "
                                 f"{ENTRY_POINT_GROUP} entry points)")
-    return build.script_class(found[model])
+    return load(found[model])
 
 
 def controllers() -> dict[str, RegisteredController]:
     """Controller name -> registration, in the order of the scripts and their decorators."""
     found: dict[str, RegisteredController] = {}
     for model, path in scripts().items():
-        for variant in variants(build.script_class(path)):
+        for variant in variants(load(path)):
             if variant.name in found:
                 raise ValueError(f"the controller {variant.name!r} is registered twice: by "
                                  f"{found[variant.name].script} and by {path}")
@@ -134,5 +150,6 @@ def ensure_built(out_dir: str | os.PathLike = "fmus") -> Path:
     return build.ensure_built(out_dir, extra_scripts=user_scripts())
 
 
-__all__ = ["FMU_PATH_ENV", "ENTRY_POINT_GROUP", "RegisteredController", "scripts",
+__all__ = ["FMU_PATH_ENV", "ENTRY_POINT_GROUP", "RegisteredController", "model_name", "load",
+           "scripts",
            "user_scripts", "slave_class", "controllers", "controller", "ensure_built"]

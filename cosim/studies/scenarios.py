@@ -94,7 +94,12 @@ def _triple(name: str, value: float) -> dict[str, float]:
 
 def variables(model: str, causality: str) -> list[str]:
     """FMI names of the FMU ``model``'s variables of ``causality`` (its class's declaration)."""
-    slave = registry.slave_class(model)(instance_name="declaration")
+    cls = registry.slave_class(model)
+    try:
+        slave = cls(instance_name="declaration")
+    except Exception as exc:  # a user's FMU class that fails to declare its variables
+        raise ValueError(f"the FMU class {model} cannot be instantiated: "
+                         f"{type(exc).__name__}: {exc}") from exc
     return [v.name for v in slave.vars.values()
             if v.causality is not None and v.causality.name == causality]
 
@@ -176,7 +181,7 @@ def unconnected_inputs(system: SystemSpec) -> list[str]:
     driven = {(c.target, c.input) for c in system.connections}
     lines = []
     for comp in system.components:
-        model = comp.fmu[:-4].rsplit("/", 1)[-1] if comp.fmu.endswith(".fmu") else comp.fmu
+        model = registry.model_name(comp.fmu)
         loose = [n for n in variables(model, "input")
                  if (comp.name, n) not in driven and n not in comp.parameters]
         if loose:
