@@ -68,7 +68,7 @@ def write_outputs(out: Path, spec, metric_names: list[str], wall_s: float | None
 
 
 def run(args) -> int:
-    from cosim.runtime.build import ensure_built
+    from cosim.runtime.registry import ensure_built  # users' controllers too
 
     from .driver import SchedulerError, run_campaign
     from .runner import study_loop
