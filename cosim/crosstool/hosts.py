@@ -360,13 +360,21 @@ def ecos_binary() -> Path:
 def ecos_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     """The environment for running the project's FMUs in a C/C++ host such as ``ecos``.
 
-    libpython: nothing to do; the FMU binary (the status shim, cosim/runtime/fmi_shim.c) loads the
-    build interpreter's libpython with RTLD_GLOBAL when the host has none.
+    libpython: the FMU binary (the status shim, cosim/runtime/fmi_shim.c) loads
+    ``libpython3.X.so.1.0`` by name when the host has no Python, else the file that
+    ``SOFTARM_LIBPYTHON`` names. So that this interpreter's library is the one found (not
+    another installation's of the same version, e.g. Debian's in /usr/lib), its folder is
+    put in front of ``LD_LIBRARY_PATH`` and, unless set, ``SOFTARM_LIBPYTHON`` names it.
     Packages: the embedded interpreter starts from the base installation, not a virtual
     environment, so this environment's site-packages (where numpy and scipy live) are put in
     front of ``PYTHONPATH``.
     """
     env = dict(os.environ if base is None else base)
+    libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
+    if sysconfig.get_config_var("Py_ENABLE_SHARED") and libdir and soname:
+        env["LD_LIBRARY_PATH"] = os.pathsep.join(filter(None, [libdir,
+                                                               env.get("LD_LIBRARY_PATH")]))
+        env.setdefault("SOFTARM_LIBPYTHON", str(Path(libdir) / soname))
     paths = []
     for key in ("purelib", "platlib"):
         p = sysconfig.get_path(key)

@@ -12,11 +12,18 @@ Per FMU the build
   2. runs pythonfmu's builder (with ``canGetAndSetFMUstate`` / ``canSerializeFMUstate``); the
      modelDescription (units, ModelStructure with dependencies and InitialUnknowns) comes from
      ``BlockSlave.to_xml``, so nothing in it needs rewriting afterwards;
-  3. on Linux, swaps in the status shim (``fmi_shim.c``, compiled with ``cc`` once per build)
-     as ``binaries/linux64/<Name>.so`` and keeps pythonfmu's library next to it, so the FMU
-     can return fmi2Error without going fatal; without a C compiler the FMU is built without
-     it (errors are then only logged) and a warning is printed;
-  4. checks the result with ``fmpy.validate_fmu`` and fails on any problem.
+  3. swaps in the status shim (``fmi_shim.c``) as ``binaries/linux64/<Name>.so`` (compiled
+     with ``cc``) and ``binaries/win64/<Name>.dll`` (cross-compiled with mingw-w64's
+     ``x86_64-w64-mingw32-gcc``), each once per build, and keeps pythonfmu's library next to
+     it, so the FMU can return fmi2Error without going fatal; without a compiler for a
+     platform the FMU keeps pythonfmu's stock binary there (errors are then only logged), a
+     warning is printed and the FMU's description says so;
+  4. records what the FMU needs of its host (``resources/softarm_host.txt``: the CPython
+     minor version of the build, the packages the FMU's code imports), read by the shim at
+     run time to find libpython and check the imports, and states it in the FMU's
+     description (see :func:`host_requirements`); no path of the build machine goes into
+     the FMU;
+  5. checks the result with ``fmpy.validate_fmu`` and fails on any problem.
 
 The build runs in-process; it removes what it imported (the script and package modules) from
 ``sys.modules`` so the FMUs can later be loaded in the same process.
@@ -27,21 +34,26 @@ from __future__ import annotations
 import ast
 import functools
 import hashlib
+import html
 import importlib
 import importlib.util
 import os
+import re
 import shutil
 import subprocess
 import sys
-import sysconfig
 import tempfile
 import zipfile
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 PACKAGE = "softarm"
 SHIM_SOURCE = Path(__file__).with_name("fmi_shim.c")
 REAL_LIBRARY = "libpythonfmu-export.so"
+WIN64_REAL_LIBRARY = "pythonfmu-export.dll"
+MINGW_CC = "x86_64-w64-mingw32-gcc"
+HOST_FILE = "softarm_host.txt"  # read by fmi_shim.c (HOST_FILE there)
 FMU_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
 
 
@@ -126,35 +138,169 @@ def compile_library(source: Path, target: Path, cc: str, flags: Iterable[str] = 
     return target
 
 
-def compile_shim(out_dir: Path) -> Path | None:
-    """Compile the status shim for this platform; None where unsupported or no compiler."""
+def compile_shim(out_dir: Path) -> dict[str, Path]:
+    """Compile the status shim for every FMU platform there is a compiler for: ``{"linux64":
+    shim.so, "win64": shim.dll}`` or part of it (nothing on a platform that is not linux64).
+    Prints a warning for each platform left without it."""
     if not linux64():
-        return None
+        return {}
+    shims = {}
     cc = c_compiler()
     if cc is None:
-        print("warning: no C compiler: FMUs are built without the status shim "
-              "(fmi2Error is then only logged)", file=sys.stderr)
+        print("warning: no C compiler: the FMUs' linux64 binaries are built without the status "
+              "shim (fmi2Error is then only logged)", file=sys.stderr)
+    else:
+        flags = ["-fvisibility=hidden", f"-DREAL_LIBRARY=\"{REAL_LIBRARY}\""]
+        shims["linux64"] = compile_library(SHIM_SOURCE, out_dir / "shim.so", cc, flags)
+    win64 = compile_win64_shim(out_dir)
+    if win64 is not None:
+        shims["win64"] = win64
+    return shims
+
+
+def mingw_compiler() -> str | None:
+    """mingw-w64's C cross compiler for win64 (Debian: gcc-mingw-w64-x86-64), or None:
+    ``$MINGW_CC`` if set (empty: none, to build without), else x86_64-w64-mingw32-gcc on the
+    PATH."""
+    if "MINGW_CC" in os.environ:
+        return os.environ["MINGW_CC"] or None
+    return shutil.which(MINGW_CC)
+
+
+def compile_win64_shim(out_dir: Path) -> Path | None:
+    """The status shim cross-compiled for win64 (``shim.dll``; libgcc linked statically, so it
+    imports only KERNEL32.dll and msvcrt.dll), or None with a warning without mingw-w64."""
+    cc = mingw_compiler()
+    if cc is None:
+        print(f"warning: no {MINGW_CC} (Debian: apt-get install gcc-mingw-w64-x86-64): the "
+              "FMUs' win64 binaries are pythonfmu's DLL without the status shim (on Windows "
+              "errors are then only logged)", file=sys.stderr)
         return None
-    flags = ["-fvisibility=hidden", f"-DREAL_LIBRARY=\"{REAL_LIBRARY}\""]
-    libdir, soname = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
-    if libdir and soname and (Path(libdir) / soname).exists():
-        flags.append(f"-DSOFTARM_LIBPYTHON=\"{Path(libdir) / soname}\"")
-    return compile_library(SHIM_SOURCE, out_dir / "shim.so", cc, flags)
+    target = out_dir / "shim.dll"
+    # -s: no symbol or debug sections, which would hold the build machine's paths
+    result = subprocess.run([cc, "-shared", "-O2", "-s", "-static-libgcc",
+                             f"-I{SHIM_SOURCE.parent}", f"-DREAL_LIBRARY=\"{WIN64_REAL_LIBRARY}\"",
+                             "-o", str(target), str(SHIM_SOURCE)], capture_output=True, text=True)
+    if result.returncode != 0:
+        raise BuildError(f"cross-compiling {SHIM_SOURCE.name} for win64 failed:\n{result.stderr}")
+    return target
 
 
-def _install_shim(fmu: Path, name: str, shim: Path) -> None:
-    """Rewrite ``fmu`` with ``shim`` as the Linux binary, pythonfmu's library beside it."""
-    binary = f"binaries/linux64/{name}.so"
+@dataclass(frozen=True)
+class HostRequirements:
+    """What an FMU needs of the process that loads it."""
+
+    python: tuple[int, int]  # the CPython (major, minor) that built it: pythonfmu's ABI
+    modules: tuple[str, ...]  # top-level packages its code imports beyond the standard library
+    tested: tuple[str, ...] = ()  # "numpy 1.26.4": the versions the build had
+
+    def text(self) -> str:
+        """``CPython 3.11 with numpy``"""
+        major, minor = self.python
+        return f"CPython {major}.{minor}" + (f" with {', '.join(self.modules)}"
+                                               if self.modules else "")
+
+    def host_file(self) -> str:
+        """The contents of ``resources/softarm_host.txt``, as fmi_shim.c reads it."""
+        lines = ["# What this FMU needs of its host; read by its binary (the status shim).",
+                 "python {}.{}".format(*self.python)]
+        return "\n".join(lines + [f"module {m}" for m in self.modules]) + "\n"
+
+
+def imported_packages(sources: Iterable[Path], own: Iterable[str] = ()) -> tuple[str, ...]:
+    """Top-level packages imported at module level by ``sources`` that are neither in the
+    standard library nor one of ``own`` (sorted). Imports inside functions are optional
+    features (loaded on demand) and are not requirements."""
+    found = set()
+    for path in sources:
+        for node in ast.parse(path.read_text(), str(path)).body:
+            if isinstance(node, ast.Import):
+                found.update(a.name.partition(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.add(node.module.partition(".")[0])
+    skip = set(sys.stdlib_module_names) | {"__future__", "pythonfmu", *own}
+    return tuple(sorted(found - skip))
+
+
+def host_requirements(script: Path, package_dir: Path) -> HostRequirements:
+    """The host requirements of the FMU built from ``script`` and ``package_dir`` by this
+    interpreter."""
+    from importlib import metadata
+
+    sources = [script, *sorted(package_dir.rglob("*.py"))]
+    modules = imported_packages(sources, own={PACKAGE, package_dir.name})
+    tested = []
+    for m in modules:
+        try:
+            tested.append(f"{m} {metadata.version(m)}")
+        except metadata.PackageNotFoundError:
+            pass
+    return HostRequirements(sys.version_info[:2], modules, tuple(tested))
+
+
+def platform_notes(shims: dict[str, Path]) -> str:
+    """What the FMU's binaries are, platform by platform, for its description."""
+    notes = []
+    for platform in ("linux64", "win64"):
+        if platform in shims:
+            notes.append(f"{platform} (status shim)")
+        else:
+            notes.append(f"{platform} (pythonfmu's stock binary without the status shim: "
+                         "errors are only logged, never returned as fmi2Error)")
+    return "binaries: " + ", ".join(notes) + "; no darwin64"
+
+
+def describe_host(description: str, requirements: HostRequirements,
+                  shims: dict[str, Path]) -> str:
+    """``description`` followed by the host requirements and the binaries."""
+    tested = f" (built with {', '.join(requirements.tested)})" if requirements.tested else ""
+    head = description.rstrip()
+    if head and not head.endswith("."):
+        head += "."
+    return (f"{head} Host requirements: {requirements.text()}{tested}; "
+            f"{platform_notes(shims)}.").lstrip()
+
+
+def _with_description(model_description: bytes, describe) -> bytes:
+    """The modelDescription with its root's ``description`` replaced by
+    ``describe(old description)`` (the rest of the XML byte for byte)."""
+    text = model_description.decode("utf-8")
+    tag = re.search(r"<fmiModelDescription\b[^>]*>", text)
+    if tag is None:
+        raise BuildError("modelDescription.xml has no fmiModelDescription element")
+    start = tag.group(0)
+    old = re.search(r'\sdescription="([^"]*)"', start)
+    current = html.unescape(old.group(1)) if old else ""
+    attribute = f' description="{html.escape(describe(current), quote=True)}"'
+    if old:
+        new = start[:old.start()] + attribute + start[old.end():]
+    else:
+        new = start.replace("<fmiModelDescription", "<fmiModelDescription" + attribute, 1)
+    return (text[:tag.start()] + new + text[tag.end():]).encode("utf-8")
+
+
+def _install_shim(fmu: Path, name: str, shims: dict[str, Path],
+                  requirements: HostRequirements) -> None:
+    """Rewrite ``fmu`` with the status shims as its binaries (pythonfmu's libraries renamed
+    beside them) and its host requirements in the description."""
+    binaries = {f"binaries/linux64/{name}.so": ("linux64", f"binaries/linux64/{REAL_LIBRARY}"),
+                f"binaries/win64/{name}.dll": ("win64",
+                                               f"binaries/win64/{WIN64_REAL_LIBRARY}")}
     tmp = fmu.with_suffix(".tmp")
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
         names = src.namelist()
-        if binary not in names:
-            raise BuildError(f"{fmu}: no {binary}")
+        for binary, (platform, _) in binaries.items():
+            if platform in shims and binary not in names:
+                raise BuildError(f"{fmu}: no {binary}")
         for item in src.infolist():
             data = src.read(item)
-            if item.filename == binary:
-                dst.writestr(f"binaries/linux64/{REAL_LIBRARY}", data)
-                data = shim.read_bytes()
+            platform, real = binaries.get(item.filename, (None, None))
+            if platform in shims:
+                dst.writestr(real, data)
+                data = shims[platform].read_bytes()
+            elif item.filename == "modelDescription.xml":
+                data = _with_description(
+                    data, lambda d: describe_host(d, requirements, shims))
             dst.writestr(item, data)
     tmp.replace(fmu)
 
@@ -185,8 +331,9 @@ def bundled_names(script: Path, package_dir: Path) -> tuple[str, str]:
     return tag, f"{PACKAGE}_{tag}"
 
 
-def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None) -> Path:
-    """Build one FMU from ``script``; returns the .fmu path."""
+def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Path]) -> Path:
+    """Build one FMU from ``script``; returns the .fmu path. ``shim``: the status shims by
+    platform (:func:`compile_shim`)."""
     import pythonfmu
     from pythonfmu import FmuBuilder
 
@@ -196,12 +343,14 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None)
                          "another process")
     name = script.stem
     module, bundled = bundled_names(script, package_dir)
+    requirements = host_requirements(script, package_dir)
     with tempfile.TemporaryDirectory(prefix=f"build_{name}_") as tmp:
         stage = Path(tmp)
         staged_script = stage / f"{module}.py"
         staged_script.write_text(rewrite_imports(script.read_text(), bundled))
         shutil.copytree(package_dir, stage / bundled,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info"))
+        (stage / HOST_FILE).write_text(requirements.host_file())
         _forget_modules(name, bundled)
         path_before = list(sys.path)
         dont_write = sys.dont_write_bytecode
@@ -209,7 +358,8 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None)
         importlib.invalidate_caches()
         try:
             fmu = FmuBuilder.build_FMU(staged_script, dest=out_dir,
-                                       project_files=[stage / bundled], **FMU_OPTIONS)
+                                       project_files=[stage / bundled, stage / HOST_FILE],
+                                       **FMU_OPTIONS)
         finally:
             sys.path[:] = path_before
             sys.dont_write_bytecode = dont_write
@@ -217,8 +367,7 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None)
     fmu = Path(fmu)
     if fmu.name != f"{name}.fmu":
         raise BuildError(f"{script}: model name {fmu.stem!r} differs from the file name")
-    if shim is not None:
-        _install_shim(fmu, name, shim)
+    _install_shim(fmu, name, shim, requirements)
     return fmu
 
 
@@ -266,7 +415,7 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
                 if problems:
                     raise BuildError(f"{fmu}: " + "; ".join(problems))
             if verbose:
-                print(f"built {fmu}" + (" (status shim)" if shim else ""))
+                print(f"built {fmu}" + (f" (status shim: {', '.join(shim)})" if shim else ""))
             built.append(fmu)
     return built
 

@@ -5,7 +5,11 @@
 
 #include <stddef.h>
 
+#ifdef _WIN32
+#define EXPORT __declspec(dllexport)
+#else
 #define EXPORT __attribute__((visibility("default")))
+#endif
 
 typedef void *fmi2Component;
 typedef void *fmi2FMUstate;

@@ -1,17 +1,42 @@
 /*
- * Status shim for pythonfmu 0.7 FMUs (Linux).
+ * Status shim for pythonfmu 0.7 FMUs (linux64 and win64, one source).
  *
  * pythonfmu's native layer can only return fmi2OK, fmi2Discard (do_step() returned False) or
  * fmi2Fatal (a Python exception escaped, after which the instance is destroyed). This library
- * becomes binaries/linux64/<modelIdentifier>.so; it loads the original pythonfmu library
- * (renamed REAL_LIBRARY, same folder) and forwards every FMI call to it. During a call the
- * Python slave may call softarm_report_status(status) (through ctypes); the shim then returns
- * max(status returned by pythonfmu, reported status) instead of fmi2OK / fmi2Discard.
+ * becomes binaries/linux64/<modelIdentifier>.so (compiled with cc) and
+ * binaries/win64/<modelIdentifier>.dll (cross-compiled with mingw-w64); it loads the original
+ * pythonfmu library (renamed REAL_LIBRARY, same folder) and forwards every FMI call to it.
+ * During a call the Python slave may call softarm_report_status(status) (through ctypes); the
+ * shim then returns max(status returned by pythonfmu, reported status) instead of fmi2OK /
+ * fmi2Discard. The reported status is thread-local: pythonfmu runs the Python code on the
+ * caller's thread.
  *
- * The reported status is thread-local: pythonfmu runs the Python code on the caller's thread.
- *
- * If SOFTARM_LIBPYTHON is defined and the process has no Python symbols (a C/C++ host), that
- * libpython is loaded with RTLD_GLOBAL first so that pythonfmu's library can bind to it.
+ * Finding Python at run time. The binary holds no path of the machine that built it, and it
+ * does not link libpython: pythonfmu's library has undefined references to the Python C API
+ * (Linux; no NEEDED entry) or imports python3.dll (Windows), so it is loaded only once a
+ * Python of the FMU's version is in the process, lazily, at the first fmi2Instantiate. The
+ * FMU's version X.Y is recorded by the build in resources/softarm_host.txt ("python X.Y",
+ * plus one "module NAME" line per package the FMU's code imports, e.g. numpy). Tried in
+ * this order, the first that is found is used:
+ *   (a) the Python already in the process: dlsym(RTLD_DEFAULT, "Py_IsInitialized") (a Python
+ *       host, a libpython loaded with RTLD_GLOBAL, or a statically linked python executable),
+ *       located with dladdr; on Windows GetModuleHandle("pythonXY.dll"). If it is another
+ *       version nothing else is tried: a process cannot hold two interpreters;
+ *   (b) by name: dlopen("libpythonX.Y.so.1.0", RTLD_NOW | RTLD_GLOBAL) (the dynamic loader's
+ *       search: LD_LIBRARY_PATH, ld.so.cache, /lib, /usr/lib); on Windows
+ *       LoadLibrary("pythonXY.dll") (the DLL search order, PATH included);
+ *   (c) the environment variable SOFTARM_LIBPYTHON, the path of a libpythonX.Y.so or
+ *       pythonXY.dll.
+ * A library found by (b) or (c) must report version X.Y (Py_GetVersion) or it is not used.
+ * On Windows python3.dll, which pythonfmu's DLL imports, is then loaded from the folder of
+ * pythonXY.dll. If the process's Python is not initialized (a C/C++ host), the shim starts it
+ * (Py_InitializeEx(0): no signal handlers) on a thread of its own, as pythonfmu would, and on
+ * Linux finalizes it on that thread at exit. Then, at every fmi2Instantiate, it imports each
+ * "module" of softarm_host.txt and the FMU's script (resources on sys.path): pythonfmu hangs
+ * or crashes the host when that import fails.
+ * When no Python is found, its version differs, or an import fails, fmi2Instantiate returns
+ * NULL after one fmi2Error line to the host's logger naming what was tried and what is
+ * missing (see the messages below); the shim never exits or aborts the host.
  *
  * Two more repairs of pythonfmu's layer, for every host:
  *  - Logging. pythonfmu hands every message (the slave's log lines, exception texts) to the
@@ -22,22 +47,36 @@
  *  - The resource location. pythonfmu only decodes "%20" and strips "file://", and crashes
  *    when the folder it gets does not exist (a path with '+' or non-ASCII characters, which
  *    hosts percent-encode). The shim decodes the URI completely (file:///p, file:/p,
- *    file://localhost/p, or a plain path; percent-encoded or not) and gives pythonfmu the
- *    plain path of a folder that holds slavemodule.txt, or fails fmi2Instantiate with a
- *    logged message.
+ *    file://localhost/p, or a plain path; percent-encoded or not; on Windows file:///C:/p,
+ *    file://server/share/p) and gives pythonfmu the plain path of a folder that holds
+ *    slavemodule.txt, or fails fmi2Instantiate with a logged message.
  */
+#ifdef _WIN32
+#define WIN32_LEAN_AND_MEAN
+#include <windows.h>
+#else
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <pthread.h>
+#include <sys/stat.h>
+#endif
+#include <ctype.h>
+#include <math.h>
 #include <stddef.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/stat.h>
 
 #ifndef REAL_LIBRARY
+#ifdef _WIN32
+#define REAL_LIBRARY "pythonfmu-export.dll"
+#else
 #define REAL_LIBRARY "libpythonfmu-export.so"
 #endif
+#endif
+#define HOST_FILE "softarm_host.txt"
+#define LIBPYTHON_VARIABLE "SOFTARM_LIBPYTHON"
+#define MAX_MODULES 16
 
 #include "fmi2_types.h"
 
@@ -55,6 +94,131 @@ EXPORT void softarm_report_status(int status)
     if (status > reported) reported = status;
 }
 
+/* ================================================================ platform layer */
+
+#ifdef _WIN32
+typedef HMODULE library;
+typedef SRWLOCK lock_type;
+#define LOCK_INITIALIZER SRWLOCK_INIT
+static void lock(lock_type *l) { AcquireSRWLockExclusive(l); }
+static void unlock(lock_type *l) { ReleaseSRWLockExclusive(l); }
+static void *symbol(library lib, const char *name) { return (void *)GetProcAddress(lib, name); }
+
+/* The last Windows error as text: "error 126: The specified module could not be found." */
+static void last_error(char *out, size_t n)
+{
+    DWORD code = GetLastError();
+    char text[512] = "";
+    FormatMessageA(FORMAT_MESSAGE_FROM_SYSTEM | FORMAT_MESSAGE_IGNORE_INSERTS, NULL, code, 0,
+                   text, sizeof text, NULL);
+    size_t len = strlen(text);
+    while (len && (text[len - 1] == '\n' || text[len - 1] == '\r' || text[len - 1] == ' '))
+        text[--len] = '\0';
+    snprintf(out, n, "error %lu: %s", (unsigned long)code, text);
+}
+
+static int to_wide(const char *utf8, wchar_t *out, int n)
+{
+    return MultiByteToWideChar(CP_UTF8, MB_ERR_INVALID_CHARS, utf8, -1, out, n) > 0;
+}
+
+static int to_utf8(const wchar_t *wide, char *out, int n)
+{
+    return WideCharToMultiByte(CP_UTF8, 0, wide, -1, out, n, NULL, NULL) > 0;
+}
+
+/* LoadLibrary of a UTF-8 name (a bare name: the DLL search order) or path (its own folder
+ * first, for the libraries it imports); NULL and the reason in `why`. */
+static library open_library(const char *name, char *why, size_t n)
+{
+    wchar_t wide[2048];
+    if (!to_wide(name, wide, 2048)) {
+        snprintf(why, n, "not a valid UTF-8 name");
+        return NULL;
+    }
+    int is_path = strchr(name, '/') || strchr(name, '\\');
+    library lib = is_path ? LoadLibraryExW(wide, NULL, LOAD_WITH_ALTERED_SEARCH_PATH)
+                          : LoadLibraryW(wide);
+    if (!lib) last_error(why, n);
+    return lib;
+}
+
+static void close_library(library lib) { FreeLibrary(lib); }
+
+static int library_file(library lib, char *out, size_t n)
+{
+    wchar_t wide[2048];
+    DWORD len = GetModuleFileNameW(lib, wide, 2048);
+    return len > 0 && len < 2048 && to_utf8(wide, out, (int)n);
+}
+
+static int self_file(char *out, size_t n)
+{
+    HMODULE self;
+    if (!GetModuleHandleExW(GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS |
+                                GET_MODULE_HANDLE_EX_FLAG_UNCHANGED_REFCOUNT,
+                            (LPCWSTR)(void *)&softarm_report_status, &self))
+        return 0;
+    return library_file(self, out, n);
+}
+
+static int is_regular_file(const char *path)
+{
+    wchar_t wide[4200];
+    if (!to_wide(path, wide, 4200)) return 0;
+    DWORD attributes = GetFileAttributesW(wide);
+    return attributes != INVALID_FILE_ATTRIBUTES && !(attributes & FILE_ATTRIBUTE_DIRECTORY);
+}
+
+static FILE *open_text(const char *path)
+{
+    wchar_t wide[4200];
+    return to_wide(path, wide, 4200) ? _wfopen(wide, L"r") : NULL;
+}
+
+#define LIBPYTHON_NAME "python%d%d.dll"
+#else
+typedef void *library;
+typedef pthread_mutex_t lock_type;
+#define LOCK_INITIALIZER PTHREAD_MUTEX_INITIALIZER
+static void lock(lock_type *l) { pthread_mutex_lock(l); }
+static void unlock(lock_type *l) { pthread_mutex_unlock(l); }
+static void *symbol(library lib, const char *name) { return dlsym(lib, name); }
+
+static library open_library(const char *name, char *why, size_t n)
+{
+    library lib = dlopen(name, RTLD_NOW | RTLD_GLOBAL);
+    if (!lib) snprintf(why, n, "%s", dlerror());
+    return lib;
+}
+
+static void close_library(library lib) { dlclose(lib); }
+
+static int library_file(void *address, char *out, size_t n)
+{
+    Dl_info info;
+    if (!dladdr(address, &info) || !info.dli_fname) return 0;
+    return (size_t)snprintf(out, n, "%s", info.dli_fname) < n;
+}
+
+static int self_file(char *out, size_t n)
+{
+    return library_file((void *)&softarm_report_status, out, n);
+}
+
+static int is_regular_file(const char *path)
+{
+    struct stat st;
+    return stat(path, &st) == 0 && S_ISREG(st.st_mode);
+}
+
+static FILE *open_text(const char *path) { return fopen(path, "r"); }
+
+#define LIBPYTHON_NAME "libpython%d.%d.so.1.0"
+#endif
+
+/* ================================================================ forwarding */
+
 /* X(name, parameter list, argument list) for every FMI function returning fmi2Status. */
 #define STATUS_FUNCTIONS(X)                                                                      \
     X(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String k[]),   \
@@ -65,8 +229,6 @@ EXPORT void softarm_report_status(int status)
     X(fmi2ExitInitializationMode, (fmi2Component c), (c))                                        \
     X(fmi2Terminate, (fmi2Component c), (c))                                                     \
     X(fmi2Reset, (fmi2Component c), (c))                                                         \
-    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference r[], size_t n, fmi2Real v[]),     \
-      (c, r, n, v))                                                                              \
     X(fmi2GetInteger, (fmi2Component c, const fmi2ValueReference r[], size_t n,                  \
                        fmi2Integer v[]), (c, r, n, v))                                           \
     X(fmi2GetBoolean, (fmi2Component c, const fmi2ValueReference r[], size_t n,                  \
@@ -109,9 +271,378 @@ STATUS_FUNCTIONS(DECLARE)
 static fmi2Component (*p_fmi2Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
                                           const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
 static void (*p_fmi2FreeInstance)(fmi2Component);
+static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]);
 
-static pthread_once_t once = PTHREAD_ONCE_INIT;
-static char load_error[1200] = "";
+#define FORWARD(name, params, args)                                                              \
+    EXPORT fmi2Status name params                                                                \
+    {                                                                                            \
+        if (!p_##name || !c) return fmi2Error; /* c: NULL after a failed fmi2Instantiate */   \
+        reported = fmi2OK;                                                                       \
+        fmi2Status shim_status_ = p_##name args;                                                 \
+        int shim_reported_ = reported;                                                           \
+        reported = fmi2OK;                                                                       \
+        if (shim_reported_ > shim_status_ && shim_status_ < fmi2Fatal) return shim_reported_;    \
+        return shim_status_;                                                                     \
+    }
+STATUS_FUNCTIONS(FORWARD)
+
+/* As the others, and NaN for every value asked of no instance: hosts such as the ecos CLI go
+ * on after fmi2Instantiate returned NULL, ignore the statuses, and would write zeros. */
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference r[], size_t n,
+                              fmi2Real v[])
+{
+    if (!p_fmi2GetReal || !c) {
+        for (size_t i = 0; v && i < n; i++) v[i] = NAN;
+        return fmi2Error;
+    }
+    reported = fmi2OK;
+    fmi2Status status = p_fmi2GetReal(c, r, n, v);
+    int shim_reported = reported;
+    reported = fmi2OK;
+    return shim_reported > status && status < fmi2Fatal ? shim_reported : status;
+}
+
+EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
+EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
+
+/* ================================================================ host requirements */
+
+/* resources/softarm_host.txt, as the build wrote it. */
+typedef struct {
+    int major, minor;                 /* the FMU's CPython version */
+    char modules[MAX_MODULES][64];    /* packages its code imports (numpy, ...) */
+    int n_modules;
+    char text[64 + MAX_MODULES * 66]; /* "CPython 3.11 with numpy" */
+} Requirements;
+
+static int read_requirements(const char *folder, Requirements *r, char *why, size_t n)
+{
+    char path[4200];
+    snprintf(path, sizeof path, "%s/%s", folder, HOST_FILE);
+    FILE *file = open_text(path);
+    if (!file) {
+        snprintf(why, n, "%s is missing: the FMU was not built by softarm-cosim's build", path);
+        return 0;
+    }
+    char line[256];
+    memset(r, 0, sizeof *r);
+    r->major = -1;
+    while (fgets(line, sizeof line, file)) {
+        line[strcspn(line, "\r\n")] = '\0';
+        char name[64];
+        if (sscanf(line, "python %d.%d", &r->major, &r->minor) == 2) continue;
+        if (sscanf(line, "module %63s", name) == 1 && r->n_modules < MAX_MODULES)
+            snprintf(r->modules[r->n_modules++], sizeof r->modules[0], "%s", name);
+    }
+    fclose(file);
+    if (r->major < 0) {
+        snprintf(why, n, "%s names no Python version ('python X.Y')", path);
+        return 0;
+    }
+    int o = snprintf(r->text, sizeof r->text, "CPython %d.%d", r->major, r->minor);
+    for (int i = 0; i < r->n_modules; i++)
+        o += snprintf(r->text + o, sizeof r->text - o, "%s%s", i ? ", " : " with ", r->modules[i]);
+    return 1;
+}
+
+/* ================================================================ finding Python */
+
+typedef void PyObject;
+static struct {
+    const char *(*GetVersion)(void);
+    int (*IsInitialized)(void);
+    void (*InitializeEx)(int);
+    int (*FinalizeEx)(void);
+    void *(*SaveThread)(void);
+    void (*RestoreThread)(void *);
+    int (*GILState_Ensure)(void);
+    void (*GILState_Release)(int);
+    PyObject *(*ImportModule)(const char *);
+    void (*Err_Fetch)(PyObject **, PyObject **, PyObject **);
+    void (*Err_NormalizeException)(PyObject **, PyObject **, PyObject **);
+    void (*Err_Clear)(void);
+    PyObject *(*Object_Str)(PyObject *);
+    PyObject *(*Object_GetAttrString)(PyObject *, const char *);
+    const char *(*Unicode_AsUTF8)(PyObject *);
+    PyObject *(*Unicode_DecodeFSDefault)(const char *);
+    PyObject *(*Sys_GetObject)(const char *);
+    int (*List_Insert)(PyObject *, ptrdiff_t, PyObject *);
+    PyObject *(*List_GetItem)(PyObject *, ptrdiff_t);
+    int (*Sequence_DelItem)(PyObject *, ptrdiff_t);
+    void (*DecRef)(PyObject *);
+} py;
+
+static char python_used[1400] = ""; /* "Python 3.11.7 at /path (already in the process)" */
+static int host_has_python = 0;     /* a Python host, whose logger is where errors go */
+
+/* Whether the host process has a Python of its own (before the shim loads any). */
+static int process_has_python(void)
+{
+#ifdef _WIN32
+    for (int minor = 0; minor < 100; minor++) {
+        wchar_t name[32];
+        swprintf(name, 32, L"python3%d.dll", minor);
+        if (GetModuleHandleW(name)) return 1;
+    }
+    return 0;
+#else
+    return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL;
+#endif
+}
+
+/* Bind the C API functions the shim calls; 0 and the missing name in `why`. */
+static int bind_python(library lib, char *why, size_t n)
+{
+#define BIND(field, name)                                                                        \
+    if (!(*(void **)&py.field = symbol(lib, name))) {                                            \
+        snprintf(why, n, "it has no %s", name);                                                  \
+        return 0;                                                                                \
+    }
+    BIND(GetVersion, "Py_GetVersion") BIND(IsInitialized, "Py_IsInitialized")
+    BIND(InitializeEx, "Py_InitializeEx") BIND(FinalizeEx, "Py_FinalizeEx")
+    BIND(SaveThread, "PyEval_SaveThread") BIND(RestoreThread, "PyEval_RestoreThread")
+    BIND(GILState_Ensure, "PyGILState_Ensure") BIND(GILState_Release, "PyGILState_Release")
+    BIND(ImportModule, "PyImport_ImportModule") BIND(Err_Fetch, "PyErr_Fetch")
+    BIND(Err_NormalizeException, "PyErr_NormalizeException") BIND(Err_Clear, "PyErr_Clear")
+    BIND(Object_Str, "PyObject_Str") BIND(Object_GetAttrString, "PyObject_GetAttrString")
+    BIND(Unicode_AsUTF8, "PyUnicode_AsUTF8")
+    BIND(Unicode_DecodeFSDefault, "PyUnicode_DecodeFSDefault")
+    BIND(Sys_GetObject, "PySys_GetObject") BIND(List_Insert, "PyList_Insert")
+    BIND(List_GetItem, "PyList_GetItem") BIND(Sequence_DelItem, "PySequence_DelItem")
+    BIND(DecRef, "Py_DecRef")
+#undef BIND
+    return 1;
+}
+
+/* 1 if Py_GetVersion() of `lib` is major.minor; else 0 and "is Python 3.12.1, not 3.11". */
+static int version_matches(library lib, const Requirements *r, char *why, size_t n)
+{
+    const char *(*get_version)(void);
+    *(void **)&get_version = symbol(lib, "Py_GetVersion");
+    if (!get_version) {
+        snprintf(why, n, "it has no Py_GetVersion");
+        return 0;
+    }
+    const char *version = get_version();
+    char want[16];
+    int len = snprintf(want, sizeof want, "%d.%d", r->major, r->minor);
+    if (strncmp(version, want, len) == 0 && !isdigit((unsigned char)version[len])) return 1;
+    snprintf(why, n, "is Python %.*s, not %s", (int)strcspn(version, " "), version, want);
+    return 0;
+}
+
+/* Append "; " (after the first) and the formatted text to `tried`. */
+#define TRIED(...)                                                                               \
+    do {                                                                                         \
+        size_t used_ = strlen(tried);                                                            \
+        snprintf(tried + used_, sizeof tried - used_, "%s", used_ ? "; " : "");                  \
+        used_ = strlen(tried);                                                                   \
+        snprintf(tried + used_, sizeof tried - used_, __VA_ARGS__);                              \
+    } while (0)
+
+/* Find and bind a Python of the FMU's version in the order (a), (b), (c) of the header
+ * comment; 0 and the message in `why`. */
+static int find_python(const Requirements *r, char *why, size_t n)
+{
+    char tried[3000] = "", reason[1200], name[64], file[1024] = "?";
+    library lib = NULL;
+    const char *how = NULL;
+    snprintf(name, sizeof name, LIBPYTHON_NAME, r->major, r->minor);
+#ifdef _WIN32
+    wchar_t wide_name[64];
+    to_wide(name, wide_name, 64);
+    lib = GetModuleHandleW(wide_name);
+    if (lib) {
+        library_file(lib, file, sizeof file);
+        how = "already in the process";
+    } else {
+        /* another minor version in the process? (python3.dll is any version's) */
+        for (int minor = 0; minor < 100 && !how; minor++) {
+            char other[64];
+            wchar_t wide[64];
+            snprintf(other, sizeof other, LIBPYTHON_NAME, r->major, minor);
+            to_wide(other, wide, 64);
+            library found = GetModuleHandleW(wide);
+            if (found && minor != r->minor) {
+                library_file(found, file, sizeof file);
+                TRIED("the host process (it runs %s from %s: a second Python cannot be loaded "
+                      "into it)", other, file);
+                snprintf(why, n, "no usable Python for this FMU, which needs %s. Tried: %s",
+                         r->text, tried);
+                return 0;
+            }
+        }
+        TRIED("the host process (no %s loaded)", name);
+    }
+#else
+    void *probe = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    if (probe) {
+        library_file(probe, file, sizeof file);
+        if (!version_matches(RTLD_DEFAULT, r, reason, sizeof reason)) {
+            TRIED("the host process (its Python, %s, %s: a second Python cannot be loaded into "
+                  "it)", file, reason);
+            snprintf(why, n, "no usable Python for this FMU, which needs %s. Tried: %s", r->text,
+                     tried);
+            return 0;
+        }
+        lib = RTLD_DEFAULT;
+        how = "already in the process";
+    } else {
+        TRIED("the host process (no Python loaded)");
+    }
+#endif
+    if (!how) {
+        lib = open_library(name, reason, sizeof reason);
+        if (lib && !version_matches(lib, r, reason, sizeof reason)) {
+            close_library(lib);
+            lib = NULL;
+        }
+        if (lib) {
+            snprintf(file, sizeof file, "%s", name);
+#ifndef _WIN32
+            library_file(symbol(lib, "Py_GetVersion"), file, sizeof file);
+#else
+            library_file(lib, file, sizeof file);
+#endif
+            how = "found by name";
+        } else {
+            TRIED("%s by name (%s)", name, reason);
+        }
+    }
+    if (!how) {
+        const char *override = getenv(LIBPYTHON_VARIABLE);
+        if (!override || !*override) {
+            TRIED("%s (not set)", LIBPYTHON_VARIABLE);
+        } else {
+            lib = open_library(override, reason, sizeof reason);
+            if (lib && !version_matches(lib, r, reason, sizeof reason)) {
+                close_library(lib);
+                lib = NULL;
+            }
+            if (lib) {
+                snprintf(file, sizeof file, "%s", override);
+                how = "from " LIBPYTHON_VARIABLE;
+            } else {
+                TRIED("%s=%s (%s)", LIBPYTHON_VARIABLE, override, reason);
+            }
+        }
+    }
+    if (!how) {
+        snprintf(why, n, "no usable Python for this FMU, which needs %s. Tried: %s. Install "
+#ifdef _WIN32
+                 "that Python, put the folder of %s on PATH or set %s to its path",
+#else
+                 "that Python's shared library, put its folder on LD_LIBRARY_PATH or set %s "
+                 "to the path of %s",
+#endif
+                 r->text, tried,
+#ifdef _WIN32
+                 name, LIBPYTHON_VARIABLE
+#else
+                 LIBPYTHON_VARIABLE, name
+#endif
+        );
+        return 0;
+    }
+    if (!bind_python(lib, reason, sizeof reason)) {
+        snprintf(why, n, "the Python at %s (%s) cannot serve this FMU: %s", file, how, reason);
+        return 0;
+    }
+#ifdef _WIN32
+    /* pythonfmu's DLL imports python3.dll, the stable ABI's forwarder, which lives beside
+     * pythonXY.dll: load it from there, so that the import resolves to the loaded module. */
+    if (!GetModuleHandleW(L"python3.dll")) {
+        char forwarder[1100];
+        snprintf(forwarder, sizeof forwarder, "%s", file);
+        char *slash = strrchr(forwarder, '\\');
+        if (!slash) slash = strrchr(forwarder, '/');
+        size_t dir = slash ? (size_t)(slash - forwarder + 1) : 0;
+        snprintf(forwarder + dir, sizeof forwarder - dir, "python3.dll");
+        if (!open_library(forwarder, reason, sizeof reason)) {
+            snprintf(why, n, "the Python at %s (%s) has no python3.dll beside it (%s), which "
+                     "pythonfmu's DLL imports", file, how, reason);
+            return 0;
+        }
+    }
+#endif
+    const char *version = py.GetVersion();
+    snprintf(python_used, sizeof python_used, "Python %.*s at %s (%s)",
+             (int)strcspn(version, " "), version, file, how);
+    return 1;
+}
+
+/* ================================================================ starting Python */
+
+/* In a C/C++ host the shim starts the interpreter (before pythonfmu, which then leaves it
+ * alone) so that it can check the FMU's imports first. As pythonfmu's own PyState does, it
+ * initializes and (Linux, at exit) finalizes it on one thread of its own: Py_FinalizeEx must
+ * run on the thread that initialized. On Windows it is not finalized: exit handlers of a DLL
+ * run under the loader lock, where joining a thread deadlocks. */
+static int python_started = 0;
+#ifdef _WIN32
+static DWORD WINAPI own_python(LPVOID started)
+{
+    py.InitializeEx(0);
+    py.SaveThread();
+    SetEvent((HANDLE)started);
+    return 0;
+}
+
+static void start_python(void)
+{
+    HANDLE started = CreateEventW(NULL, TRUE, FALSE, NULL);
+    HANDLE thread = CreateThread(NULL, 0, own_python, started, 0, NULL);
+    if (thread) {
+        WaitForSingleObject(started, INFINITE);
+        CloseHandle(thread);
+    }
+    CloseHandle(started);
+    python_started = 1;
+}
+
+#else
+static pthread_t python_thread;
+static pthread_mutex_t python_lock = PTHREAD_MUTEX_INITIALIZER;
+static pthread_cond_t python_signal = PTHREAD_COND_INITIALIZER;
+static int python_phase = 0; /* 0 not started, 1 running, 2 stop requested */
+
+static void *own_python(void *unused)
+{
+    (void)unused;
+    py.InitializeEx(0);
+    void *state = py.SaveThread();
+    pthread_mutex_lock(&python_lock);
+    python_phase = 1;
+    pthread_cond_broadcast(&python_signal);
+    while (python_phase != 2) pthread_cond_wait(&python_signal, &python_lock);
+    pthread_mutex_unlock(&python_lock);
+    py.RestoreThread(state);
+    py.FinalizeEx();
+    return NULL;
+}
+
+static void start_python(void)
+{
+    if (pthread_create(&python_thread, NULL, own_python, NULL) != 0) return;
+    pthread_mutex_lock(&python_lock);
+    while (python_phase != 1) pthread_cond_wait(&python_signal, &python_lock);
+    pthread_mutex_unlock(&python_lock);
+    python_started = 1;
+}
+
+static void stop_python(void)
+{
+    if (!python_started) return;
+    pthread_mutex_lock(&python_lock);
+    python_phase = 2;
+    pthread_cond_broadcast(&python_signal);
+    pthread_mutex_unlock(&python_lock);
+    pthread_join(python_thread, NULL);
+    python_started = 0;
+}
+#endif
+
+/* ================================================================ exit (Linux) */
 
 /*
  * Exit-time heap corruption in pythonfmu 0.7's library (issue 10, point 7).
@@ -141,71 +672,147 @@ static char load_error[1200] = "";
  * Work-around: right after loading pythonfmu's library, register an atexit handler that calls
  * its (exported) finalizePythonInterpreter(). Handlers run in reverse order of registration,
  * so ours runs before the __cxa_atexit destructor of pyState: the control block is released
- * once, normally (Py_Finalize on pythonfmu's own thread where it owns the interpreter, as
- * before), and pyState is left empty, so its destructor and the later ELF destructor find
- * nothing to release. The shim pins itself (RTLD_NODELETE) because the handler is its code
- * and must run at exit(), not when a host such as fmpy dlcloses the FMU after
- * fmi2FreeInstance (pythonfmu's library stays loaded anyway: the shim never closes it).
+ * once, normally, and pyState is left empty, so its destructor and the later ELF destructor
+ * find nothing to release. The same handler then finalizes the interpreter if the shim
+ * started it (on its own thread, as pythonfmu did). The shim pins itself (RTLD_NODELETE)
+ * because the handler is its code and must run at exit(), not when a host such as fmpy
+ * dlcloses the FMU after fmi2FreeInstance (pythonfmu's library stays loaded anyway: the shim
+ * never closes it).
  */
+#ifndef _WIN32
 static void (*p_finalizePythonInterpreter)(void);
 
-static void release_python_state(void)
+static void at_exit(void)
 {
     if (p_finalizePythonInterpreter) p_finalizePythonInterpreter();
+    stop_python();
 }
-
-static void release_python_state_before_exit_destructors(void *real_library, const char *self)
-{
-    *(void **)(&p_finalizePythonInterpreter) = dlsym(real_library, "finalizePythonInterpreter");
-    if (!p_finalizePythonInterpreter) return; /* another pythonfmu: nothing known to guard */
-    if (!dlopen(self, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE)) return;
-    atexit(release_python_state);
-}
-
-static void load(void)
-{
-#ifdef SOFTARM_LIBPYTHON
-    if (!dlsym(RTLD_DEFAULT, "Py_IsInitialized")) dlopen(SOFTARM_LIBPYTHON, RTLD_NOW | RTLD_GLOBAL);
 #endif
-    Dl_info self;
-    char path[1024];
-    if (!dladdr((void *)&softarm_report_status, &self) || !self.dli_fname) {
-        snprintf(load_error, sizeof load_error, "status shim: cannot locate itself");
-        return;
+
+static void release_python_state_before_exit_destructors(library real_library, const char *self)
+{
+#ifdef _WIN32
+    (void)real_library, (void)self; /* pythonfmu's DllMain releases it; no ELF destructors */
+#else
+    *(void **)(&p_finalizePythonInterpreter) = dlsym(real_library, "finalizePythonInterpreter");
+    if (!dlopen(self, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE)) return;
+    atexit(at_exit);
+#endif
+}
+
+/* ================================================================ loading pythonfmu */
+
+static lock_type load_lock = LOCK_INITIALIZER;
+static int loaded = 0;
+static Requirements requirements;
+
+/* Find Python, then load pythonfmu's library beside this one (once); 0 and why not. */
+static int load(const char *folder, char *why, size_t n)
+{
+    if (loaded) return 1;
+    if (!read_requirements(folder, &requirements, why, n)) return 0;
+    if (!find_python(&requirements, why, n)) return 0;
+    char path[2048], reason[1200];
+    if (!self_file(path, sizeof path)) {
+        snprintf(why, n, "the status shim cannot locate its own file");
+        return 0;
     }
-    snprintf(path, sizeof path, "%s", self.dli_fname);
     char *slash = strrchr(path, '/');
+#ifdef _WIN32
+    if (!slash || (strrchr(path, '\\') && strrchr(path, '\\') > slash)) slash = strrchr(path, '\\');
+#endif
     size_t dir = slash ? (size_t)(slash - path + 1) : 0;
     snprintf(path + dir, sizeof path - dir, "%s", REAL_LIBRARY);
-    void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+#ifdef _WIN32
+    library lib = open_library(path, reason, sizeof reason);
+#else
+    library lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!lib) snprintf(reason, sizeof reason, "%s", dlerror());
+#endif
     if (!lib) {
-        snprintf(load_error, sizeof load_error, "status shim: %s", dlerror());
-        return;
+        snprintf(why, n, "cannot load pythonfmu's library %s with %s: %s", path, python_used,
+                 reason);
+        return 0;
     }
-#define LOAD(name, params, args) *(void **)(&p_##name) = dlsym(lib, #name);
+#define LOAD(name, params, args) *(void **)(&p_##name) = symbol(lib, #name);
     STATUS_FUNCTIONS(LOAD)
     LOAD(fmi2Instantiate, , )
     LOAD(fmi2FreeInstance, , )
-    release_python_state_before_exit_destructors(lib, self.dli_fname);
+    LOAD(fmi2GetReal, , )
+    if (!py.IsInitialized()) start_python();
+    char self[2048];
+    if (self_file(self, sizeof self)) release_python_state_before_exit_destructors(lib, self);
+    loaded = 1;
+    return 1;
 }
 
-#define FORWARD(name, params, args)                                                              \
-    EXPORT fmi2Status name params                                                                \
-    {                                                                                            \
-        if (!p_##name) return fmi2Error;                                                         \
-        reported = fmi2OK;                                                                       \
-        fmi2Status shim_status_ = p_##name args;                                                 \
-        int shim_reported_ = reported;                                                           \
-        reported = fmi2OK;                                                                       \
-        if (shim_reported_ > shim_status_ && shim_status_ < fmi2Fatal) return shim_reported_;    \
-        return shim_status_;                                                                     \
+/* "ModuleNotFoundError: No module named 'numpy'" for the pending exception (cleared). */
+static void describe_exception(char *out, size_t n)
+{
+    PyObject *type = NULL, *value = NULL, *trace = NULL;
+    py.Err_Fetch(&type, &value, &trace);
+    py.Err_NormalizeException(&type, &value, &trace);
+    PyObject *name = type ? py.Object_GetAttrString(type, "__name__") : NULL;
+    PyObject *text = value ? py.Object_Str(value) : NULL;
+    const char *name_utf8 = name ? py.Unicode_AsUTF8(name) : NULL;
+    const char *text_utf8 = text ? py.Unicode_AsUTF8(text) : NULL;
+    snprintf(out, n, "%s: %s", name_utf8 ? name_utf8 : "exception", text_utf8 ? text_utf8 : "");
+    PyObject *objects[] = {name, text, type, value, trace};
+    for (size_t i = 0; i < sizeof objects / sizeof *objects; i++)
+        if (objects[i]) py.DecRef(objects[i]);
+    py.Err_Clear();
+}
+
+/* Import every required module, then the FMU's script with the resources on sys.path (as
+ * pythonfmu will); 0 and the message in `why`. */
+static int imports_work(const char *folder, char *why, size_t n)
+{
+    char script[256] = "", path[4200], failure[1500] = "";
+    snprintf(path, sizeof path, "%s/slavemodule.txt", folder);
+    FILE *file = open_text(path);
+    if (file) {
+        if (!fgets(script, sizeof script, file)) script[0] = '\0';
+        fclose(file);
+        script[strcspn(script, "\r\n")] = '\0';
     }
-STATUS_FUNCTIONS(FORWARD)
+    const char *missing = NULL;
+    int state = py.GILState_Ensure();
+    for (int i = 0; i < requirements.n_modules && !missing; i++) {
+        PyObject *module = py.ImportModule(requirements.modules[i]);
+        if (module) {
+            py.DecRef(module);
+        } else {
+            describe_exception(failure, sizeof failure);
+            missing = requirements.modules[i];
+        }
+    }
+    if (!missing && *script) {
+        PyObject *sys_path = py.Sys_GetObject("path"); /* borrowed */
+        PyObject *entry = py.Unicode_DecodeFSDefault(folder);
+        if (sys_path && entry && py.List_Insert(sys_path, 0, entry) == 0) {
+            PyObject *module = py.ImportModule(script);
+            if (module) {
+                py.DecRef(module);
+            } else {
+                describe_exception(failure, sizeof failure);
+                missing = script;
+            }
+            if (py.List_GetItem(sys_path, 0) == entry) py.Sequence_DelItem(sys_path, 0);
+        } else {
+            py.Err_Clear();
+        }
+        if (entry) py.DecRef(entry);
+    }
+    py.GILState_Release(state);
+    if (!missing) return 1;
+    snprintf(why, n, "the FMU's Python cannot import %s (%s): this FMU needs %s; it got %s: "
+             "%s", missing, failure, requirements.text, python_used, host_has_python
+             ? "install what is missing in the host's Python"
+             : "put the site-packages folder that holds it on PYTHONPATH");
+    return 0;
+}
 
-EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
-EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
-
-/* ---------------------------------------------------------------- logging without formats */
+/* ================================================================ logging without formats */
 
 /* Per instance: the host's callbacks and the ones pythonfmu gets (logger = escape_logger,
  * componentEnvironment = this record). Kept in a list to be freed with the instance. */
@@ -217,7 +824,7 @@ typedef struct Wrapper {
 } Wrapper;
 
 static Wrapper *wrappers = NULL;
-static pthread_mutex_t wrappers_lock = PTHREAD_MUTEX_INITIALIZER;
+static lock_type wrappers_lock = LOCK_INITIALIZER;
 
 /* Log text through the host's logger as plain text: every '%' doubled. */
 static void log_plain(const fmi2CallbackFunctions *f, fmi2String instance, fmi2Status status,
@@ -256,7 +863,7 @@ static void escape_logger(void *env, fmi2String instance, fmi2Status status, fmi
     log_plain(&w->host, instance, status, category, message);
 }
 
-/* ---------------------------------------------------------------- resource location */
+/* ================================================================ resource location */
 
 static int hex_value(char c)
 {
@@ -283,15 +890,19 @@ static int percent_decode(const char *src, char *dst, size_t n)
         dst[o++] = (char)c;
     }
     dst[o] = '\0';
+#ifdef _WIN32
+    /* "/C:/p" (from file:///C:/p) is "C:/p" */
+    if (dst[0] == '/' && isalpha((unsigned char)dst[1]) && dst[2] == ':')
+        memmove(dst, dst + 1, o);
+#endif
     return 1;
 }
 
 static int holds_slave(const char *folder)
 {
     char path[4200];
-    struct stat st;
     if ((size_t)snprintf(path, sizeof path, "%s/slavemodule.txt", folder) >= sizeof path) return 0;
-    return stat(path, &st) == 0 && S_ISREG(st.st_mode);
+    return is_regular_file(path);
 }
 
 /* The plain path of the resource folder that `location` names, in `out`; else 0 and a reason
@@ -306,7 +917,11 @@ static int resource_folder(const char *location, char *out, size_t n, char *why,
     if (strncmp(path, "file://", 7) == 0) {
         path += 7;
         if (strncmp(path, "localhost/", 10) == 0) path += 9;
+#ifdef _WIN32
+        else if (*path != '/') path -= 2; /* file://server/share/p: the UNC path //server/... */
+#else
         else if (*path != '/') path = strchr(path, '/'); /* file://host/path: the path */
+#endif
     } else if (strncmp(path, "file:", 5) == 0) {
         path += 5;
     }
@@ -326,32 +941,66 @@ static int resource_folder(const char *location, char *out, size_t n, char *why,
     return 0;
 }
 
+/* 0 and why when pythonfmu cannot use `folder` (it would decode or strip parts once more;
+ * on Windows it opens files through the ANSI code page and puts the path on sys.path as
+ * UTF-8, which only agree on ASCII). */
+static int pythonfmu_accepts(const char *folder, char *why, size_t n)
+{
+    if (strstr(folder, "%20") || strstr(folder, "file://")) {
+        snprintf(why, n, "pythonfmu cannot load an FMU from '%s' (the path contains '%%20' or "
+                 "'file://'): extract it elsewhere", folder);
+        return 0;
+    }
+#ifdef _WIN32
+    for (const char *p = folder; *p; p++) {
+        if ((unsigned char)*p >= 0x80) {
+            snprintf(why, n, "pythonfmu's Windows library cannot load an FMU from '%s' (a path "
+                     "with non-ASCII characters): extract it under an ASCII path", folder);
+            return 0;
+        }
+    }
+#endif
+    return 1;
+}
+
+/* ================================================================ instances */
+
+/* The host's logger gets the error; so does stderr when the host has no logger or no Python
+ * of its own: C/C++ hosts such as the ecos CLI show FMU log lines at debug level only and go
+ * on with a NULL instance, so without it the run would look fine. */
+static void log_error(const fmi2CallbackFunctions *f, fmi2String name, const char *what)
+{
+    char message[6000];
+    snprintf(message, sizeof message, "fmi2Instantiate: %s", what);
+    log_plain(f, name, fmi2Error, "logStatusError", message);
+    if (!f || !f->logger || !host_has_python) {
+        fprintf(stderr, "FMU instance '%s': %s\n", name, message);
+        fflush(stderr);
+    }
+}
+
 EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                                      fmi2String resources, const fmi2CallbackFunctions *f,
                                      fmi2Boolean visible, fmi2Boolean logging)
 {
-    pthread_once(&once, load);
-    if (!p_fmi2Instantiate) {
-        log_plain(f, name, fmi2Fatal, "", load_error);
-        return NULL;
-    }
     if (!name) {
         log_plain(f, "", fmi2Error, "logStatusError", "fmi2Instantiate: instanceName is NULL");
         return NULL;
     }
-    char folder[4096], why[4096 + 600];
-    if (!resource_folder(resources, folder, sizeof folder, why, sizeof why)) {
-        char message[sizeof why + 32];
-        snprintf(message, sizeof message, "fmi2Instantiate: %s", why);
-        log_plain(f, name, fmi2Error, "logStatusError", message);
+    lock(&load_lock);
+    if (!loaded) host_has_python = process_has_python();
+    unlock(&load_lock);
+    char folder[4096], why[4096 + 1600];
+    if (!resource_folder(resources, folder, sizeof folder, why, sizeof why) ||
+        !pythonfmu_accepts(folder, why, sizeof why)) {
+        log_error(f, name, why);
         return NULL;
     }
-    if (strstr(folder, "%20") || strstr(folder, "file://")) {
-        /* pythonfmu would decode or strip these once more */
-        char message[sizeof folder + 200];
-        snprintf(message, sizeof message, "fmi2Instantiate: pythonfmu cannot load an FMU from "
-                 "'%s' (the path contains '%%20' or 'file://'): extract it elsewhere", folder);
-        log_plain(f, name, fmi2Error, "logStatusError", message);
+    lock(&load_lock);
+    int ready = load(folder, why, sizeof why);
+    unlock(&load_lock);
+    if (!ready || !imports_work(folder, why, sizeof why)) {
+        log_error(f, name, why);
         return NULL;
     }
     Wrapper *w = calloc(1, sizeof *w);
@@ -366,10 +1015,10 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         return NULL;
     }
     w->component = c;
-    pthread_mutex_lock(&wrappers_lock);
+    lock(&wrappers_lock);
     w->next = wrappers;
     wrappers = w;
-    pthread_mutex_unlock(&wrappers_lock);
+    unlock(&wrappers_lock);
     return c;
 }
 
@@ -377,7 +1026,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
 {
     if (!c) return;
     Wrapper *w = NULL;
-    pthread_mutex_lock(&wrappers_lock);
+    lock(&wrappers_lock);
     for (Wrapper **p = &wrappers; *p; p = &(*p)->next) {
         if ((*p)->component == c) {
             w = *p;
@@ -385,7 +1034,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
             break;
         }
     }
-    pthread_mutex_unlock(&wrappers_lock);
+    unlock(&wrappers_lock);
     if (p_fmi2FreeInstance) p_fmi2FreeInstance(c);
     free(w); /* after pythonfmu, which may still log while freeing */
 }
