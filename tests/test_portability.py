@@ -227,7 +227,7 @@ def test_ecos_cli_with_another_python_version_fails_clearly(moved_fmu):
 # ---------------------------------------------------------------- a Python host without numpy
 
 # A Python host of its own (fmpy itself needs numpy): the FMI calls through ctypes.
-NO_NUMPY_HOST = """
+CTYPES_HOST = """
 import ctypes, re, sys, tempfile, zipfile
 from pathlib import Path
 try:
@@ -264,7 +264,7 @@ def test_python_host_without_numpy_gets_a_clear_error(moved_fmu, tmp_path):
     venv = tmp_path / "venv"  # a fresh venv: the standard library, no numpy
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True,
                    timeout=120)
-    (tmp_path / "host.py").write_text(NO_NUMPY_HOST)
+    (tmp_path / "host.py").write_text(CTYPES_HOST)
     proc = subprocess.run([str(venv / "bin" / "python"), str(tmp_path / "host.py"),
                            str(moved_fmu)], capture_output=True, text=True, timeout=300,
                           env={"PATH": "/usr/bin:/bin", "TMPDIR": str(tmp_path)})
@@ -276,6 +276,22 @@ def test_python_host_without_numpy_gets_a_clear_error(moved_fmu, tmp_path):
         "is missing in the host's Python\n"
         "fmi2Instantiate returned NULL\n")
     assert proc.stderr == ""  # a Python host: the logger is the channel
+
+
+@needs_shim
+@pytest.mark.skipif(not SHARED, reason="the expected message names the shared libpython")
+def test_python_host_of_another_version_gets_a_clear_error(moved_fmu, tmp_path):
+    """(a) finds the host's own Python; of another version, nothing else is tried."""
+    fmu = with_python_version(moved_fmu, tmp_path / "Gain.fmu", "3.99")
+    (tmp_path / "host.py").write_text(CTYPES_HOST)
+    proc = subprocess.run([sys.executable, str(tmp_path / "host.py"), str(fmu)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "numpy is importable\n" + (
+        "[3] gain: fmi2Instantiate: no usable Python for this FMU, which needs CPython 3.99 "
+        f"with numpy. Tried: the host process (its Python, {LIBPYTHON}, is Python "
+        f"{platform.python_version()}, not 3.99: a second Python cannot be loaded into it)\n"
+        "fmi2Instantiate returned NULL\n")
 
 
 # ---------------------------------------------------------------- win64

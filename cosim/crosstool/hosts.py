@@ -477,6 +477,9 @@ def run_ecos_cli(ssp: str | os.PathLike, steps: int, h: float,
         if proc.returncode != 0:
             raise CrossToolError(f"ecos exited with {proc.returncode}: {' '.join(cmd)}\n"
                                  f"{output[-3000:]}")
+        refused = [line for line in proc.stderr.splitlines() if "fmi2Instantiate: " in line]
+        if refused:  # ecos goes on without the instance and exits 0 (fmi_shim.c prints these)
+            raise CrossToolError("ecos could not instantiate an FMU:\n" + "\n".join(refused))
         csv_files = sorted(work.glob("*.csv"))
         if not csv_files:
             raise CrossToolError(f"ecos wrote no CSV file: {' '.join(cmd)}\n{output[-3000:]}")
