@@ -39,6 +39,16 @@ LIBPYTHON = Path(sysconfig.get_config_var("LIBDIR") or "/") / (
     sysconfig.get_config_var("INSTSONAME") or "?")
 NUMPY = __import__("numpy").__version__
 
+
+def mapped_libpython() -> str:
+    """The libpython file this process mapped, as the dynamic loader named it (what dladdr
+    reports: /lib/... for a Debian python found through ld.so.cache, not LIBDIR)."""
+    maps = Path("/proc/self/maps")
+    for line in maps.read_text().splitlines() if maps.is_file() else []:
+        if line.endswith("/" + LIBPYTHON.name):
+            return line.split(maxsplit=5)[5]
+    return str(LIBPYTHON)
+
 needs_shim = pytest.mark.skipif(not linux64() or c_compiler() is None,
                                 reason="the status shim is built for linux64 with cc")
 needs_mingw = pytest.mark.skipif(mingw_compiler() is None or shutil.which(
@@ -224,6 +234,20 @@ def test_ecos_cli_with_another_python_version_fails_clearly(moved_fmu):
     assert_no_values(rows)
 
 
+@needs_shim
+@pytest.mark.skipif(not SHARED, reason="this Python has no shared libpython for a C++ host")
+def test_ecos_cli_with_a_python_that_cannot_start_fails_clearly(moved_fmu):
+    """CPython's own initialization fails (no standard library under PYTHONHOME): before, its
+    Py_FatalError aborted the host."""
+    proc, rows = run_ecos(moved_fmu, {"PYTHONHOME": str(moved_fmu.parent / "no python here")})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.endswith(  # after CPython's own report of its path configuration
+        f"FMU instance '{moved_fmu}': fmi2Instantiate: Python {platform.python_version()} at "
+        f"{LIBPYTHON} (found by name) could not start: init_fs_encoding: failed to get the "
+        "Python codec of the filesystem encoding\n")
+    assert_no_values(rows)
+
+
 # ---------------------------------------------------------------- a Python host without numpy
 
 # A Python host of its own (fmpy itself needs numpy): the FMI calls through ctypes.
@@ -272,7 +296,8 @@ def test_python_host_without_numpy_gets_a_clear_error(moved_fmu, tmp_path):
     assert proc.stdout == (
         "[3] gain: fmi2Instantiate: the FMU's Python cannot import numpy (ModuleNotFoundError: "
         f"No module named 'numpy'): this FMU needs CPython {VERSION} with numpy; it got Python "
-        f"{platform.python_version()} at {LIBPYTHON} (already in the process): install what "
+        f"{platform.python_version()} at {mapped_libpython()} (already in the process): "
+        "install what "
         "is missing in the host's Python\n"
         "fmi2Instantiate returned NULL\n")
     assert proc.stderr == ""  # a Python host: the logger is the channel
@@ -289,7 +314,7 @@ def test_python_host_of_another_version_gets_a_clear_error(moved_fmu, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "numpy is importable\n" + (
         "[3] gain: fmi2Instantiate: no usable Python for this FMU, which needs CPython 3.99 "
-        f"with numpy. Tried: the host process (its Python, {LIBPYTHON}, is Python "
+        f"with numpy. Tried: the host process (its Python, {mapped_libpython()}, is Python "
         f"{platform.python_version()}, not 3.99: a second Python cannot be loaded into it)\n"
         "fmi2Instantiate returned NULL\n")
 

@@ -30,10 +30,11 @@
  * A library found by (b) or (c) must report version X.Y (Py_GetVersion) or it is not used.
  * On Windows python3.dll, which pythonfmu's DLL imports, is then loaded from the folder of
  * pythonXY.dll. If the process's Python is not initialized (a C/C++ host), the shim starts it
- * (Py_InitializeEx(0): no signal handlers) on a thread of its own, as pythonfmu would, and on
- * Linux finalizes it on that thread at exit. Then, at every fmi2Instantiate, it imports each
- * "module" of softarm_host.txt and the FMU's script (resources on sys.path): pythonfmu hangs
- * or crashes the host when that import fails.
+ * (as Py_InitializeEx(0): no signal handlers; a failure to start is an error, not an abort)
+ * on a thread of its own, as pythonfmu would, and on Linux finalizes it on that thread at
+ * exit. Then, at every fmi2Instantiate, it imports each "module" of softarm_host.txt and the
+ * FMU's script (resources on sys.path): pythonfmu hangs or crashes the host when that import
+ * fails.
  * When no Python is found, its version differs, or an import fails, fmi2Instantiate returns
  * NULL after one fmi2Error line to the host's logger naming what was tried and what is
  * missing (see the messages below); the shim never exits or aborts the host.
@@ -373,6 +374,7 @@ static struct {
 } py;
 
 static char python_used[1400] = ""; /* "Python 3.11.7 at /path (already in the process)" */
+static library python_library;      /* where its C API functions are looked up */
 static int host_has_python = 0;     /* a Python host, whose logger is where errors go */
 
 /* Whether the host process has a Python of its own (before the shim loads any). */
@@ -544,6 +546,7 @@ static int find_python(const Requirements *r, char *why, size_t n)
         );
         return 0;
     }
+    python_library = lib;
     if (!bind_python(lib, reason, sizeof reason)) {
         snprintf(why, n, "the Python at %s (%s) cannot serve this FMU: %s", file, how, reason);
         return 0;
@@ -577,13 +580,62 @@ static int find_python(const Requirements *r, char *why, size_t n)
  * alone) so that it can check the FMU's imports first. As pythonfmu's own PyState does, it
  * initializes and (Linux, at exit) finalizes it on one thread of its own: Py_FinalizeEx must
  * run on the thread that initialized. On Windows it is not finalized: exit handlers of a DLL
- * run under the loader lock, where joining a thread deadlocks. */
+ * run under the loader lock, where joining a thread deadlocks.
+ *
+ * It initializes as Py_InitializeEx(0) does (the "compat" configuration of Py_Initialize,
+ * without signal handlers: the host keeps its SIGINT), but through Py_InitializeFromConfig,
+ * which returns a failure (no standard library under PYTHONHOME, say) instead of aborting the
+ * process as Py_InitializeEx does. PyConfig stays opaque here: a buffer far larger than the
+ * struct, of which only install_signal_handlers is set, the fifth int (after _config_init,
+ * isolated, use_environment, dev_mode), as it is in CPython 3.8 to 3.13. PyStatus is
+ * declared as in cpython/initconfig.h (unchanged since 3.8). */
+typedef struct {
+    int type; /* 0 ok, 1 error, 2 exit */
+    const char *func;
+    const char *err_msg;
+    int exitcode;
+} PyStatus;
+#define PYCONFIG_INSTALL_SIGNAL_HANDLERS 4
+
+static union {
+    char bytes[16384];
+    void *pointer;
+    long double number;
+} py_config;
+static char python_start_error[600] = ""; /* why the interpreter did not start, once and for all */
+
+static int initialize_python(void)
+{
+    void (*init_compat_config)(void *);
+    PyStatus (*initialize_from_config)(const void *);
+    void (*clear_config)(void *);
+    *(void **)&init_compat_config = symbol(python_library, "_PyConfig_InitCompatConfig");
+    *(void **)&initialize_from_config = symbol(python_library, "Py_InitializeFromConfig");
+    *(void **)&clear_config = symbol(python_library, "PyConfig_Clear");
+    if (!init_compat_config || !initialize_from_config || !clear_config) {
+        py.InitializeEx(0); /* a Python without them: it aborts the process on failure */
+        return 1;
+    }
+    init_compat_config(&py_config);
+    ((int *)&py_config)[PYCONFIG_INSTALL_SIGNAL_HANDLERS] = 0;
+    PyStatus status = initialize_from_config(&py_config);
+    clear_config(&py_config);
+    if (status.type == 0) return 1;
+    if (status.type == 2)
+        snprintf(python_start_error, sizeof python_start_error, "it asked to exit with %d",
+                 status.exitcode);
+    else
+        snprintf(python_start_error, sizeof python_start_error, "%s%s%s",
+                 status.func ? status.func : "", status.func ? ": " : "",
+                 status.err_msg ? status.err_msg : "failed");
+    return 0;
+}
+
 static int python_started = 0;
 #ifdef _WIN32
 static DWORD WINAPI own_python(LPVOID started)
 {
-    py.InitializeEx(0);
-    py.SaveThread();
+    if (initialize_python()) py.SaveThread();
     SetEvent((HANDLE)started);
     return 0;
 }
@@ -591,43 +643,55 @@ static DWORD WINAPI own_python(LPVOID started)
 static void start_python(void)
 {
     HANDLE started = CreateEventW(NULL, TRUE, FALSE, NULL);
-    HANDLE thread = CreateThread(NULL, 0, own_python, started, 0, NULL);
+    HANDLE thread = started ? CreateThread(NULL, 0, own_python, started, 0, NULL) : NULL;
     if (thread) {
         WaitForSingleObject(started, INFINITE);
         CloseHandle(thread);
+        python_started = !*python_start_error;
+    } else {
+        last_error(python_start_error, sizeof python_start_error);
     }
-    CloseHandle(started);
-    python_started = 1;
+    if (started) CloseHandle(started);
 }
 
 #else
 static pthread_t python_thread;
 static pthread_mutex_t python_lock = PTHREAD_MUTEX_INITIALIZER;
 static pthread_cond_t python_signal = PTHREAD_COND_INITIALIZER;
-static int python_phase = 0; /* 0 not started, 1 running, 2 stop requested */
+static int python_phase = 0; /* 0 not started, 1 running, 2 stop requested, 3 failed */
 
 static void *own_python(void *unused)
 {
     (void)unused;
-    py.InitializeEx(0);
-    void *state = py.SaveThread();
+    int ok = initialize_python();
+    void *state = ok ? py.SaveThread() : NULL;
     pthread_mutex_lock(&python_lock);
-    python_phase = 1;
+    python_phase = ok ? 1 : 3;
     pthread_cond_broadcast(&python_signal);
-    while (python_phase != 2) pthread_cond_wait(&python_signal, &python_lock);
+    while (ok && python_phase != 2) pthread_cond_wait(&python_signal, &python_lock);
     pthread_mutex_unlock(&python_lock);
-    py.RestoreThread(state);
-    py.FinalizeEx();
+    if (ok) {
+        py.RestoreThread(state);
+        py.FinalizeEx();
+    }
     return NULL;
 }
 
 static void start_python(void)
 {
-    if (pthread_create(&python_thread, NULL, own_python, NULL) != 0) return;
+    int error = pthread_create(&python_thread, NULL, own_python, NULL);
+    if (error) {
+        snprintf(python_start_error, sizeof python_start_error, "%s", strerror(error));
+        return;
+    }
     pthread_mutex_lock(&python_lock);
-    while (python_phase != 1) pthread_cond_wait(&python_signal, &python_lock);
+    while (python_phase == 0) pthread_cond_wait(&python_signal, &python_lock);
     pthread_mutex_unlock(&python_lock);
-    python_started = 1;
+    if (python_phase == 1) {
+        python_started = 1;
+    } else {
+        pthread_join(python_thread, NULL);
+    }
 }
 
 static void stop_python(void)
@@ -739,7 +803,11 @@ static int load(const char *folder, char *why, size_t n)
     LOAD(fmi2Instantiate, , )
     LOAD(fmi2FreeInstance, , )
     LOAD(fmi2GetReal, , )
-    if (!py.IsInitialized()) start_python();
+    if (!*python_start_error && !py.IsInitialized()) start_python();
+    if (*python_start_error) {
+        snprintf(why, n, "%s could not start: %s", python_used, python_start_error);
+        return 0;
+    }
     char self[2048];
     if (self_file(self, sizeof self)) release_python_state_before_exit_destructors(lib, self);
     loaded = 1;
