@@ -153,6 +153,20 @@ static int library_file(library lib, char *out, size_t n)
     return len > 0 && len < 2048 && to_utf8(wide, out, (int)n);
 }
 
+/* The file of a Python library (for messages). */
+static int python_file(library lib, char *out, size_t n) { return library_file(lib, out, n); }
+
+/* The Python DLL already in the process, of any version 3.x: 1, its handle and file. */
+static int python_in_process(library *lib, char *file, size_t n)
+{
+    for (int minor = 0; minor < 100; minor++) {
+        wchar_t name[32];
+        swprintf(name, 32, L"python3%d.dll", minor);
+        if ((*lib = GetModuleHandleW(name))) return library_file(*lib, file, n) || 1;
+    }
+    return 0;
+}
+
 static int self_file(char *out, size_t n)
 {
     HMODULE self;
@@ -195,7 +209,7 @@ static library open_library(const char *name, char *why, size_t n)
 
 static void close_library(library lib) { dlclose(lib); }
 
-static int library_file(void *address, char *out, size_t n)
+static int file_of_address(void *address, char *out, size_t n)
 {
     Dl_info info;
     if (!dladdr(address, &info) || !info.dli_fname) return 0;
@@ -204,7 +218,22 @@ static int library_file(void *address, char *out, size_t n)
 
 static int self_file(char *out, size_t n)
 {
-    return library_file((void *)&softarm_report_status, out, n);
+    return file_of_address((void *)&softarm_report_status, out, n);
+}
+
+static int python_file(library lib, char *out, size_t n)
+{
+    return file_of_address(dlsym(lib, "Py_GetVersion"), out, n);
+}
+
+/* The Python already in the global namespace (a Python host, a libpython loaded globally, a
+ * statically linked python executable): 1, RTLD_DEFAULT and its file. */
+static int python_in_process(library *lib, char *file, size_t n)
+{
+    void *probe = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    if (!probe) return 0;
+    *lib = RTLD_DEFAULT;
+    return file_of_address(probe, file, n) || 1;
 }
 
 static int is_regular_file(const char *path)
@@ -380,16 +409,9 @@ static int host_has_python = 0;     /* a Python host, whose logger is where erro
 /* Whether the host process has a Python of its own (before the shim loads any). */
 static int process_has_python(void)
 {
-#ifdef _WIN32
-    for (int minor = 0; minor < 100; minor++) {
-        wchar_t name[32];
-        swprintf(name, 32, L"python3%d.dll", minor);
-        if (GetModuleHandleW(name)) return 1;
-    }
-    return 0;
-#else
-    return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL;
-#endif
+    library lib;
+    char file[8];
+    return python_in_process(&lib, file, sizeof file);
 }
 
 /* Bind the C API functions the shim calls; 0 and the missing name in `why`. */
@@ -450,49 +472,18 @@ static int find_python(const Requirements *r, char *why, size_t n)
     library lib = NULL;
     const char *how = NULL;
     snprintf(name, sizeof name, LIBPYTHON_NAME, r->major, r->minor);
-#ifdef _WIN32
-    wchar_t wide_name[64];
-    to_wide(name, wide_name, 64);
-    lib = GetModuleHandleW(wide_name);
-    if (lib) {
-        library_file(lib, file, sizeof file);
-        how = "already in the process";
-    } else {
-        /* another minor version in the process? (python3.dll is any version's) */
-        for (int minor = 0; minor < 100 && !how; minor++) {
-            char other[64];
-            wchar_t wide[64];
-            snprintf(other, sizeof other, LIBPYTHON_NAME, r->major, minor);
-            to_wide(other, wide, 64);
-            library found = GetModuleHandleW(wide);
-            if (found && minor != r->minor) {
-                library_file(found, file, sizeof file);
-                TRIED("the host process (it runs %s from %s: a second Python cannot be loaded "
-                      "into it)", other, file);
-                snprintf(why, n, "no usable Python for this FMU, which needs %s. Tried: %s",
-                         r->text, tried);
-                return 0;
-            }
-        }
-        TRIED("the host process (no %s loaded)", name);
-    }
-#else
-    void *probe = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    if (probe) {
-        library_file(probe, file, sizeof file);
-        if (!version_matches(RTLD_DEFAULT, r, reason, sizeof reason)) {
+    if (python_in_process(&lib, file, sizeof file)) {
+        if (!version_matches(lib, r, reason, sizeof reason)) {
             TRIED("the host process (its Python, %s, %s: a second Python cannot be loaded into "
                   "it)", file, reason);
             snprintf(why, n, "no usable Python for this FMU, which needs %s. Tried: %s", r->text,
                      tried);
             return 0;
         }
-        lib = RTLD_DEFAULT;
         how = "already in the process";
     } else {
         TRIED("the host process (no Python loaded)");
     }
-#endif
     if (!how) {
         lib = open_library(name, reason, sizeof reason);
         if (lib && !version_matches(lib, r, reason, sizeof reason)) {
@@ -500,12 +491,7 @@ static int find_python(const Requirements *r, char *why, size_t n)
             lib = NULL;
         }
         if (lib) {
-            snprintf(file, sizeof file, "%s", name);
-#ifndef _WIN32
-            library_file(symbol(lib, "Py_GetVersion"), file, sizeof file);
-#else
-            library_file(lib, file, sizeof file);
-#endif
+            if (!python_file(lib, file, sizeof file)) snprintf(file, sizeof file, "%s", name);
             how = "found by name";
         } else {
             TRIED("%s by name (%s)", name, reason);
