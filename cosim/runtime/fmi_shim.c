@@ -35,9 +35,13 @@
  * exit. Then, at every fmi2Instantiate, it imports each "module" of softarm_host.txt and the
  * FMU's script (resources on sys.path): pythonfmu hangs or crashes the host when that import
  * fails.
- * When no Python is found, its version differs, or an import fails, fmi2Instantiate returns
- * NULL after one fmi2Error line to the host's logger naming what was tried and what is
- * missing (see the messages below); the shim never exits or aborts the host.
+ * When no Python is found, its version differs, it cannot start, or an import fails,
+ * fmi2Instantiate returns NULL after one fmi2Error line to the host's logger naming what was
+ * tried and what is missing (see find_python and imports_work); the shim never exits or
+ * aborts the host. A host without Python of its own also gets the line on stderr, and every
+ * call on a NULL instance returns fmi2Error (fmi2GetReal with NaN values): the ecos CLI shows
+ * FMU log lines only at debug level and goes on with a NULL instance, ignoring all statuses,
+ * so it would otherwise write a CSV of zeros and exit 0.
  *
  * Two more repairs of pythonfmu's layer, for every host:
  *  - Logging. pythonfmu hands every message (the slave's log lines, exception texts) to the
