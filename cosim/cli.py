@@ -1,16 +1,22 @@
 """Command line ``softarm`` (``softarm -h`` lists the subcommands).
 
-    softarm build [NAME ...] [-o DIR]
+    softarm --version
+    softarm build [NAME ...] [--out DIR] [--quiet]
     softarm run SYSTEM.ssp [--ordering feedthrough|jacobi] [--step H] [--stop T] [--out DIR]
-    softarm study N|all [--out DIR] [--step H] [--controllers a,b]
+    softarm study N|all [--out DIR] [--step H] [--controllers a,b] [--quiet]
     softarm export-ssp --study N --controller C --out FILE.ssp
     softarm openloop [--out DIR]
     softarm bench [--json]
     softarm stability --study N --controller C [--step H] [--out DIR] [--json]
     softarm campaign SPEC.toml --out DIR [--workers N] [--scheduler ADDRESS] [--resume]
 
-Exit codes: 0 done, 1 a simulation failed, 2 a mistake in the input (one line on stderr naming
-the file, component, parameter, option or value), 130 interrupted (Ctrl-C; rows kept).
+Every command that uses FMUs takes ``--fmus DIR``, prebuilt FMUs (relative to the working
+directory; the folder must exist), and without it uses ./fmus, building there first what is
+missing or stale (:mod:`cosim.runtime.fmudir`); ``softarm build`` writes ./fmus by default.
+
+Exit codes: 0 done, 1 a simulation or an FMU build failed, 2 a mistake in the input (one line
+on stderr naming the file, component, parameter, option, folder or value), 130 interrupted
+(Ctrl-C; rows kept).
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from pathlib import Path
 
 from cosim import cliargs
 from cosim.bench import suite as bench
-from cosim.runtime import build
+from cosim.runtime import build, fmudir
 from cosim.studies import openloop
 from cosim.studies import paper as studies
 
@@ -35,13 +41,17 @@ def _run_system(args) -> int:
 
     try:
         system, _ = read_system(args.system)
-        master = Master(system, args.fmus, ordering=args.ordering, step=args.step,
+        needed = fmudir.models(system)
+        # components given as files need no folder: build none for them
+        fmu_dir = (fmudir.fmu_folder(args.fmus, needed, quiet=args.quiet)
+                   if needed or args.fmus is not None else None)
+        master = Master(system, fmu_dir or fmudir.DEFAULT, ordering=args.ordering, step=args.step,
                         rollback=args.rollback)
         stop = system.stop_time if args.stop is None else args.stop
         check_times(system.start_time, stop, master.step)
         warnings = master.check()
         out = check_folder(args.out)
-    except (SSPError, OutputError) as exc:
+    except (SSPError, OutputError, fmudir.FmuFolderError) as exc:
         return _user_error(str(exc))
     except (ValueError, FileNotFoundError) as exc:  # the system does not match its FMUs
         return _user_error(f"{args.system}: {exc}")
@@ -111,9 +121,9 @@ def _export_ssp(args) -> int:
         system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
                                   sigma_toward_initial=args.sigma_toward_initial or None)
         out = check_file(args.out)
+        fmu_dir = fmudir.fmu_folder(args.fmus, fmudir.models(system), quiet=args.quiet)
     except (ValueError, OutputError) as exc:
         return _user_error(str(exc))
-    fmu_dir = build.ensure_built(args.fmus)
     try:
         path = write_ssp(system, fmu_dir, out)
     except OSError as exc:
@@ -124,9 +134,10 @@ def _export_ssp(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = cliargs.Parser(prog="softarm", description="softarm-cosim tools")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("build", help="build FMUs from components/fmus into fmus/")
+    p = sub.add_parser("build", help="build the FMUs (default: into ./fmus)")
     build.add_arguments(p)
     p.set_defaults(func=build.run)
 
@@ -138,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="out", help="output folder for results.csv")
     p.add_argument("--rollback", action="store_true",
                    help="redo discarded steps in smaller substeps (FMU state)")
-    p.add_argument("--fmus", default="fmus", help="FMU folder for components named by model")
+    cliargs.add_fmus(p, "the components named by model")
     p.set_defaults(func=_run_system)
 
     p = sub.add_parser("study", help="run one of the paper's studies (1-4) or all")
@@ -153,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=cliargs.seed, default=1, help="noise seed (study 4), >= 0")
     p.add_argument("--sigma-toward-initial", action="store_true",
                    help="variant: sigma modification leaks toward the initial estimates")
-    p.add_argument("--fmus", default="fmus")
+    cliargs.add_fmus(p, "the loop's FMUs")
     p.set_defaults(func=_export_ssp)
 
     p = sub.add_parser("openloop", help="run the plant FMU open loop; CSV and plot")
@@ -178,9 +189,27 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
+    except fmudir.FmuFolderError as exc:  # a command that does not catch it itself
+        return _user_error(str(exc))
+    except build.UnknownFmu as exc:
+        return _user_error(str(exc))
+    except build.BuildError as exc:  # building the default ./fmus on demand failed
+        print(f"error: building the FMUs failed: {build.one_line(exc)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:  # outside a run (a run reports its own time and rows)
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def version() -> str:
+    """The installed distribution's version (package metadata), else the checkout's."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("softarm-cosim")
+    except PackageNotFoundError:  # a plain checkout on PYTHONPATH, not installed
+        return "unknown (not installed)"
 
 
 if __name__ == "__main__":

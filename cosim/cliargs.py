@@ -59,4 +59,16 @@ finite = number(float)
 count = number(int, minimum=1)
 seed = number(int, minimum=0)
 
-__all__ = ["Parser", "number", "positive", "finite", "count", "seed"]
+
+
+def add_fmus(parser: argparse.ArgumentParser, needed: str = "the FMUs it runs") -> None:
+    """``--fmus DIR`` (resolved by :func:`cosim.runtime.fmudir.fmu_folder`) and ``--quiet``
+    (no progress bars on stderr) for a command that uses FMUs."""
+    parser.add_argument("--fmus", default=None, metavar="DIR",
+                        help=f"folder of prebuilt FMUs holding {needed} (relative to the "
+                             "working directory; default: ./fmus, where missing or stale "
+                             "FMUs are built first)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
+
+
+__all__ = ["Parser", "number", "positive", "finite", "count", "seed", "add_fmus"]

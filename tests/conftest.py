@@ -1,13 +1,16 @@
 """Shared fixtures: the project's FMUs, built once per test session into a temporary folder."""
 
 import pytest
+from fmi_testing import TEST_FMU_SCRIPTS
 
 from cosim.runtime.build import build_all
 
 
 @pytest.fixture(scope="session")
 def built_fmus(tmp_path_factory):
-    """Folder holding ``<Name>.fmu`` for every script in components/fmus."""
+    """Folder holding ``<Name>.fmu`` for every project FMU script (components/fmus) and every
+    test FMU (tests/test_fmus: Gain)."""
     out = tmp_path_factory.mktemp("fmus")
     build_all(out, verbose=False)
+    build_all(out, script_dir=TEST_FMU_SCRIPTS, verbose=False)
     return out

@@ -1,10 +1,17 @@
-"""fmpy helpers shared by the FMU tests: an instance that starts in initialization mode."""
+"""fmpy helpers shared by the FMU tests: an instance that starts in initialization mode, and
+the folder of the test FMU scripts."""
+
+from pathlib import Path
 
 import pytest
 
 from cosim.runtime.fmu import DISCARD, ERROR, FATAL, OK, WARNING, FMICallException, FmuInstance
 
-__all__ = ["Slave", "status_of", "OK", "WARNING", "DISCARD", "ERROR", "FATAL"]
+__all__ = ["Slave", "status_of", "TEST_FMU_SCRIPTS", "OK", "WARNING", "DISCARD", "ERROR",
+           "FATAL"]
+
+#: the test FMUs' scripts (Gain): built by the tests only, never into the user's fmus/
+TEST_FMU_SCRIPTS = Path(__file__).resolve().parent / "test_fmus"
 
 
 class Slave(FmuInstance):

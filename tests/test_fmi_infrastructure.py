@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmi_testing import DISCARD, ERROR, OK, Slave, status_of
+from fmi_testing import DISCARD, ERROR, OK, TEST_FMU_SCRIPTS, Slave, status_of
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
@@ -40,7 +40,7 @@ class Faulty(BlockSlave):
 def extra_fmus(tmp_path_factory):
     """Gain2 (a renamed copy of Gain) and Faulty, built from a script folder of their own."""
     scripts = tmp_path_factory.mktemp("scripts")
-    gain = (ROOT / "components" / "fmus" / "Gain.py").read_text()
+    gain = (TEST_FMU_SCRIPTS / "Gain.py").read_text()
     (scripts / "Gain2.py").write_text(gain.replace("class Gain(", "class Gain2("))
     (scripts / "Faulty.py").write_text(FAULTY)
     out = tmp_path_factory.mktemp("extra_fmus")
@@ -87,7 +87,7 @@ def test_each_fmu_binary_is_the_status_shim(built_fmus):
     assert "binaries/linux64/libpythonfmu-export.so" in names
     assert b"softarm_report_status" in shim
     assert not any("__pycache__" in n for n in names)
-    module, package = bundled_names(ROOT / "components" / "fmus" / "Gain.py",
+    module, package = bundled_names(TEST_FMU_SCRIPTS / "Gain.py",
                                     ROOT / "components" / "softarm")
     assert f"resources/{package}/fmi.py" in names and f"resources/{module}.py" in names
     assert module.startswith("Gain_") and package == f"softarm_{module}"

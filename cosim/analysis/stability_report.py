@@ -39,6 +39,7 @@ from cosim.analysis.stability import (
     pole_table,
 )
 from cosim.analysis.stability_checks import fmu_check, observed_max_step
+from cosim.runtime.fmudir import fmu_folder, models
 from cosim.runtime.master import FEEDTHROUGH, JACOBI
 from cosim.runtime.outputs import check_folder
 from cosim.studies import scenarios
@@ -240,7 +241,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also linearise the plant FMU by finite differences of one step")
     p.add_argument("--observe", action="store_true",
                    help="also find the real co-simulation's largest converging step")
-    p.add_argument("--fmus", default="fmus", help="FMU folder (for --fmu-check/--observe)")
+    cliargs.add_fmus(p, "the loop's FMUs (for --fmu-check/--observe)")
 
 
 def _pairs(study: str, controller: str) -> list[tuple[int, str]]:
@@ -268,8 +269,9 @@ def run(args) -> int:
             h_star = [cliargs.finite(v) for v in h_star.split(",")]
             if len(h_star) != 3:
                 raise ValueError(f"--h-star {args.h_star!r}: give path, zero or h1,h2,h3")
-        for n, c in pairs:
-            scenarios.system(n, c)  # validates the pair (ValueError names the choices)
+        systems = [scenarios.system(n, c) for n, c in pairs]  # ValueError names the choices
+        if args.fmus is not None or args.fmu_check or args.observe:
+            fmu_folder(args.fmus, models(*systems), quiet=args.quiet)  # before any analysis
         out = check_folder(args.out)
     except argparse.ArgumentTypeError as exc:
         print(f"error: --h-star {args.h_star!r}: {exc}", file=sys.stderr)
@@ -289,9 +291,7 @@ def run(args) -> int:
                 {k: (finite(v) if isinstance(v, float) else v) for k, v in r.items()}
                 for r in rows]
         if args.fmu_check or args.observe:
-            from cosim.runtime.build import ensure_built
-
-            fmu_dir = ensure_built(args.fmus)
+            fmu_dir = fmu_folder(args.fmus, models(a.system), quiet=args.quiet)
         if args.fmu_check:
             checks = {}
             for label, ms in (("default", None), ("max_step_h/16", args.step / 16)):

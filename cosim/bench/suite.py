@@ -33,8 +33,9 @@ import numpy as np
 from fmpy.fmi2 import fmi2Real, fmi2ValueReference
 
 from cosim import cliargs
-from cosim.runtime.build import ensure_built, slave_class
+from cosim.runtime.build import slave_class
 from cosim.runtime.fmu import FmuInstance
+from cosim.runtime.fmudir import fmu_folder, project_models
 from softarm.integrator import METHOD_ROS2
 from softarm.plant import SoftArmModel
 
@@ -176,7 +177,7 @@ def run(args) -> int:
         print("softarm bench --jit: numba is not installed; install the jit extra: "
               "python3 -m pip install -e '.[jit]'", file=sys.stderr)
         return 2
-    fmu_dir = ensure_built(Path(args.fmus))
+    fmu_dir = fmu_folder(args.fmus, project_models(), quiet=args.quiet)
     figures = bench_plant(fmu_dir, calls=args.calls, repeats=args.repeats)
     if args.jit:
         figures |= bench_jit(calls=args.calls, repeats=args.repeats)
@@ -211,7 +212,7 @@ def run(args) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--fmus", default="fmus", help="folder of the FMUs (rebuilt if stale)")
+    cliargs.add_fmus(parser, "every project FMU")
     parser.add_argument("--calls", type=cliargs.count, default=2000,
                         help="calls per timing run")
     parser.add_argument("--repeats", type=cliargs.count, default=7,

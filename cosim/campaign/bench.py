@@ -22,7 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim.runtime.build import ensure_built
+from cosim import cliargs
+from cosim.runtime.fmudir import fmu_folder, project_models
 
 from .driver import run_campaign
 from .runner import study_loop
@@ -83,10 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--draws", type=int, default=10,
                         help="plant draws per measurement (x3 controllers), default 10")
     parser.add_argument("--stop", type=float, default=1.0, help="run horizon, s (default 1)")
-    parser.add_argument("--fmus", default="fmus", help="FMU folder (rebuilt when stale)")
+    cliargs.add_fmus(parser, "every project FMU")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
-    fmu_dir = ensure_built(args.fmus)
+    fmu_dir = fmu_folder(args.fmus, project_models(), quiet=args.quiet)
     results = [measure(w, args.draws, args.stop, fmu_dir) for w in (1, 2)]
     projection = project(*results)
     if args.json:

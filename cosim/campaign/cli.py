@@ -11,6 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from cosim import cliargs
+
 
 def _positive_int(text: str) -> int:
     try:
@@ -33,7 +35,7 @@ def register(sub) -> None:
                    help="address of an existing Dask scheduler, e.g. tcp://host:8786")
     p.add_argument("--resume", action="store_true",
                    help="run only the (draw, controller) runs missing from --out")
-    p.add_argument("--fmus", default="fmus", help="FMU folder (rebuilt when stale)")
+    cliargs.add_fmus(p, "the study's FMUs")
     p.add_argument("--log-every", type=float, default=10.0,
                    help="seconds between progress lines when stderr is not a terminal")
     p.set_defaults(func=run)
@@ -68,7 +70,7 @@ def write_outputs(out: Path, spec, metric_names: list[str], wall_s: float | None
 
 
 def run(args) -> int:
-    from cosim.runtime.build import ensure_built
+    from cosim.runtime.fmudir import FmuFolderError, fmu_folder, models
 
     from .driver import SchedulerError, run_campaign
     from .runner import study_loop
@@ -80,13 +82,13 @@ def run(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    fmu_dir = ensure_built(args.fmus)
     loop = study_loop(spec.study, spec.controllers, spec.step, spec.stop)
     try:
+        fmu_dir = fmu_folder(args.fmus, models(*loop.systems.values()), quiet=args.quiet)
         outcome = run_campaign(spec, loop, fmu_dir, out, workers=args.workers,
                                scheduler=args.scheduler, resume=args.resume,
                                log_every_s=args.log_every)
-    except (SpecError, SchedulerError) as exc:
+    except (SpecError, SchedulerError, FmuFolderError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

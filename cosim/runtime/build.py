@@ -1,5 +1,9 @@
 """Build the project's FMUs: ``components/fmus/<Name>.py`` -> ``fmus/<Name>.fmu``.
 
+The scripts and the model package come from the checkout's ``components/`` or, installed from
+a wheel, from the copies the wheel carries (:func:`fmu_sources`); relative output folders are
+taken relative to the working directory.
+
 Each script holds exactly one exported ``Fmi2Slave`` subclass named like the file (pythonfmu
 exports the class with the deepest inheritance, so keep helper subclasses out of the scripts).
 
@@ -49,15 +53,32 @@ class BuildError(RuntimeError):
     pass
 
 
-def project_root() -> Path:
-    """The checkout holding ``components/``: next to this package, else above the cwd."""
-    candidates = [Path(__file__).resolve().parents[2], *Path.cwd().resolve().parents]
-    candidates.insert(1, Path.cwd().resolve())
-    for root in candidates:
-        if (root / "components" / "fmus").is_dir() and (root / "components" / PACKAGE).is_dir():
-            return root
-    raise BuildError("components/fmus not found: run from a checkout of softarm-cosim "
-                     "(installed with 'pip install -e .')")
+class UnknownFmu(BuildError):
+    """An FMU name with no script (a mistake in the input, not a failed build)."""
+
+
+#: where a wheel installs ``components/fmus`` (pyproject's package-dir maps it; the
+#: checkout's ``components/`` stays the one source of the scripts)
+INSTALLED_SCRIPTS = "fmu_scripts"
+
+
+def fmu_sources() -> tuple[Path, Path]:
+    """(script folder, model package folder) the FMUs are built from.
+
+    From a checkout (or an editable install) ``components/fmus`` and ``components/softarm``
+    beside this package; from a wheel the copies installed with it, ``cosim/fmu_scripts``
+    and the ``softarm`` package. Never a folder found from the working directory: the
+    command works the same from any folder."""
+    root = Path(__file__).resolve().parents[2]
+    scripts, package = root / "components" / "fmus", root / "components" / PACKAGE
+    if scripts.is_dir() and package.is_dir():
+        return scripts, package
+    installed = Path(__file__).resolve().parents[1] / INSTALLED_SCRIPTS
+    spec = importlib.util.find_spec(PACKAGE)
+    if installed.is_dir() and spec is not None and spec.submodule_search_locations:
+        return installed, Path(next(iter(spec.submodule_search_locations)))
+    raise BuildError(f"the FMU scripts are missing: neither {scripts} nor {installed} "
+                     "exists (reinstall softarm-cosim)")
 
 
 def rewrite_imports(source: str, new_name: str, old_name: str = PACKAGE) -> str:
@@ -229,21 +250,24 @@ def fmu_scripts(script_dir: Path) -> list[Path]:
 def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None = None,
               script_dir: str | os.PathLike | None = None,
               package_dir: str | os.PathLike | None = None, validate: bool = True,
-              verbose: bool = True) -> list[Path]:
+              verbose: bool = True, quiet: bool = True) -> list[Path]:
     """Build FMUs; returns the paths of the built .fmu files.
 
-    out_dir      destination; a relative path is taken relative to the project root
+    out_dir      destination, created if needed; a relative path is taken relative to the
+                 working directory
     names        FMU names (script stems) to build; default: every script in script_dir
-    script_dir   default ``components/fmus``; package_dir default ``components/softarm``
+    script_dir   default: the project's FMU scripts; package_dir default: its model package
+                 (:func:`fmu_sources`)
     validate     run fmpy.validate_fmu on each FMU and raise BuildError on problems
+    verbose      print ``built PATH`` per FMU (stdout)
+    quiet        no progress bar (stderr; :mod:`cosim.runtime.progress`)
     """
-    root = None
-    if script_dir is None or package_dir is None or not Path(out_dir).is_absolute():
-        root = project_root()
-    script_dir = Path(script_dir) if script_dir is not None else root / "components" / "fmus"
-    package_dir = Path(package_dir) if package_dir is not None else root / "components" / PACKAGE
-    out = Path(out_dir) if Path(out_dir).is_absolute() else root / out_dir
-    out.mkdir(parents=True, exist_ok=True)
+    if script_dir is None or package_dir is None:
+        default_scripts, default_package = fmu_sources()
+        script_dir = default_scripts if script_dir is None else script_dir
+        package_dir = default_package if package_dir is None else package_dir
+    script_dir, package_dir = Path(script_dir), Path(package_dir)
+    out = Path(out_dir).absolute()
 
     scripts = fmu_scripts(script_dir)
     if names is not None:
@@ -251,11 +275,16 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
         by_name = {s.stem: s for s in scripts}
         missing = [n for n in wanted if n not in by_name]
         if missing:
-            raise BuildError(f"no FMU script {missing} in {script_dir}")
+            raise UnknownFmu(f"no FMU script {missing} in {script_dir} (known: "
+                             f"{', '.join(by_name) or 'none'})")
         scripts = [by_name[n] for n in wanted]
+    out.mkdir(parents=True, exist_ok=True)
+
+    from cosim.runtime.progress import Progress
 
     built = []
-    with tempfile.TemporaryDirectory(prefix="fmi_shim_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="fmi_shim_") as tmp, \
+            Progress(len(scripts), f"building {len(scripts)} FMUs", "FMUs", quiet) as bar:
         shim = compile_shim(Path(tmp))
         for script in scripts:
             fmu = build_fmu(script.resolve(), out, package_dir.resolve(), shim)
@@ -266,17 +295,18 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
                 if problems:
                     raise BuildError(f"{fmu}: " + "; ".join(problems))
             if verbose:
-                print(f"built {fmu}" + (" (status shim)" if shim else ""))
+                bar.note(f"built {fmu}" + (" (status shim)" if shim else ""))
+            bar.update()
             built.append(fmu)
     return built
 
 
 @functools.cache
 def slave_class(model: str) -> type:
-    """The exported Fmi2Slave class of ``components/fmus/<model>.py`` (the FMU's own
-    script), imported in-process once: for running the blocks without FMI (benchmarks, the
-    linear analysis)."""
-    path = project_root() / "components" / "fmus" / f"{model}.py"
+    """The exported Fmi2Slave class of the FMU script ``<model>.py`` (the FMU's own script,
+    :func:`fmu_sources`), imported in-process once: for running the blocks without FMI
+    (benchmarks, the linear analysis)."""
+    path = fmu_sources()[0] / f"{model}.py"
     if not path.is_file():
         raise FileNotFoundError(f"no FMU script {path} for the FMU model {model!r}")
     module_name = f"_softarm_script_{model}"
@@ -287,18 +317,24 @@ def slave_class(model: str) -> type:
     return getattr(module, model)
 
 
-def ensure_built(out_dir: str | os.PathLike = "fmus") -> Path:
-    """Build the FMUs into ``out_dir`` unless every one is newer than all of its sources
-    (the scripts, the shared package and the shim); returns the folder."""
-    root = project_root()
-    out = Path(out_dir) if Path(out_dir).is_absolute() else root / out_dir
-    script_dir, package_dir = root / "components" / "fmus", root / "components" / PACKAGE
+def stale_fmus(out_dir: str | os.PathLike) -> list[str]:
+    """The project's FMUs missing in ``out_dir`` or older than one of their sources (the
+    script, the shared package, the shim)."""
+    out = Path(out_dir)
+    script_dir, package_dir = fmu_sources()
     newest_shared = max(p.stat().st_mtime for p in [*package_dir.glob("*.py"), SHIM_SOURCE])
-    stale = [s.stem for s in fmu_scripts(script_dir)
-             if not (out / f"{s.stem}.fmu").is_file()
-             or (out / f"{s.stem}.fmu").stat().st_mtime < max(newest_shared, s.stat().st_mtime)]
+    return [s.stem for s in fmu_scripts(script_dir)
+            if not (out / f"{s.stem}.fmu").is_file()
+            or (out / f"{s.stem}.fmu").stat().st_mtime < max(newest_shared, s.stat().st_mtime)]
+
+
+def ensure_built(out_dir: str | os.PathLike = "fmus", quiet: bool = True) -> Path:
+    """Build the FMUs into ``out_dir`` (relative: to the working directory) unless every one
+    is newer than all of its sources; returns the folder."""
+    out = Path(out_dir).absolute()
+    stale = stale_fmus(out)
     if stale:
-        build_all(out, names=stale)
+        build_all(out, names=stale, verbose=False, quiet=quiet)
     return out
 
 
@@ -312,16 +348,28 @@ def main(argv: list[str] | None = None) -> int:
 
 def add_arguments(parser) -> None:
     parser.add_argument("names", nargs="*", help="FMU names (default: all)")
-    parser.add_argument("-o", "--out-dir", default=None,
-                        help="output folder (default: fmus/ in the project root)")
+    parser.add_argument("--out", "-o", "--out-dir", dest="out_dir", default="fmus",
+                        help="output folder, created if needed (default: ./fmus, the folder "
+                             "every other command uses when given no --fmus)")
     parser.add_argument("--no-validate", action="store_true", help="skip fmpy.validate_fmu")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
-    out = Path(args.out_dir).resolve() if args.out_dir else "fmus"
+    """``softarm build``: exit 0 built, 1 the build failed, 2 an unknown FMU name; the error
+    is one line."""
     try:
-        build_all(out, names=args.names or None, validate=not args.no_validate)
-    except BuildError as exc:
+        build_all(args.out_dir, names=args.names or None, validate=not args.no_validate,
+                  quiet=args.quiet)
+    except UnknownFmu as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except BuildError as exc:
+        print(f"error: {one_line(exc)}", file=sys.stderr)
         return 1
     return 0
+
+
+def one_line(exc: BaseException) -> str:
+    """An error's message as one line (a compiler's messages joined with ' | ')."""
+    return " | ".join(line.strip() for line in str(exc).splitlines() if line.strip())

@@ -23,7 +23,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from cosim.runtime.build import ensure_built
+from cosim import cliargs
+from cosim.runtime.fmudir import fmu_folder, project_models
 from cosim.runtime.master import Master
 from cosim.studies import scenarios
 from cosim.studies.paper import TRANSIENT_END, tip_error
@@ -115,7 +116,7 @@ def _change(cell: Cell | None, tight: Cell | None) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m cosim.studies.convergence",
                                      description=__doc__)
-    parser.add_argument("--fmus", default="fmus", help="folder of built FMUs (built if absent)")
+    cliargs.add_fmus(parser, "every project FMU")
     parser.add_argument("--stop", type=float, default=None, help="horizon, s (study's: 10)")
     parser.add_argument("--studies", default="1,2,3,4")
     parser.add_argument("--settings", default=",".join(SETTINGS))
@@ -123,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     with contextlib.redirect_stdout(sys.stderr):  # build messages stay out of --json
-        fmu_dir = str(ensure_built(args.fmus))
+        fmu_dir = str(fmu_folder(args.fmus, project_models(), quiet=args.quiet))
     results = run(fmu_dir, [int(s) for s in args.studies.split(",")], args.stop,
                   args.settings.split(","), args.workers)
     if args.json:

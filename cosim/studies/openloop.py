@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from cosim import cliargs
-from cosim.runtime.build import ensure_built
 from cosim.runtime.fmu import FmuInstance
+from cosim.runtime.fmudir import fmu_folder
 from cosim.runtime.outputs import OutputError, check_folder, save_figure, write_atomic
 
 SIGNALS = [f"{n}[{i}]" for n in ("q", "qd", "h", "tip") for i in (1, 2, 3)]
@@ -87,7 +87,7 @@ def run(args) -> int:
     except OutputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    fmu_dir = ensure_built(Path(args.fmus))
+    fmu_dir = fmu_folder(args.fmus, ["SoftArmPlant"], quiet=args.quiet)
     columns, data = simulate(fmu_dir, stop=args.stop)
 
     def write(f):
@@ -103,5 +103,5 @@ def run(args) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out", help="output folder (default: out)")
-    parser.add_argument("--fmus", default="fmus", help="folder of the FMUs (built if stale)")
+    cliargs.add_fmus(parser, "SoftArmPlant.fmu")
     parser.add_argument("--stop", type=cliargs.positive, default=2.0, help="stop time, s")

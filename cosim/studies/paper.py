@@ -36,9 +36,10 @@ import numpy as np
 
 from cosim import cliargs
 from cosim.runtime import scratch
-from cosim.runtime.build import ensure_built
+from cosim.runtime.fmudir import fmu_folder, models
 from cosim.runtime.master import CoSimulationError, Interrupted, Master, Result, check_times
 from cosim.runtime.outputs import CsvStream, check_folder, read_json, write_atomic, write_json
+from cosim.runtime.progress import Progress
 from cosim.runtime.system import SystemSpec, vector
 from cosim.studies import scenarios
 from softarm.controllers import Saturation
@@ -116,8 +117,10 @@ class _StudySink:
     keeps the :data:`TRACE_COLUMNS` only, so memory grows by 11 numbers per sample, not by
     the ~100 of a row."""
 
-    def __init__(self, stream: CsvStream | None) -> None:
+    def __init__(self, stream: CsvStream | None,
+                 on_time: Callable[[float], None] | None = None) -> None:
         self.stream = stream
+        self.on_time = on_time  # told each row's time (s): the study's progress
         self.trace: list[list[float]] = []
 
     def header(self, columns: list[str]) -> None:
@@ -133,6 +136,8 @@ class _StudySink:
         if self.stream is not None:
             self.stream.write(row)
         self.trace.append([row[i] for i in self._keep])
+        if self.on_time is not None:
+            self.on_time(row[0])
 
 
 @dataclass
@@ -153,9 +158,11 @@ class RunOutcome:
 def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float | None,
             out: str | None, seed: int = 1, sigma_toward_initial: bool | None = None,
             keep_rows: bool = True,
-            stop_requested: Callable[[], bool] | None = None) -> tuple[Metrics, Result]:
+            stop_requested: Callable[[], bool] | None = None,
+            on_time: Callable[[float], None] | None = None) -> tuple[Metrics, Result]:
     """Run one closed loop (feedthrough ordering); streams its CSV into ``out`` when given
-    (``.part`` while running, renamed when it ends: completed, failed or interrupted).
+    (``.part`` while running, renamed when it ends: completed, failed or interrupted);
+    ``on_time`` is told the time (s) of every row as it is computed.
 
     Returns the metrics and the Result: every row (with ``tip_error``) when ``keep_rows``,
     else the :data:`TRACE_COLUMNS` only. On failure or interruption the partial CSV is kept
@@ -165,7 +172,7 @@ def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float
                               sigma_toward_initial=sigma_toward_initial)
     master = Master(system, fmu_dir, progress=False)
     stream = CsvStream(Path(out) / f"study{number}_{controller}.csv") if out else None
-    sink = _StudySink(stream)
+    sink = _StudySink(stream, on_time)
     try:
         result = master.run(stop_time=stop, sink=sink, keep_rows=keep_rows,
                             stop_requested=stop_requested)
@@ -197,27 +204,35 @@ def simulate(system: SystemSpec, fmu_dir: str | Path, stop: float | None) -> Res
 
 
 _STOP = None  # in a pool worker: the parent's stop event (set by _init_worker)
+_CLOCKS = None  # in a pool worker: the shared simulated time of every task (progress)
+#: seconds between the parent's looks at the workers' simulated times
+POLL_S = 0.5
 
 
-def _init_worker(stop_event) -> None:
+def _init_worker(stop_event, clocks=None) -> None:
     """A pool worker ignores Ctrl-C (the terminal sends it to the whole process group):
     the parent asks it to stop through ``stop_event``, which the master polls between
-    steps, so a worker always ends its run cleanly with every row written."""
-    global _STOP
+    steps, so a worker always ends its run cleanly with every row written. It writes the
+    simulated time of its run into ``clocks`` (one slot per task) for the progress bar."""
+    global _STOP, _CLOCKS
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _STOP = stop_event
+    _CLOCKS = clocks
     scratch.remove_at_worker_exit()
 
 
-def _worker(args) -> RunOutcome:
-    number, controller, fmu_dir, step, stop, out, variant = args
+def _worker(args, on_time: Callable[[float], None] | None = None) -> RunOutcome:
+    slot, (number, controller, fmu_dir, step, stop, out, variant) = args
     stop_requested = _STOP.is_set if _STOP is not None else None
     if stop_requested is not None and stop_requested():
         return RunOutcome(controller, "not run")
+    if on_time is None and _CLOCKS is not None:
+        def on_time(t: float) -> None:
+            _CLOCKS[slot] = t
     try:
         m, result = run_one(number, controller, fmu_dir, step, stop, out,
                             sigma_toward_initial=variant, keep_rows=False,
-                            stop_requested=stop_requested)
+                            stop_requested=stop_requested, on_time=on_time)
     except CoSimulationError as exc:
         path = exc.result.path
         return RunOutcome(controller, "interrupted" if isinstance(exc, Interrupted)
@@ -229,8 +244,10 @@ def _worker(args) -> RunOutcome:
                       csv=str(result.path) if result.path else None)
 
 
-def _run_tasks(tasks: list[tuple], jobs: int) -> tuple[list[RunOutcome], bool]:
-    """Every task's outcome (in task order) and whether Ctrl-C interrupted them.
+def _run_tasks(tasks: list[tuple], jobs: int,
+               progress: Progress | None = None) -> tuple[list[RunOutcome], bool]:
+    """Every task's outcome (in task order) and whether Ctrl-C interrupted them;
+    ``progress`` follows the simulated time summed over the tasks (s).
 
     In parallel, Ctrl-C in the parent sets the workers' stop event, cancels the tasks not
     yet started and waits for the running ones to end their runs (they stop at the next
@@ -238,9 +255,11 @@ def _run_tasks(tasks: list[tuple], jobs: int) -> tuple[list[RunOutcome], bool]:
     names = [t[1] for t in tasks]
     if jobs <= 1:
         outcomes: list[RunOutcome] = []
-        for task in tasks:
+        for slot, task in enumerate(tasks):
+            def on_time(t: float, before: float = progress.bar.n if progress else 0.0):
+                progress.reach(before + t)
             try:
-                outcomes.append(_worker(task))
+                outcomes.append(_worker((slot, task), on_time if progress else None))
             except KeyboardInterrupt:
                 break
             if outcomes[-1].status == "interrupted":
@@ -252,13 +271,18 @@ def _run_tasks(tasks: list[tuple], jobs: int) -> tuple[list[RunOutcome], bool]:
             interrupted
     context = multiprocessing.get_context()
     stop_event = context.Event()
+    clocks = context.Array("d", len(tasks), lock=False)  # one writer per slot
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=context,
-                               initializer=_init_worker, initargs=(stop_event,))
+                               initializer=_init_worker, initargs=(stop_event, clocks))
     futures = []
     interrupted = stuck = False
     try:
-        futures = [pool.submit(_worker, t) for t in tasks]
-        wait(futures)
+        futures = [pool.submit(_worker, (slot, t)) for slot, t in enumerate(tasks)]
+        while wait(futures, timeout=POLL_S).not_done:
+            if progress is not None:
+                progress.reach(sum(clocks))
+        if progress is not None:
+            progress.reach(sum(clocks))
     except KeyboardInterrupt:
         interrupted = True
         stop_event.set()
@@ -287,13 +311,16 @@ def _run_tasks(tasks: list[tuple], jobs: int) -> tuple[list[RunOutcome], bool]:
 
 
 def run_study(number: int, out: str | Path, step: float = 1e-3,
-              controllers: list[str] | None = None, fmu_dir: str | Path = "fmus",
+              controllers: list[str] | None = None, fmu_dir: str | Path | None = None,
               stop: float | None = None, jobs: int | None = None,
-              verbose: bool = True, sigma_toward_initial: bool | None = None) -> list[Metrics]:
+              verbose: bool = True, sigma_toward_initial: bool | None = None,
+              quiet: bool = True) -> list[Metrics]:
     """Run the study's controllers (in parallel processes), write CSVs, metrics and figures.
 
     Everything is checked before the first run (controllers, step, stop time, ``jobs``, a
-    writable ``out``). The folder's record ``runs.json`` is written before the runs (the
+    writable ``out``, the FMUs: ``fmu_dir`` as ``--fmus``, :func:`fmu_folder`). Unless
+    ``quiet``, a progress bar on stderr follows the simulated time of all runs. The
+    folder's record ``runs.json`` is written before the runs (the
     chosen runs "running", their old metrics rows removed) and after them, last: each run's
     status (completed, interrupted, failed, not run), rows, end time and generation.
     ``metrics.csv`` only ever holds rows of runs completed in the generation runs.json
@@ -308,7 +335,9 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
     out = check_folder(out)
-    fmu_dir = ensure_built(fmu_dir)
+    systems = [scenarios.system(number, c, step=step, sigma_toward_initial=sigma_toward_initial)
+               for c in chosen]
+    fmu_dir = fmu_folder(fmu_dir, models(*systems), quiet=quiet)
     jobs = jobs or min(len(chosen), os.cpu_count() or 1)
     generation = f"{time.strftime('%Y-%m-%dT%H:%M:%S')}-{os.getpid()}"
     record = read_json(out / RUNS_FILE)
@@ -322,7 +351,9 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     tasks = [(number, c, str(fmu_dir), step, stop, str(out), sigma_toward_initial)
              for c in chosen]
     start = time.perf_counter()
-    outcomes, interrupted = _run_tasks(tasks, jobs)
+    horizon = s.stop_time if stop is None else stop
+    with Progress(len(tasks) * horizon, f"study {number}", "s simulated", quiet) as bar:
+        outcomes, interrupted = _run_tasks(tasks, jobs, bar)
     rows, traces, failures = [], {}, []
     for key, o in zip(keys, outcomes):
         record["runs"][key] = {"status": o.status, "generation": generation, "rows": o.rows,
@@ -402,7 +433,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated subset, e.g. pdfl,passivity")
     parser.add_argument("--stop", type=cliargs.positive, default=None,
                         help="stop time, s (default 10)")
-    parser.add_argument("--fmus", default="fmus", help="FMU folder (rebuilt when stale)")
+    cliargs.add_fmus(parser, "the studies' FMUs")
     parser.add_argument("--jobs", type=cliargs.count, default=None, help="parallel processes")
     parser.add_argument("--no-report", action="store_true", help="skip the claims report")
     parser.add_argument("--sigma-toward-initial", action="store_true",
@@ -429,6 +460,10 @@ def run(args) -> int:
             if unknown:
                 raise ValueError(f"no study has the controller {unknown[0]!r}")
         check_folder(args.out)
+        # checked (or built) once, before any run
+        fmu_dir = fmu_folder(args.fmus, models(*(scenarios.system(n, c) for n in numbers
+                                                 for c in scenarios.study(n).controllers)),
+                             quiet=args.quiet)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -444,8 +479,9 @@ def run(args) -> int:
         if chosen == []:
             continue
         try:
-            run_study(n, out, step=args.step, controllers=chosen, fmu_dir=args.fmus,
-                      stop=args.stop, jobs=jobs, sigma_toward_initial=variant)
+            run_study(n, out, step=args.step, controllers=chosen, fmu_dir=fmu_dir,
+                      stop=args.stop, jobs=jobs, sigma_toward_initial=variant,
+                      quiet=args.quiet)
         except Interrupted as exc:
             print(str(exc), file=sys.stderr)
             status = 130

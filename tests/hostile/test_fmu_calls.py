@@ -13,12 +13,12 @@ import sys
 
 import numpy as np
 import pytest
+from fmi_testing import TEST_FMU_SCRIPTS
 from fmu_cases import (
     DISCARD,
     ERROR,
     MODELS,
     OK,
-    ROOT,
     call,
     instance,
     names,
@@ -301,7 +301,7 @@ def test_two_builds_of_one_fmu_each_run_their_own_code(built_fmus, tmp_path, clo
 
     scripts = tmp_path / "scripts"
     scripts.mkdir()
-    source = (ROOT / "components" / "fmus" / "Gain.py").read_text()
+    source = (TEST_FMU_SCRIPTS / "Gain.py").read_text()
     changed = source.replace("np.multiply(self.k, self.u, out=self.y)",
                              "np.multiply(3 * self.k, self.u, out=self.y)")
     assert changed != source
@@ -323,7 +323,7 @@ def test_state_of_one_build_is_refused_by_the_other(built_fmus, tmp_path, closin
     out.mkdir()
     from cosim.runtime.build import build_all
 
-    build_all(out, names=["Gain"], verbose=False)  # same sources, a new GUID
+    build_all(out, names=["Gain"], script_dir=TEST_FMU_SCRIPTS, verbose=False)  # a new GUID
     a, b = _started(built_fmus, closing, "Gain"), _started(out, closing, "Gain")
     before = state_bytes(b)
     state = a.fmu.getFMUState()

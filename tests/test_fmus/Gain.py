@@ -1,4 +1,4 @@
-"""Demonstration FMU of the BlockSlave infrastructure (also used by the infrastructure tests)."""
+"""Test FMU of the BlockSlave infrastructure (built by the tests, never into the user's fmus/)."""
 
 import numpy as np
 
