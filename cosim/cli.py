@@ -29,6 +29,7 @@ from cosim.bench import suite as bench
 from cosim.runtime import build, fmudir
 from cosim.studies import openloop
 from cosim.studies import paper as studies
+from softarm.sensor import DEFAULT_SEED
 
 
 def _run_system(args) -> int:
@@ -161,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", required=True)
     p.add_argument("--out", required=True, help="FILE.ssp")
     p.add_argument("--step", type=cliargs.positive, default=1e-3)
-    p.add_argument("--seed", type=cliargs.seed, default=1, help="noise seed (study 4), >= 0")
+    p.add_argument("--seed", type=cliargs.seed, default=DEFAULT_SEED,
+                   help=f"noise seed (study 4), >= 0 (default {DEFAULT_SEED})")
     p.add_argument("--sigma-toward-initial", action="store_true",
                    help="variant: sigma modification leaks toward the initial estimates")
     cliargs.add_fmus(p, "the loop's FMUs")

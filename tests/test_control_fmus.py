@@ -1,5 +1,7 @@
 """The control-side FMUs through fmpy: contract, feedthrough, robustness, state, reproducibility."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fmi_testing import ERROR, Slave, status_of
@@ -213,6 +215,30 @@ def test_sensor_same_seed_same_run_and_zero_noise_is_exact(built_fmus):
     assert 0.5e-4 < np.std(a - q) < 2e-4
     exact, q = sensor_run(built_fmus, 7, std=0.0)
     assert exact.tobytes() == np.tile(q, (len(exact), 1)).tobytes()
+
+
+def test_sensor_default_seed_is_the_documented_one(built_fmus):
+    """The Sensor's default seed is the README's and the studies' (1), in the model
+    description and in what the FMU draws when the seed is left unset."""
+    from cosim.studies import scenarios
+    from softarm.sensor import DEFAULT_SEED
+
+    assert DEFAULT_SEED == 1
+    md = read_model_description(str(built_fmus / "Sensor.fmu"))
+    seed, = (v for v in md.modelVariables if v.name == "seed")
+    assert (seed.type, seed.causality, seed.start) == ("Integer", "parameter", "1")
+    sensor, = (c for c in scenarios.system(4, "adaptive_sigma").components if c.name == "sensor")
+    assert sensor.parameters["seed"] == DEFAULT_SEED
+    assert "| noise | 1e-4 m per actuator per 1 ms sample, seed 1 |" in (
+        Path(__file__).resolve().parents[1] / "README.md").read_text()
+    unset = Slave(built_fmus / "Sensor.fmu", name="unset")
+    unset.fmu.exitInitializationMode()
+    unset.set(dict(zip(vector("q"), [0.01, 0.02, 0.03])))
+    drawn = unset.get(vector("y"))
+    unset.close()
+    one, _ = sensor_run(built_fmus, 1, steps=1)
+    zero, _ = sensor_run(built_fmus, 0, steps=1)
+    assert drawn.tobytes() == one[0].tobytes() and not np.array_equal(drawn, zero[0])
 
 
 @pytest.mark.parametrize("name", ["AdaptivePassivityController", "HighGainObserver", "Sensor"])

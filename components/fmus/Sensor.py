@@ -3,7 +3,7 @@
 import numpy as np
 
 from softarm.fmi import BlockSlave
-from softarm.sensor import NoisySensor
+from softarm.sensor import DEFAULT_SEED, NoisySensor
 
 
 class Sensor(BlockSlave):
@@ -13,10 +13,10 @@ class Sensor(BlockSlave):
         super().__init__(**kwargs)
         self.input("q", np.zeros(3), "m", "true actuator lengths")
         self.parameter("noise_std", 1e-4, "m", "standard deviation per actuator per sample")
-        self.integer_parameter("seed", 0, "seed of the PCG64 noise generator")
+        self.integer_parameter("seed", DEFAULT_SEED, "seed of the PCG64 noise generator")
         self.output("y", np.zeros(3), "m", "measured actuator lengths",
                     depends_on=["q[i]", "noise_std", "seed"])
-        self.sensor = NoisySensor(0.0, 0)
+        self.sensor = NoisySensor(0.0, DEFAULT_SEED)
 
     def validate_parameters(self):
         NoisySensor(self.noise_std, self.seed)

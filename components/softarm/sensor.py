@@ -11,11 +11,15 @@ import math
 
 import numpy as np
 
+#: the noise generator's seed unless one is given (the studies' and the README's)
+DEFAULT_SEED = 1
+
 
 class NoisySensor:
-    """Args: std (m, per actuator, per sample, >= 0; default 1e-4 per MODEL.md); seed."""
+    """Args: std (m, per actuator, per sample, >= 0; default 1e-4 per MODEL.md); seed
+    (default :data:`DEFAULT_SEED`)."""
 
-    def __init__(self, std=1e-4, seed: int = 0) -> None:
+    def __init__(self, std=1e-4, seed: int = DEFAULT_SEED) -> None:
         std = np.array(np.broadcast_to(np.asarray(std, float), (3,)))
         for i, v in enumerate(std):
             if not (math.isfinite(v) and v >= 0):

@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 from cosim.runtime.system import ComponentSpec, Connection, SystemSpec, connect, vector
 from softarm.observer import gains_from_eps
+from softarm.sensor import DEFAULT_SEED
 
 CONTROLLER_FMUS = {
     "kinematic": "KinematicController",
@@ -110,7 +111,7 @@ def check_controller(s: Study, controller: str) -> None:
                          f"{', '.join(s.controllers)}")
 
 
-def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
+def system(number: int, controller: str, step: float = 1e-3, seed: int = DEFAULT_SEED,
            sigma_toward_initial: bool | None = None) -> SystemSpec:
     """The closed loop of ``controller`` in study ``number`` (instances: trajectory,
     controller, plant, and in study 4 sensor and observer). ``sigma_toward_initial``
