@@ -8,6 +8,7 @@ import math
 import control
 import numpy as np
 import pytest
+import scipy.linalg
 
 from cosim.analysis.linear_blocks import (
     FROZEN,
@@ -25,6 +26,7 @@ from cosim.analysis.stability import (
     analyse_system,
     analysis_system,
     pc_connections,
+    zoh,
 )
 from cosim.analysis.stability_checks import fmu_check, run_check
 from cosim.analysis.stability_report import margin_row
@@ -62,6 +64,26 @@ def test_signal_names_map_one_to_one():
         specs = pc_connections(system)
         assert len(specs) == len(system.connections)
         assert len({tuple(s) for s in specs}) == len(specs)
+
+
+@pytest.mark.parametrize("step", [1e-4, 1e-3, 1e-2])
+def test_zoh_through_python_control_gives_the_matrix_exponential(study1, step):
+    """``zoh`` (python-control's ``sample``) gives the A and B of the hand-written ZOH it
+    replaced, exp([[A, B], [0, 0]] h), to 1e-12, on every block of the loop (the plant, the
+    trajectory generator, the controller without states); C, D and the names are kept."""
+    a = study1["pdfl"]
+    for name, lin in a.block_linear.items():
+        n, m = lin.nstates, lin.ninputs
+        E = scipy.linalg.expm(np.block([[lin.A, lin.B], [np.zeros((m, n + m))]]) * step)
+        d = zoh(lin, step)
+        np.testing.assert_allclose(d.A, E[:n, :n], rtol=0, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(d.B, E[:n, n:], rtol=0, atol=1e-12, err_msg=name)
+        assert np.array_equal(d.C, lin.C) and np.array_equal(d.D, lin.D)
+        assert (d.dt, d.name, d.state_labels, d.input_labels, d.output_labels) == (
+            step, lin.name, lin.state_labels, lin.input_labels, lin.output_labels)
+    assert sorted(b.nstates for b in a.block_linear.values())[0] == 0  # a static block too
+    plant = a.block_linear[a.plant]  # a map far from the identity: the check can fail
+    assert np.abs(zoh(plant, step).A - np.eye(plant.nstates)).max() > 1e3 * 1e-12
 
 
 def test_interconnect_wiring_is_the_systems_connections(study1):

@@ -178,15 +178,10 @@ def reduce_block(lin: control.StateSpace, N: np.ndarray) -> control.StateSpace:
 
 
 def zoh(lin: control.StateSpace, step: float) -> control.StateSpace:
-    """Zero-order-hold discretisation, names kept."""
-    n, m = lin.nstates, lin.ninputs
-    if n == 0:
-        Ad, Bd = np.zeros((0, 0)), np.zeros((0, m))
-    else:
-        E = scipy.linalg.expm(np.block([[lin.A, lin.B], [np.zeros((m, n + m))]]) * step)
-        Ad, Bd = E[:n, :n], E[:n, n:]
-    return control.ss(Ad, Bd, lin.C, lin.D, name=lin.name, inputs=lin.input_labels,
-                      outputs=lin.output_labels, states=lin.state_labels, dt=step)
+    """Zero-order-hold discretisation at ``step`` (s), names kept: python-control's
+    ``StateSpace.sample`` (scipy's ``cont2discrete``, the matrix exponential of
+    ``[[A, B], [0, 0]] step``)."""
+    return lin.sample(step, method="zoh", name=lin.name, copy_names=True)
 
 
 def jacobi_block(d: control.StateSpace) -> control.StateSpace:
