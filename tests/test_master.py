@@ -2,9 +2,11 @@
 failures, reproducibility, and the CLI around it."""
 
 import csv
+import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +16,10 @@ from cosim.runtime.ssp import read_system, write_ssd, write_ssp
 from cosim.runtime.system import ComponentSpec, Connection, SystemSpec, connect, vector
 from cosim.studies import scenarios
 from softarm.controllers import PDFLController, Reference
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the CLI children run this checkout's code (the editable install may point elsewhere)
+CHILD_ENV = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "components")]))
 
 X0 = [1.0, -2.0, 0.5]
 
@@ -127,7 +133,7 @@ def test_failure_keeps_the_partial_results_and_names_the_fmu(built_fmus, tmp_pat
     ssp = write_ssp(system, built_fmus, tmp_path / "failing.ssp")
     out = tmp_path / "out"
     cli = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(ssp), "--out", str(out)],
-                         capture_output=True, text=True)
+                         capture_output=True, text=True, env=CHILD_ENV)
     assert cli.returncode == 1
     assert "A (Gain.fmu) returned fmi2Discard" in cli.stderr
     with open(out / "results.csv") as f:
@@ -160,7 +166,7 @@ def test_ssp_round_trip_and_cli_run(built_fmus, tmp_path):
     assert len(ssd.system.elements) == 3
     out = tmp_path / "run"
     cli = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(path), "--stop", "0.02",
-                          "--out", str(out)], capture_output=True, text=True)
+                          "--out", str(out)], capture_output=True, text=True, env=CHILD_ENV)
     assert cli.returncode == 0, cli.stderr
     with open(out / "results.csv") as f:
         header = next(csv.reader(f))
@@ -183,10 +189,10 @@ def test_bad_system_files_get_clear_errors(built_fmus, tmp_path):
     bad = tmp_path / "bad.ssd"
     bad.write_text("<not xml")
     cli = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(bad)],
-                         capture_output=True, text=True)
+                         capture_output=True, text=True, env=CHILD_ENV)
     assert cli.returncode == 2 and "not valid XML" in cli.stderr
     missing = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(tmp_path / "x.ssp")],
-                             capture_output=True, text=True)
+                             capture_output=True, text=True, env=CHILD_ENV)
     assert missing.returncode == 2 and "system file not found" in missing.stderr
     # an .ssd whose FMU is not beside it, and a connection to a component that is not there
     system = scenarios.system(1, "passivity")
@@ -195,7 +201,7 @@ def test_bad_system_files_get_clear_errors(built_fmus, tmp_path):
     ssd = write_ssd(system, gone, gone / "loop.ssd")
     (gone / "SoftArmPlant.fmu").unlink()
     gone = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(ssd)],
-                          capture_output=True, text=True)
+                          capture_output=True, text=True, env=CHILD_ENV)
     assert gone.returncode == 2 and "FMU not found" in gone.stderr, gone.stderr
     assert "Traceback" not in gone.stderr
     system.connections.append(Connection("plant", "q[1]", "nobody", "u"))

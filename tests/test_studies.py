@@ -1,8 +1,10 @@
 """The paper's four studies end to end (10 s each, through the FMUs and the master)."""
 
 import csv
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +12,10 @@ import pytest
 from cosim.studies import scenarios
 from cosim.studies.paper import METRIC_COLUMNS, run_study
 from cosim.studies.report import write_report
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the CLI children run this checkout's code (the editable install may point elsewhere)
+CHILD_ENV = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "components")]))
 
 
 @pytest.fixture(scope="session")
@@ -87,8 +93,10 @@ def test_claims_report_gives_a_verdict_per_study(studies_out):
 
 def test_study_cli_rejects_unknown_studies_and_controllers(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "cosim.cli", "study", "5", "--out",
-                          str(tmp_path)], capture_output=True, text=True)
+                          str(tmp_path)], capture_output=True, text=True,
+                         env=CHILD_ENV)
     assert bad.returncode == 2 and "study 5 does not exist" in bad.stderr
     bad = subprocess.run([sys.executable, "-m", "cosim.cli", "study", "1", "--controllers",
-                          "pdfl,foo", "--out", str(tmp_path)], capture_output=True, text=True)
+                          "pdfl,foo", "--out", str(tmp_path)], capture_output=True, text=True,
+                         env=CHILD_ENV)
     assert bad.returncode == 2 and "study 1 has no controller 'foo'" in bad.stderr
