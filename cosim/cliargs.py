@@ -12,7 +12,8 @@ import argparse
 import math
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from pathlib import Path
 
 #: What argparse should read as a negative number, not an option: its own pattern misses
 #: exponents and inf/nan, so ``--step -1e-3`` ended in "expected one argument".
@@ -71,4 +72,22 @@ def add_fmus(parser: argparse.ArgumentParser, needed: str = "the FMUs it runs") 
     parser.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
 
 
-__all__ = ["Parser", "number", "positive", "finite", "count", "seed", "add_fmus"]
+def fmus_or_exit(args: argparse.Namespace, needed: Iterable[str]) -> Path:
+    """The FMU folder of ``args.fmus`` (:func:`cosim.runtime.fmudir.fmu_folder`) for a
+    ``python -m`` tool's main: a missing folder or FMU ends it with one line and exit code 2,
+    a failed build with one line and exit code 1 (as ``softarm`` does)."""
+    from cosim.runtime.build import BuildError, one_line
+    from cosim.runtime.fmudir import FmuFolderError, fmu_folder
+
+    try:
+        return fmu_folder(args.fmus, needed, quiet=args.quiet)
+    except FmuFolderError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except BuildError as exc:
+        print(f"error: building the FMUs failed: {one_line(exc)}", file=sys.stderr)
+        raise SystemExit(1) from None
+
+
+__all__ = ["Parser", "number", "positive", "finite", "count", "seed", "add_fmus",
+           "fmus_or_exit"]

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from cosim import cliargs
-from cosim.runtime.fmudir import fmu_folder, project_models
+from cosim.runtime.fmudir import project_models
 
 from .driver import run_campaign
 from .runner import study_loop
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     cliargs.add_fmus(parser, "every project FMU")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
-    fmu_dir = fmu_folder(args.fmus, project_models(), quiet=args.quiet)
+    fmu_dir = cliargs.fmus_or_exit(args, project_models())
     results = [measure(w, args.draws, args.stop, fmu_dir) for w in (1, 2)]
     projection = project(*results)
     if args.json:

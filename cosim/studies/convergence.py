@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from cosim import cliargs
-from cosim.runtime.fmudir import fmu_folder, project_models
+from cosim.runtime.fmudir import project_models
 from cosim.runtime.master import Master
 from cosim.studies import scenarios
 from cosim.studies.paper import TRANSIENT_END, tip_error
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     with contextlib.redirect_stdout(sys.stderr):  # build messages stay out of --json
-        fmu_dir = str(fmu_folder(args.fmus, project_models(), quiet=args.quiet))
+        fmu_dir = str(cliargs.fmus_or_exit(args, project_models()))
     results = run(fmu_dir, [int(s) for s in args.studies.split(",")], args.stop,
                   args.settings.split(","), args.workers)
     if args.json:
