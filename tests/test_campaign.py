@@ -430,3 +430,15 @@ def test_sobol_outputs_of_a_study_campaign(built_fmus, tmp_path):
     assert np.isfinite(table[["S1", "ST"]].to_numpy()).all()
     assert (out / "sobol.png").read_bytes()[:4] == b"\x89PNG"
     assert "## Sobol indices of rms_steady_m (sobol.csv)" in (out / "report.md").read_text()
+
+
+def test_a_quiet_campaign_keeps_its_progress_in_the_log_only(built_fmus, tmp_path, capsys):
+    """``--quiet``: nothing on stderr (no progress, no dashboard line); campaign.log still
+    has the progress lines."""
+    spec = write_spec(tmp_path, STATUS_SPEC.replace("samples = 10", "samples = 2"))
+    out = tmp_path / "quiet"
+    assert main(["campaign", str(spec), "--out", str(out), "--workers", "1", "--fmus",
+                 str(built_fmus), "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
+    log = (out / "campaign.log").read_text()
+    assert "dashboard: " in log and "campaign: 6/6 runs" in log

@@ -87,7 +87,7 @@ def run(args) -> int:
         fmu_dir = fmu_folder(args.fmus, models(*loop.systems.values()), quiet=args.quiet)
         outcome = run_campaign(spec, loop, fmu_dir, out, workers=args.workers,
                                scheduler=args.scheduler, resume=args.resume,
-                               log_every_s=args.log_every)
+                               log_every_s=args.log_every, quiet=args.quiet)
     except (SpecError, SchedulerError, FmuFolderError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

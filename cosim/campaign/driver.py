@@ -144,8 +144,10 @@ def _stderr(text: str) -> None:
 def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str | Path,
                  workers: int | None = None, scheduler: str | None = None,
                  resume: bool = False, log_every_s: float = 10.0,
-                 tty: bool | None = None, local_directory: str | None = None) -> Outcome:
+                 tty: bool | None = None, local_directory: str | None = None,
+                 quiet: bool = False) -> Outcome:
     """Run what is missing of the campaign into ``out``; returns the store and counts.
+    ``quiet``: no progress on stderr (``campaign.log`` still gets every line).
 
     Everything that can be refused is checked before anything is written: the spec against
     the FMUs, ``out`` against ``resume``, the scheduler's address (SpecError, SchedulerError).
@@ -163,13 +165,13 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
     client, cluster = _client(workers, scheduler, local_directory) if todo else (None, None)
     out.mkdir(parents=True, exist_ok=True)
     (out / SPEC_RECORD).write_text(json.dumps(fingerprint(spec), indent=1) + "\n")
-    progress = ProgressLog(out / LOG, len(todo), _stderr, log_every_s, tty)
+    progress = ProgressLog(out / LOG, len(todo), None if quiet else _stderr, log_every_s, tty)
     try:
         if todo:
             progress.line(f"campaign {spec.source}: {len(todo)} runs to do "
                           f"({len(everything) - len(todo)} already in {out})", always=True)
             _submit(client, todo, spec, loop, targets, fmu_blobs(loop, fmu_dir), store,
-                    progress, tty)
+                    progress, tty and not quiet)
     finally:
         if client is not None:
             client.close()
