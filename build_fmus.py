@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 """Build every FMU script components/fmus/<Name>.py into fmus/<Name>.fmu.
 
-    python build_fmus.py [Name ...] [-o DIR] [--no-validate]
+    python build_fmus.py [Name ...] [--out DIR] [--no-validate] [--quiet]
+
+(``-o`` is an alias of ``--out``; a relative DIR is taken relative to the working directory.)
 
 The logic lives in cosim/runtime/build.py (also behind ``softarm build``); ``build_all`` is
 re-exported.
