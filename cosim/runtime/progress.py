@@ -52,14 +52,19 @@ class Progress:
                         + " {unit} [{elapsed}<{remaining}]",
                         ncols=None if self.tty else 80)
 
+    @property
+    def done(self) -> float:
+        """The units done so far."""
+        return self.bar.n
+
     def update(self, n: float = 1) -> None:
         """``n`` more units done."""
         self.bar.update(n)
 
     def reach(self, done: float) -> None:
         """``done`` units done in all (never moves back)."""
-        if done > self.bar.n:
-            self.bar.update(done - self.bar.n)
+        if done > self.done:
+            self.bar.update(done - self.done)
 
     def note(self, text: str, file: TextIO | None = None) -> None:
         """Print ``text`` (stdout by default) without breaking the bar on a terminal."""

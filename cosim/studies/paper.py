@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import math
 import multiprocessing
 import os
@@ -256,10 +257,12 @@ def _run_tasks(tasks: list[tuple], jobs: int,
     if jobs <= 1:
         outcomes: list[RunOutcome] = []
         for slot, task in enumerate(tasks):
-            def on_time(t: float, before: float = progress.bar.n if progress else 0.0):
-                progress.reach(before + t)
+            on_time = None
+            if progress is not None:  # this run's time on top of the runs before it
+                on_time = functools.partial(lambda before, t: progress.reach(before + t),
+                                            progress.done)
             try:
-                outcomes.append(_worker((slot, task), on_time if progress else None))
+                outcomes.append(_worker((slot, task), on_time))
             except KeyboardInterrupt:
                 break
             if outcomes[-1].status == "interrupted":
@@ -278,11 +281,11 @@ def _run_tasks(tasks: list[tuple], jobs: int,
     interrupted = stuck = False
     try:
         futures = [pool.submit(_worker, (slot, t)) for slot, t in enumerate(tasks)]
-        while wait(futures, timeout=POLL_S).not_done:
+        pending = futures
+        while pending:
+            pending = wait(futures, timeout=POLL_S).not_done
             if progress is not None:
                 progress.reach(sum(clocks))
-        if progress is not None:
-            progress.reach(sum(clocks))
     except KeyboardInterrupt:
         interrupted = True
         stop_event.set()
