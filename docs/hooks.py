@@ -26,7 +26,7 @@ def _fmu_dir() -> Path:
         return Path(given)
     from cosim.runtime.registry import ensure_built
 
-    return ensure_built("fmus")
+    return ensure_built(Path(__file__).resolve().parents[1] / "fmus")  # the checkout's
 
 
 def _study_dir(config) -> Path | None:
@@ -46,7 +46,7 @@ def on_files(files, config):
     from cosim.docsite.fmu_reference import reference_page
     from cosim.runtime import build
 
-    builtin = build.fmu_scripts(build.project_root() / "components" / "fmus")
+    builtin = build.fmu_scripts(build.fmu_sources()[0])
     files.append(File.generated(config, "fmus.md",
                                 content=reference_page(_fmu_dir(), [s.stem for s in builtin])))
     folder = _study_dir(config)

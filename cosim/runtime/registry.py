@@ -88,7 +88,7 @@ def user_scripts() -> list[Path]:
 
 def scripts() -> dict[str, Path]:
     """FMU model name -> script, built-in ones first; ValueError on a repeated model name."""
-    builtin = build.fmu_scripts(build.project_root() / "components" / "fmus")
+    builtin = build.fmu_scripts(build.fmu_sources()[0])
     found: dict[str, Path] = {}
     for path in [*builtin, *user_scripts()]:
         if path.stem in found and found[path.stem] != path:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 from cosim.runtime import registry
 from cosim.runtime.system import ComponentSpec, Connection, SystemSpec, connect, vector
 from softarm.observer import gains_from_eps
+from softarm.sensor import DEFAULT_SEED
 
 UNCERTAIN_K, UNCERTAIN_D = 1020.0, 77.0  # the controllers' model in studies 2 and 4 (paper)
 _INDEXED = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\[(\d+)\]$")
@@ -190,7 +191,7 @@ def unconnected_inputs(system: SystemSpec) -> list[str]:
     return lines
 
 
-def system(number: int, controller: str, step: float = 1e-3, seed: int = 1,
+def system(number: int, controller: str, step: float = 1e-3, seed: int = DEFAULT_SEED,
            sigma_toward_initial: bool | None = None) -> SystemSpec:
     """The closed loop of ``controller`` in study ``number`` (instances: trajectory,
     controller, plant, and in study 4 sensor and observer). ``sigma_toward_initial``
