@@ -114,7 +114,6 @@ def _write_manifest(path: Path, data: dict) -> None:
 
 
 def _export_ssp(args) -> int:
-    from cosim.runtime import registry
     from cosim.runtime.outputs import OutputError, check_file
     from cosim.runtime.ssp import write_ssp
     from cosim.studies import scenarios
