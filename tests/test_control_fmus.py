@@ -146,7 +146,7 @@ def test_non_finite_inputs_are_errors_naming_the_variable(built_fmus, name, vari
     ("KinematicController", {"K_kin[1]": 0.0}, "K_kin[1] = 0.0 must be a finite number > 0"),
     ("HighGainObserver", {"g1": 0.0}, "g1 = 0.0 must be a finite number > 0"),
     ("HighGainObserver", {"D[2]": -1.0}, "D[2] = -1.0 must be >= 0"),
-    ("Sensor", {"noise_std": -1e-4}, "noise_std[1] = -0.0001 must be a finite number >= 0"),
+    ("Sensor", {"noise_std": -1e-4}, "noise_std = -0.0001 must be a finite number >= 0"),
     ("TrajectoryGenerator", {"centre[3]": -0.2}, "tip z = -0.2 m must be > 0"),
 ])
 def test_bad_parameters_are_refused_with_their_name_and_value(built_fmus, name, values, message):

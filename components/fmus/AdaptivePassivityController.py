@@ -11,11 +11,11 @@ class AdaptivePassivityController(ControllerBlock):
     """Adaptive passivity control: tau = M a + C v + G + Y theta_hat - K_G r, theta_hat adapted."""
 
     def declare_gains(self):
-        self.parameter("Lambda", [100.0] * 3, "1/s", "error filter gain")
-        self.parameter("K_G", [10.0] * 3, "N.s/m", "gain on the filtered error r")
-        self.parameter("gamma", [1e5] * 3, "1",
+        self.gain("Lambda", [100.0] * 3, "1/s", "error filter gain")
+        self.gain("K_G", [10.0] * 3, "N.s/m", "gain on the filtered error r")
+        self.gain("gamma", [1e5] * 3, "1",
                        "adaptation gain multiplying Y^T r (the paper's Gamma^-1)")
-        self.parameter("sigma", [0.0] * 3, "1/s", "sigma-modification constant (0: off)")
+        self.gain("sigma", [0.0] * 3, "1/s", "sigma-modification constant (0: off)")
         self.boolean_parameter("sigma_toward_initial", False,
                                "leak toward the initial estimates instead of toward 0 (paper)")
         self.output("theta_hat", np.concatenate([DEFAULTS.K, DEFAULTS.D]), "1",

@@ -7,6 +7,7 @@ from softarm.blocks import (
     declare_model_parameters,
     model_parameters,
 )
+from softarm.bounds import BOUNDS
 from softarm.fmi import BlockSlave, StepRejected
 from softarm.integrator import IntegrationError
 from softarm.kinematics import inverse_kinematics
@@ -29,8 +30,10 @@ class HighGainObserver(BlockSlave):
         self.input("tau", np.zeros(3), "N", "actuator force applied to the plant")
         self.input("h", np.zeros(3), "N", "hysteresis force (used when use_hysteresis)")
         declare_model_parameters(self, whose="the observer's nominal model")
-        self.parameter("g1", _G1, "1/s", "gain on y - q_hat in q_hat' (default 2/eps, eps 2 ms)")
-        self.parameter("g2", _G2, "1/s2", "gain on y - q_hat in qd_hat' (default 1/eps^2)")
+        self.parameter("g1", _G1, "1/s", "gain on y - q_hat in q_hat' (default 2/eps, eps 2 ms)",
+                       bound=BOUNDS["g1"])
+        self.parameter("g2", _G2, "1/s2", "gain on y - q_hat in qd_hat' (default 1/eps^2)",
+                       bound=BOUNDS["g2"])
         self.boolean_parameter("use_hysteresis", False,
                                "the nominal model subtracts the input h (study 4's ideal case)")
         declare_integration_parameters(self, 1e-3, "m and m/s")

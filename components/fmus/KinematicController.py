@@ -10,7 +10,7 @@ class KinematicController(ControllerBlock):
     tau_depends_on = ("q_d[i]", "q[i]")
 
     def declare_gains(self):
-        self.parameter("K_kin", [1e5] * 3, "N/m",
+        self.gain("K_kin", [1e5] * 3, "N/m",
                        "proportional gain (MODEL.md default 1e5: static error below 2 %)")
 
     def gain_names(self):

@@ -11,8 +11,8 @@ class PDFLController(ControllerBlock):
     tau_depends_on = ("q_d", "qd_d", "qdd_d", "q", "qd", "h[i]")
 
     def declare_gains(self):
-        self.parameter("Kp", [1e4] * 3, "1/s2", "proportional gain (omega^2)")
-        self.parameter("Kd", [200.0] * 3, "1/s", "derivative gain (2 omega)")
+        self.gain("Kp", [1e4] * 3, "1/s2", "proportional gain (omega^2)")
+        self.gain("Kd", [200.0] * 3, "1/s", "derivative gain (2 omega)")
         self.boolean_parameter("hysteresis_compensation", False,
                                "add the measured hysteresis force h to tau (Eq. 19)")
 

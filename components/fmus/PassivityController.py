@@ -8,8 +8,8 @@ class PassivityController(ControllerBlock):
     """Passivity control: tau = M a + C v + G + K_hat q + D_hat v - K_G r."""
 
     def declare_gains(self):
-        self.parameter("Lambda", [100.0] * 3, "1/s", "error filter gain")
-        self.parameter("K_G", [10.0] * 3, "N.s/m", "gain on the filtered error r")
+        self.gain("Lambda", [100.0] * 3, "1/s", "error filter gain")
+        self.gain("K_G", [10.0] * 3, "N.s/m", "gain on the filtered error r")
 
     def gain_names(self):
         return ["Lambda", "K_G"]

@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from softarm.bounds import BOUNDS
 from softarm.fmi import BlockSlave
 from softarm.sensor import NoisySensor
 
@@ -12,8 +13,10 @@ class Sensor(BlockSlave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.input("q", np.zeros(3), "m", "true actuator lengths")
-        self.parameter("noise_std", 1e-4, "m", "standard deviation per actuator per sample")
-        self.integer_parameter("seed", 0, "seed of the PCG64 noise generator")
+        self.parameter("noise_std", 1e-4, "m", "standard deviation per actuator per sample",
+                       bound=BOUNDS["noise_std"])
+        self.integer_parameter("seed", 0, "seed of the PCG64 noise generator",
+                               bound=BOUNDS["seed"])
         self.output("y", np.zeros(3), "m", "measured actuator lengths",
                     depends_on=["q[i]", "noise_std", "seed"])
         self.sensor = NoisySensor(0.0, 0)

@@ -4,6 +4,7 @@ Rosenbrock-W method (ROS34PW2 under error control by default)."""
 import numpy as np
 
 from softarm.blocks import declare_integration_parameters
+from softarm.bounds import BOUNDS
 from softarm.fmi import BlockSlave, StepRejected
 from softarm.integrator import IntegrationError
 from softarm.kinematics import inverse_kinematics, tip_position
@@ -19,15 +20,17 @@ class SoftArmPlant(BlockSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        p = _DEFAULTS
+        p, b = _DEFAULTS, BOUNDS
         self.input("tau", np.zeros(3), "N", "actuator force (held over the step)")
-        self.parameter("K", p.K, "N/m", "actuator stiffness")
-        self.parameter("D", p.D, "N.s/m", "actuator damping")
-        self.parameter("m", p.m, "kg", "mass of the section")
-        self.parameter("L0", p.L0, "m", "nominal length")
-        self.parameter("r", p.r, "m", "radius of the actuators around the backbone")
+        self.parameter("K", p.K, "N/m", "actuator stiffness", bound=b["K"])
+        self.parameter("D", p.D, "N.s/m", "actuator damping", bound=b["D"])
+        self.parameter("m", p.m, "kg", "mass of the section", bound=b["m"])
+        self.parameter("L0", p.L0, "m", "nominal length", bound=b["L0"])
+        self.parameter("r", p.r, "m", "radius of the actuators around the backbone",
+                       bound=b["r"])
         self.parameter("Ixx", p.Ixx, "kg.m2",
-                       "slice inertia about x (Izz = 2 Ixx); default m r^2/4 of the defaults")
+                       "slice inertia about x (Izz = 2 Ixx); default m r^2/4 of the defaults",
+                       bound=b["Ixx"])
         self.parameter("g", p.g, "m/s2", "z component of gravity (gravity acts along -z)")
         self.parameter("alpha_h", p.alpha_h[0], "N/m", "Bouc-Wen alpha")
         self.parameter("beta_h", p.beta_h[0], "1/m", "Bouc-Wen beta")

@@ -5,6 +5,7 @@ import math
 import numpy as np
 
 from softarm.blocks import DEFAULTS
+from softarm.bounds import BOUNDS
 from softarm.fmi import BlockSlave
 from softarm.trajectory import CIRCLE, HOLD, TipPath
 
@@ -22,8 +23,10 @@ class TrajectoryGenerator(BlockSlave):
         self.parameter("centre", np.array(_PATH.centre), "m",
                        "circle centre: tip_d = centre + (R sin wt, R cos wt, 0)")
         self.parameter("tip_hold", np.array(_PATH.hold_tip), "m", "held tip in hold mode")
-        self.parameter("L0", DEFAULTS.L0, "m", "nominal length of the arm (inverse kinematics)")
-        self.parameter("r", DEFAULTS.r, "m", "actuator radius of the arm (inverse kinematics)")
+        self.parameter("L0", DEFAULTS.L0, "m", "nominal length of the arm (inverse kinematics)",
+                       bound=BOUNDS["L0"])
+        self.parameter("r", DEFAULTS.r, "m", "actuator radius of the arm (inverse kinematics)",
+                       bound=BOUNDS["r"])
         spec = ["hold", "radius", "rate", "centre", "tip_hold", "L0", "r"]
         ref = _PATH.reference(0.0, DEFAULTS.L0, DEFAULTS.r)
         self.output("q_d", ref.q_d, "m", "desired actuator lengths", depends_on=spec)
@@ -40,10 +43,7 @@ class TrajectoryGenerator(BlockSlave):
                        centre=tuple(self.centre.tolist()), hold_tip=tuple(self.tip_hold.tolist()))
 
     def validate_parameters(self):
-        path = self.make_path()
-        for name in ("L0", "r"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} = {getattr(self, name)} must be > 0")
+        path = self.make_path()  # L0 and r > 0: their declared bounds (checked before this)
         # the path must start above the base, with a finite reference (rate = 1e200 gives
         # qdd_d = inf): checked at the start time
         ref, tip = path.reference_and_tip(self.start_time, self.L0, self.r)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .bounds import BOUNDS
 from .controllers import Controller, Reference, Saturation
 from .fmi import BlockSlave
 from .integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS34PW2, METHODS
@@ -21,13 +22,13 @@ DEFAULTS = ArmParameters()
 def declare_model_parameters(block: BlockSlave, prefix: str = "", stiffness_name="K",
                              damping_name="D", whose="the controller's model") -> None:
     """The arm parameters of a block's own model (defaults: the plant's, i.e. the paper's)."""
-    p = DEFAULTS
-    block.parameter(stiffness_name, p.K, "N/m", f"stiffness of {whose}")
-    block.parameter(damping_name, p.D, "N.s/m", f"damping of {whose}")
-    block.parameter("m", p.m, "kg", f"mass of {whose}")
-    block.parameter("L0", p.L0, "m", f"nominal length of {whose}")
-    block.parameter("r", p.r, "m", f"actuator radius of {whose}")
-    block.parameter("Ixx", p.Ixx, "kg.m2", f"slice inertia of {whose}")
+    p, b = DEFAULTS, BOUNDS
+    block.parameter(stiffness_name, p.K, "N/m", f"stiffness of {whose}", bound=b["K"])
+    block.parameter(damping_name, p.D, "N.s/m", f"damping of {whose}", bound=b["D"])
+    block.parameter("m", p.m, "kg", f"mass of {whose}", bound=b["m"])
+    block.parameter("L0", p.L0, "m", f"nominal length of {whose}", bound=b["L0"])
+    block.parameter("r", p.r, "m", f"actuator radius of {whose}", bound=b["r"])
+    block.parameter("Ixx", p.Ixx, "kg.m2", f"slice inertia of {whose}", bound=b["Ixx"])
     block.parameter("g", p.g, "m/s2", f"z component of gravity in {whose}")
 
 
@@ -36,14 +37,17 @@ def declare_integration_parameters(block: BlockSlave, max_step: float, state_uni
     """``method``, ``rtol``, ``atol`` and ``max_step`` of a block that integrates a stiff
     state (the plant, the observer): see ``softarm.integrator``."""
     block.integer_parameter("method", METHOD_ROS34PW2, "integrator: " + "; ".join(
-        f"{k} = {v}" for k, v in METHODS.items()))
+        f"{k} = {v}" for k, v in METHODS.items()), bound=BOUNDS["method"])
     block.parameter("rtol", DEFAULT_RTOL, "1",
-                    "relative tolerance of each internal step's local error (ROS34PW2)")
+                    "relative tolerance of each internal step's local error (ROS34PW2)",
+                    bound=BOUNDS["rtol"])
     block.parameter("atol", DEFAULT_ATOL, "",
                     f"absolute tolerance of each internal step's local error, in each state's "
-                    f"own unit ({state_units}) (ROS34PW2)")
+                    f"own unit ({state_units}) (ROS34PW2)", bound=BOUNDS["atol"])
     block.parameter("max_step", max_step, "s",
-                    "largest internal step (ROS34PW2: a cap; ROS2: the fixed substep)")
+                    "largest internal step (ROS34PW2: a cap; ROS2: the fixed substep)",
+                    bound=BOUNDS["max_step"])
+    block.default_experiment.tolerance = DEFAULT_RTOL  # the hosts' default: the FMU's own
 
 
 def model_parameters(block: BlockSlave, stiffness_name="K", damping_name="D",
@@ -81,8 +85,9 @@ class ControllerBlock(BlockSlave):
             self.input("h", q0, "N", "hysteresis force (for hysteresis compensation)")
         declare_model_parameters(self, stiffness_name="K_hat", damping_name="D_hat")
         sat = Saturation()
-        self.parameter("tau_min", sat.tau_min, "N", "lower force bound (actuators push only)")
-        self.parameter("tau_max", sat.tau_max, "N", "upper force bound")
+        self.parameter("tau_min", sat.tau_min, "N",
+                       "lower force bound (actuators push only); tunable", tunable=True)
+        self.parameter("tau_max", sat.tau_max, "N", "upper force bound; tunable", tunable=True)
         self.declare_gains()
         self.output("tau", np.zeros(3), "N", "actuator force command",
                     depends_on=[*self.tau_depends_on, "K_hat", "D_hat", "m", "L0", "r", "Ixx",
@@ -91,7 +96,13 @@ class ControllerBlock(BlockSlave):
 
     # -- what each law adds ------------------------------------------------------------
     def declare_gains(self) -> None:
+        """Declare the law's parameters (gains: ``self.gain(...)``) and extra outputs."""
         raise NotImplementedError
+
+    def gain(self, name: str, value, unit: str, description: str) -> None:
+        """A tunable 3-vector gain with its range from ``softarm.bounds``."""
+        self.parameter(name, value, unit, description + "; tunable", tunable=True,
+                       bound=BOUNDS[name])
 
     def gain_names(self) -> list[str]:
         raise NotImplementedError
@@ -111,6 +122,13 @@ class ControllerBlock(BlockSlave):
 
     def initialize(self):
         self.controller = self.make_controller()
+
+    def tune(self):
+        # new gains or limits from this communication point on; the adaptive estimates
+        # (the law's state) carry over
+        state = self.controller.state()
+        self.controller = self.make_controller()
+        self.controller.set_state(state)
 
     def reference(self) -> Reference:
         return Reference(self.q_d, self.qd_d, self.qdd_d)

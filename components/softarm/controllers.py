@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .bounds import BOUNDS
 from .dynamics import ArmDynamics
 from .parameters import ArmParameters
 
@@ -112,19 +113,10 @@ class Controller:
         """Integrate internal state over ``interval`` s with the inputs held (ZOH)."""
 
 
-def _positive(name: str, value) -> np.ndarray:
+def _gain(name: str, value) -> np.ndarray:
+    """A 3-vector gain, checked against its range in ``softarm.bounds``."""
     value = np.array(np.broadcast_to(np.asarray(value, float), (3,)))
-    for i, v in enumerate(value):
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"{name}[{i + 1}] = {v} must be a finite number > 0")
-    return value
-
-
-def _non_negative(name: str, value) -> np.ndarray:
-    value = np.array(np.broadcast_to(np.asarray(value, float), (3,)))
-    for i, v in enumerate(value):
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"{name}[{i + 1}] = {v} must be a finite number >= 0")
+    BOUNDS[name].check(name, value)
     return value
 
 
@@ -134,7 +126,7 @@ class KinematicController(Controller):
 
     def __init__(self, K_kin=1e5, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.K_kin = _positive("K_kin", K_kin)
+        self.K_kin = _gain("K_kin", K_kin)
 
     def raw_force(self, ref, q, qd, h):
         return self.K_kin * (ref.q_d - q)
@@ -146,7 +138,7 @@ class PDFLController(Controller):
     def __init__(self, Kp=1e4, Kd=200.0, hysteresis_compensation: bool = False,
                  **kwargs) -> None:
         super().__init__(**kwargs)
-        self.Kp, self.Kd = _positive("Kp", Kp), _positive("Kd", Kd)
+        self.Kp, self.Kd = _gain("Kp", Kp), _gain("Kd", Kd)
         self.hysteresis_compensation = bool(hysteresis_compensation)
 
     def raw_force(self, ref, q, qd, h):
@@ -176,9 +168,9 @@ class AdaptivePassivityController(Controller):
     def __init__(self, Lambda=100.0, K_G=10.0, gamma=1e5, sigma=0.0,
                  sigma_mode: str = SIGMA_TO_ZERO, theta_0=None, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.Lambda, self.K_G = _positive("Lambda", Lambda), _positive("K_G", K_G)
-        self.gamma = _non_negative("gamma", gamma)
-        self.sigma = _non_negative("sigma", sigma)
+        self.Lambda, self.K_G = _gain("Lambda", Lambda), _gain("K_G", K_G)
+        self.gamma = _gain("gamma", gamma)
+        self.sigma = _gain("sigma", sigma)
         if sigma_mode not in (SIGMA_TO_ZERO, SIGMA_TO_INITIAL):
             raise ValueError(f"sigma_mode = {sigma_mode!r} must be 'zero' or 'initial'")
         self.sigma_mode = sigma_mode

@@ -25,7 +25,17 @@ Variables
     array value) is exposed as ``name[1]`` .. ``name[n]`` and backed by ONE float numpy array
     ``self.name`` (update it in place or reassign it, both work). ``boolean_parameter`` and
     ``integer_parameter`` declare Boolean / Integer parameters. Parameters are ``fixed``
-    (settable until exitInitializationMode) unless ``tunable=True``.
+    (settable until exitInitializationMode) unless ``tunable=True``: a tunable parameter may
+    be set between steps; the next get* or doStep validates the parameters again and calls
+    the ``tune()`` hook, so the new value acts from that communication point on.
+
+Metadata (Reference-FMUs convention)
+    Every variable needs a description (the build fails without one). ``bound=`` (a
+    ``softarm.bounds.Bound``) gives a Real or Integer parameter its range: it is written as
+    ``min``/``max`` in the modelDescription and checked, with the bound's message, before
+    ``validate_parameters`` runs, so the XML and the refusal cannot disagree. Every unit gets
+    a ``BaseUnit`` (``softarm.units``); every FMU a DefaultExperiment (0 to 10 s in steps of
+    1 ms; a block that integrates adds its default ``rtol`` as the tolerance).
 
 Outputs and direct feedthrough
     ``output(..., depends_on=None)``: a state-like output, ``initial="exact"``, start = value,
@@ -48,8 +58,9 @@ Errors (never an exception out of an FMI entry point: pythonfmu turns those into
     - any other exception in a hook -> fmi2Error, log with time, type and message.
     pythonfmu itself can only return fmi2OK, fmi2Discard (do_step returned False) or fmi2Fatal.
     fmi2Error needs the status shim that the project's build puts in the FMU binary: the slave
-    reports the status to it with ctypes (see cosim/runtime/fmi_shim.c). Without the shim (Windows, or
-    using the class directly) errors are only logged; doStep still returns fmi2Discard.
+    reports the status to it with ctypes (see cosim/runtime/fmi_shim.c). Without the shim
+    (Windows, or using the class directly) errors are only logged; doStep still returns
+    fmi2Discard.
     Log lines appear only if the master instantiates with loggingOn. The worst status of the
     last failing call is also kept in ``self.last_error = (status, message)``.
 
@@ -108,7 +119,9 @@ from pythonfmu import (
 )
 from pythonfmu.enums import Fmi2Status
 
+from .bounds import Bound
 from .fmustate import FmuState, StateFormatError, check_like, decode, encode, freeze, non_finite
+from .units import base_unit
 
 __all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment"]
 
@@ -138,6 +151,8 @@ _ALLOWED = {
     **{f"fmi2Get{t}": _GETTERS for t in ("Real", "Integer", "Boolean", "String")},
     **{f"fmi2Set{t}": _SETTERS for t in ("Real", "Integer", "Boolean", "String")},
 }
+#: every FMU's DefaultExperiment (s): the studies' horizon and communication step
+DEFAULT_START, DEFAULT_STOP, DEFAULT_STEP = 0.0, 10.0, 1e-3
 TIME_TOLERANCE = 1e-12  # relative to max(1 s, |t|): hosts round t_k = t0 + k h differently
 
 
@@ -159,6 +174,14 @@ def _fmt(value) -> str:
     if isinstance(value, np.ndarray):
         return "[" + ", ".join(f"{v:.6g}" for v in value.tolist()) + "]"
     return f"{value:.6g}" if isinstance(value, float) else repr(value)
+
+
+def _set_range(element, bound: Bound) -> None:
+    """``min``/``max`` of a Real or Integer element from ``bound`` (repr: exact doubles)."""
+    for attribute, value in (("min", bound.min), ("max", bound.max)):
+        if value is not None:
+            element.set(attribute, repr(float(value)) if element.tag == "Real"
+                        else str(int(value)))
 
 
 def _model_guid(resources: str | None) -> str:
@@ -218,11 +241,13 @@ def _describe(exc: BaseException) -> str:
 class _Var:
     """Book-keeping of one FMI scalar: backing attribute, element index (-1 = scalar)."""
 
-    __slots__ = ("name", "attr", "index", "type", "causality", "unit", "depends_on", "fmi")
+    __slots__ = ("name", "attr", "index", "type", "causality", "unit", "depends_on", "fmi",
+                 "bound")
 
-    def __init__(self, name, attr, index, type_, causality, unit, depends_on):
+    def __init__(self, name, attr, index, type_, causality, unit, depends_on, bound=None):
         self.name, self.attr, self.index, self.type = name, attr, index, type_
         self.causality, self.unit, self.depends_on = causality, unit, depends_on
+        self.bound: Bound | None = bound
         self.fmi = None  # the pythonfmu ScalarVariable
 
 
@@ -260,6 +285,7 @@ class BlockSlave(Fmi2Slave):
         self.start_time = 0.0
         self.stop_time: float | None = None
         self.last_error: tuple[Fmi2Status, str] | None = None
+        self.default_experiment = DefaultExperiment(DEFAULT_START, DEFAULT_STOP, DEFAULT_STEP)
 
     #: the most internal substeps one doStep may take (see ``substeps``)
     max_substeps: int = 10_000
@@ -269,23 +295,27 @@ class BlockSlave(Fmi2Slave):
         return self._phase >= STEPPING
 
     # ------------------------------------------------------------------ declarations
-    def parameter(self, name, value, unit="", description="", size=None, *, tunable=False):
-        """Real parameter (vector if ``size`` is given or ``value`` is an array)."""
+    def parameter(self, name, value, unit="", description="", size=None, *, tunable=False,
+                  bound: Bound | None = None):
+        """Real parameter (vector if ``size`` is given or ``value`` is an array); ``bound``:
+        its range, written as min/max and checked (module doc)."""
         if isinstance(value, bool):
             raise TypeError(f"{name}: use boolean_parameter() for a Boolean parameter")
         var = Fmi2Variability.tunable if tunable else Fmi2Variability.fixed
         self._declare("Real", name, value, unit, description, size, Fmi2Causality.parameter,
-                      var, Fmi2Initial.exact, 1 if tunable else 2)
+                      var, Fmi2Initial.exact, 1 if tunable else 2, bound=bound)
 
     def boolean_parameter(self, name, value, description="", *, tunable=False):
         var = Fmi2Variability.tunable if tunable else Fmi2Variability.fixed
         self._declare("Boolean", name, bool(value), "", description, None,
                       Fmi2Causality.parameter, var, Fmi2Initial.exact, 1 if tunable else 2)
 
-    def integer_parameter(self, name, value, description="", *, tunable=False):
+    def integer_parameter(self, name, value, description="", *, tunable=False,
+                          bound: Bound | None = None):
         var = Fmi2Variability.tunable if tunable else Fmi2Variability.fixed
         self._declare("Integer", name, int(value), "", description, None,
-                      Fmi2Causality.parameter, var, Fmi2Initial.exact, 1 if tunable else 2)
+                      Fmi2Causality.parameter, var, Fmi2Initial.exact, 1 if tunable else 2,
+                      bound=bound)
 
     def input(self, name, value, unit="", description="", size=None):
         """Continuous Real input (vector if ``size`` is given or ``value`` is an array)."""
@@ -303,10 +333,14 @@ class BlockSlave(Fmi2Slave):
                       Fmi2Variability.continuous, initial, mode, depends_on)
 
     def _declare(self, type_, name, value, unit, description, size, causality, variability,
-                 initial, mode, depends_on=None):
+                 initial, mode, depends_on=None, bound=None):
         if not name.isidentifier() or name in self._attrs or hasattr(self, name):
             raise ValueError(f"variable name {name!r} is invalid, declared twice or clashes "
                              "with an attribute of the slave")
+        if not description:
+            raise ValueError(f"variable {name!r} has no description")
+        if bound is not None:
+            bound.check(name, value)  # the default itself must be inside its range
         if type_ == "Real":
             if size is None and np.ndim(value) > 0:
                 size = len(value)
@@ -319,7 +353,7 @@ class BlockSlave(Fmi2Slave):
         cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[type_]
         for index in range(-1, 0) if size is None else range(size):
             fmi_name = name if index < 0 else f"{name}[{index + 1}]"
-            v = _Var(fmi_name, name, index, type_, causality, unit, depends_on)
+            v = _Var(fmi_name, name, index, type_, causality, unit, depends_on, bound)
             v.fmi = cls(fmi_name, causality=causality, description=description or None,
                         variability=variability, initial=initial,
                         getter=self._getter(name, index), setter=self._setter(name, index))
@@ -354,6 +388,10 @@ class BlockSlave(Fmi2Slave):
 
     def compute_outputs(self) -> None:
         """Update the outputs from inputs, parameters and state (no state change)."""
+
+    def tune(self) -> None:
+        """A tunable parameter changed between steps and the parameters validate: make the
+        new values act (e.g. rebuild the law, keeping its state)."""
 
     def step(self, t: float, h: float) -> None:
         """Advance the state from t to t + h. Raise StepRejected to reject the step."""
@@ -401,15 +439,38 @@ class BlockSlave(Fmi2Slave):
                           f" (FMI 2.0 co-simulation state machine); nothing changed")
         return True
 
+    def _check_bounds(self) -> None:
+        """ValueError with the bound's message for the first parameter outside its range."""
+        for v in self._decl:
+            if v.bound is not None:
+                value = getattr(self, v.attr)
+                v.bound.check(v.name, value if v.index < 0 else value[v.index])
+
+    def _validate(self) -> None:
+        self._check_bounds()
+        self.validate_parameters()
+
     def _check_parameters(self, where: str) -> bool:
         try:
-            self.validate_parameters()
+            self._validate()
         except Exception as exc:
             self._params_invalid = self._check_params = True
             text = str(exc) if isinstance(exc, ValueError) else _describe(exc)
             self._fail(ERROR, f"{where}: invalid parameters: {text}")
             return False
         self._params_invalid = self._check_params = False
+        return True
+
+    def _retune(self, where: str) -> bool:
+        """Validate the parameters after a tunable one changed, then ``tune()``."""
+        if not self._check_parameters(where):
+            return False
+        try:
+            self.tune()
+        except Exception as exc:
+            self._check_params = True
+            self._fail(ERROR, f"{where}: {_describe(exc)}")
+            return False
         return True
 
     def _output_attrs(self, state_only: bool = False) -> list[str]:
@@ -541,7 +602,7 @@ class BlockSlave(Fmi2Slave):
         if problem is not None:
             self._fail(ERROR, f"fmi2DoStep: calling sequence: {problem}; nothing changed")
             return False
-        if self._check_params and not self._check_parameters(f"fmi2DoStep: t = {t:.9g}"):
+        if self._check_params and not self._retune(f"fmi2DoStep: t = {t:.9g}"):
             return False
         where = f"fmi2DoStep: t = {t:.9g}, h = {h:.3g}"
         n = self.substeps(h)
@@ -629,11 +690,13 @@ class BlockSlave(Fmi2Slave):
         In initialization mode, ``initialize()`` runs first (if the parameters validate), so
         that state outputs derived from parameters are valid before exitInitializationMode.
         """
+        if self._initialized and self._check_params and not self._retune(where):
+            return  # outputs keep their values; the error names the parameter
         saved = self._save_outputs()
         try:
             if not self._initialized:
                 try:
-                    self.validate_parameters()
+                    self._validate()
                 except Exception:
                     pass  # reported at exitInitializationMode
                 else:
@@ -809,10 +872,12 @@ class BlockSlave(Fmi2Slave):
             assert sv.get("name") == v.name
             if v.type == "Real" and v.unit:
                 sv.find("Real").set("unit", v.unit)
+            if v.bound is not None:
+                _set_range(sv.find(v.type), v.bound)
         if units:
             defs = Element("UnitDefinitions")
             for unit in units:
-                SubElement(defs, "Unit", name=unit)
+                SubElement(SubElement(defs, "Unit", name=unit), "BaseUnit", base_unit(unit))
             root.insert(list(root).index(root.find("CoSimulation")) + 1, defs)
 
         structure = root.find("ModelStructure")

@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from .bounds import BOUNDS
 from .dynamics import ArmDynamics
 from .integrator import (
     DEFAULT_ATOL,
@@ -71,9 +72,7 @@ class HighGainObserver:
         self.g1 = default_g1 if g1 is None else float(g1)
         self.g2 = default_g2 if g2 is None else float(g2)
         for name in ("g1", "g2"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v} must be a finite number > 0")
+            BOUNDS[name].check(name, getattr(self, name))
         check_integration_settings(method, rtol, atol, max_step)
         self.model = ArmDynamics(model_params or ArmParameters(hysteresis=False))
         self.use_hysteresis = bool(use_hysteresis)

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from .bounds import BOUNDS
+
 #: The paper's initial tip position (m): the arm starts at rest here (MODEL.md).
 INITIAL_TIP = (-0.0990, -0.0017, 0.1067)
 
@@ -64,13 +66,11 @@ class ArmParameters:
                 label = f"{f.name}[{i + 1}]" if np.ndim(value) else f.name
                 if not math.isfinite(float(v)):
                     found.append(f"{label} = {v} is not finite")
-        for name in ("m", "L0", "r"):
-            if math.isfinite(getattr(self, name)) and getattr(self, name) <= 0:
-                found.append(f"{name} = {getattr(self, name)} must be > 0")
-        if math.isfinite(self.Ixx) and self.Ixx < 0:
-            found.append(f"Ixx = {self.Ixx} must be >= 0")
-        for name in ("K", "D"):
-            for i, v in enumerate(getattr(self, name)):
-                if v < 0:
-                    found.append(f"{name}[{i + 1}] = {v} must be >= 0")
+        # the ranges of softarm.bounds (non-finite values are reported above)
+        for name in ("m", "L0", "r", "Ixx", "K", "D"):
+            value, bound = getattr(self, name), BOUNDS[name]
+            for i, v in enumerate(np.atleast_1d(value).tolist()):
+                label = f"{name}[{i + 1}]" if np.ndim(value) else name
+                if math.isfinite(v) and not bound.contains(v):
+                    found.append(bound.message(label, v))
         return found

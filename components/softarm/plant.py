@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .bounds import BOUNDS
 from .dynamics import ArmDynamics
 from .hysteresis import lane_rate, lane_slopes
 from .integrator import (
@@ -66,12 +67,10 @@ class Advanced(NamedTuple):
 
 def check_integration_settings(method: int, rtol: float, atol: float, max_step: float) -> None:
     """ValueError naming the first invalid integration parameter (the FMUs' messages)."""
-    if method not in METHODS:
-        choices = ", ".join(f"{k} ({v})" for k, v in METHODS.items())
-        raise ValueError(f"method = {method} is not one of {choices}")
+    if method not in METHODS:  # also refuses 1.5, which the range of bounds.METHOD holds
+        raise ValueError(BOUNDS["method"].message("method", method))
     for name, value in (("max_step", max_step), ("rtol", rtol), ("atol", atol)):
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{name} = {value} must be a finite number > 0")
+        BOUNDS[name].check(name, value)
 
 
 class SoftArmModel:

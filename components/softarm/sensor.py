@@ -7,19 +7,18 @@ standard deviation passes q through exactly (no generator call changes y).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from .bounds import BOUNDS
 
 
 class NoisySensor:
     """Args: std (m, per actuator, per sample, >= 0; default 1e-4 per MODEL.md); seed."""
 
     def __init__(self, std=1e-4, seed: int = 0) -> None:
+        BOUNDS["noise_std"].check("noise_std", std)  # as given: a number or per actuator
         std = np.array(np.broadcast_to(np.asarray(std, float), (3,)))
-        for i, v in enumerate(std):
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"noise_std[{i + 1}] = {v} must be a finite number >= 0")
+        BOUNDS["seed"].check("seed", int(seed))
         self.std = std
         self.seed = int(seed)
         self._rng = np.random.Generator(np.random.PCG64(self.seed))
