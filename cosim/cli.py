@@ -3,7 +3,8 @@
     softarm build [NAME ...] [-o DIR]
     softarm run SYSTEM.ssp [--ordering feedthrough|jacobi] [--step H] [--stop T] [--out DIR]
     softarm study N|all [--out DIR] [--step H] [--controllers a,b]
-    softarm export-ssp --study N --controller C --out FILE.ssp
+    softarm export-ssp --study N --controller C --out FILE.ssp [--embed-parameters]
+    softarm export-fmu --study N --controller C --out FILE.fmu
     softarm openloop [--out DIR]
     softarm bench [--json]
     softarm stability --study N --controller C [--step H] [--out DIR] [--json]
@@ -115,11 +116,47 @@ def _export_ssp(args) -> int:
         return _user_error(str(exc))
     fmu_dir = build.ensure_built(args.fmus)
     try:
-        path = write_ssp(system, fmu_dir, out)
+        path = write_ssp(system, fmu_dir, out, embed_parameters=args.embed_parameters)
     except OSError as exc:
         return _user_error(f"--out {out}: cannot write there ({exc.strerror or exc})")
-    print(f"wrote {path} ({system.description})")
+    print(f"wrote {path} ({system.description}"
+          f"{'; parameters built into the FMUs' if args.embed_parameters else ''})")
     return 0
+
+
+def _export_fmu(args) -> int:
+    """``softarm export-fmu``: the study's loop as one co-simulation FMU (issue #12.5)."""
+    from cosim.runtime.container import ContainerError, write_container
+    from cosim.runtime.outputs import OutputError, check_file
+    from cosim.studies import scenarios
+
+    try:
+        system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
+                                  sigma_toward_initial=args.sigma_toward_initial or None)
+        out = check_file(args.out)
+    except (ValueError, OutputError) as exc:
+        return _user_error(str(exc))
+    fmu_dir = build.ensure_built(args.fmus)
+    try:
+        path = write_container(system, fmu_dir, out)
+    except ContainerError as exc:
+        return _user_error(str(exc))
+    except OSError as exc:
+        return _user_error(f"--out {out}: cannot write there ({exc.strerror or exc})")
+    print(f"wrote {path} ({system.description}; one FMU, outputs named instance.variable, "
+          f"step {system.step:g} s)")
+    return 0
+
+
+def _loop_arguments(p) -> None:
+    """The options that name a study's loop (export-ssp, export-fmu)."""
+    p.add_argument("--study", type=cliargs.count, required=True)
+    p.add_argument("--controller", required=True)
+    p.add_argument("--step", type=cliargs.positive, default=1e-3)
+    p.add_argument("--seed", type=cliargs.seed, default=1, help="noise seed (study 4), >= 0")
+    p.add_argument("--sigma-toward-initial", action="store_true",
+                   help="variant: sigma modification leaks toward the initial estimates")
+    p.add_argument("--fmus", default="fmus")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -146,15 +183,17 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=studies.run)
 
     p = sub.add_parser("export-ssp", help="write the SSP system file of a study's loop")
-    p.add_argument("--study", type=cliargs.count, required=True)
-    p.add_argument("--controller", required=True)
+    _loop_arguments(p)
     p.add_argument("--out", required=True, help="FILE.ssp")
-    p.add_argument("--step", type=cliargs.positive, default=1e-3)
-    p.add_argument("--seed", type=cliargs.seed, default=1, help="noise seed (study 4), >= 0")
-    p.add_argument("--sigma-toward-initial", action="store_true",
-                   help="variant: sigma modification leaks toward the initial estimates")
-    p.add_argument("--fmus", default="fmus")
+    p.add_argument("--embed-parameters", action="store_true",
+                   help="also build the parameter values into the FMUs' start values, for "
+                        "hosts that ignore ParameterSets")
     p.set_defaults(func=_export_ssp)
+
+    p = sub.add_parser("export-fmu", help="write a study's loop as one co-simulation FMU")
+    _loop_arguments(p)
+    p.add_argument("--out", required=True, help="FILE.fmu")
+    p.set_defaults(func=_export_fmu)
 
     p = sub.add_parser("openloop", help="run the plant FMU open loop; CSV and plot")
     openloop.add_arguments(p)

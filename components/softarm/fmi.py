@@ -184,17 +184,37 @@ def _set_range(element, bound: Bound) -> None:
                         else str(int(value)))
 
 
-def _model_guid(resources: str | None) -> str:
-    """The GUID in the modelDescription.xml next to ``resources`` ("" when there is none)."""
+def _model_description(resources: str | None) -> tuple[str, dict[str, tuple[str, str]]]:
+    """The GUID in the modelDescription.xml next to ``resources`` and the start values of
+    its parameters and inputs, ``name -> (type, text)`` ("" and {} when there is none)."""
     if not resources:
-        return ""
+        return "", {}
     try:
         from xml.etree.ElementTree import parse
 
-        path = os.path.join(os.path.dirname(resources), "modelDescription.xml")
-        return parse(path).getroot().get("guid") or ""
+        root = parse(os.path.join(os.path.dirname(resources), "modelDescription.xml")).getroot()
     except (OSError, SyntaxError):
-        return ""
+        return "", {}
+    starts = {}
+    for sv in root.iter("ScalarVariable"):
+        if sv.get("causality") in ("parameter", "input") and len(sv) and "start" in sv[0].attrib:
+            starts[sv.get("name")] = (sv[0].tag, sv[0].get("start"))
+    return root.get("guid") or "", starts
+
+
+_BOOLEAN_TEXT = {"true": True, "1": True, "false": False, "0": False}
+
+
+def _parse_start(type_: str, text: str):
+    """A start value of the modelDescription as a Python value; ValueError when it is not
+    one of ``type_``."""
+    if type_ == "Real":
+        return float(text)
+    if type_ == "Integer":
+        return int(text)
+    if text not in _BOOLEAN_TEXT:
+        raise ValueError(f"{text!r} is not a Boolean (true, false, 1, 0)")
+    return _BOOLEAN_TEXT[text]
 
 
 def _binary_path(resources: str, model_identifier: str) -> str:
@@ -278,7 +298,11 @@ class BlockSlave(Fmi2Slave):
         self._dirty = True  # outputs stale: compute_outputs() before the next get
         self._phase = INSTANTIATED
         self._time = 0.0  # s, where the next doStep must start
-        self._guid = _model_guid(self.resources)
+        # the FMU starts from the start values of its own modelDescription.xml: they equal
+        # the code's defaults unless the XML was rewritten (softarm export-ssp
+        # --embed-parameters), so hosts that only read the XML see what runs
+        self._guid, self._xml_starts = _model_description(self.resources)
+        self._start_problems: list[str] = []  # reported as invalid parameters
         self._outputs: tuple[list[str], list[str]] | None = None  # see _output_attrs
         self._check_params = False  # validate parameters before the next step
         self._params_invalid = False
@@ -348,6 +372,7 @@ class BlockSlave(Fmi2Slave):
                 value = float(value)
             else:
                 value = np.array(np.broadcast_to(np.asarray(value, dtype=float), (size,)))
+        value = self._xml_start(type_, name, value, size)
         setattr(self, name, value)
         self._attrs[name] = size
         cls = {"Real": Real, "Integer": Integer, "Boolean": Boolean}[type_]
@@ -364,6 +389,29 @@ class BlockSlave(Fmi2Slave):
             self._get[type_][vr] = (name, index)
             if mode is not None:
                 self._set[type_][vr] = (name, index, fmi_name, mode)
+
+    def _xml_start(self, type_, name, value, size):
+        """``value`` with the elements the modelDescription.xml gives another start."""
+        names = [name] if size is None else [f"{name}[{i + 1}]" for i in range(size)]
+        if not any(n in self._xml_starts for n in names):
+            return value
+        for i, n in enumerate(names):
+            if n not in self._xml_starts:
+                continue
+            xml_type, text = self._xml_starts[n]
+            try:
+                if xml_type != type_:
+                    raise ValueError(f"it is declared {xml_type}, the FMU's {n} is {type_}")
+                start = _parse_start(type_, text)
+            except ValueError as exc:
+                self._start_problems.append(f"modelDescription.xml: start of {n} = {text!r} "
+                                            f"is refused: {exc}")
+                continue
+            if size is None:
+                value = start
+            else:
+                value[i] = start
+        return value
 
     def _getter(self, attr, index):
         if index < 0:
@@ -447,6 +495,8 @@ class BlockSlave(Fmi2Slave):
                 v.bound.check(v.name, value if v.index < 0 else value[v.index])
 
     def _validate(self) -> None:
+        if self._start_problems:
+            raise ValueError(self._start_problems[0])
         self._check_bounds()
         self.validate_parameters()
 
@@ -872,6 +922,12 @@ class BlockSlave(Fmi2Slave):
             assert sv.get("name") == v.name
             if v.type == "Real" and v.unit:
                 sv.find("Real").set("unit", v.unit)
+            if v.type == "Real" and sv.find("Real").get("start") is not None:
+                # pythonfmu writes 16 digits; the FMU starts from these values (see
+                # _xml_start): write them exactly (repr round-trips every double)
+                value = getattr(self, v.attr)
+                sv.find("Real").set("start", repr(float(value if v.index < 0
+                                                        else value[v.index])))
             if v.bound is not None:
                 _set_range(sv.find(v.type), v.bound)
         if units:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import math
 import shutil
+import tempfile
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -137,8 +138,18 @@ def ssd_xml(system: SystemSpec, fmu_dir: str | Path, source_prefix: str = "resou
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode")
 
 
-def write_ssp(system: SystemSpec, fmu_dir: str | Path, path: str | Path) -> Path:
-    """Write ``path`` (.ssp: a zip with SystemStructure.ssd and resources/<FMU>.fmu)."""
+def write_ssp(system: SystemSpec, fmu_dir: str | Path, path: str | Path,
+              embed_parameters: bool = False) -> Path:
+    """Write ``path`` (.ssp: a zip with SystemStructure.ssd and resources/<FMU>.fmu).
+
+    ``embed_parameters``: the archive's FMUs are copies carrying each component's parameter
+    values as their start values (``cosim.runtime.startvalues``), so hosts that ignore the
+    ParameterBindings (fmpy's ``simulate_ssp``) run the same loop; the bindings stay."""
+    if embed_parameters:
+        from cosim.runtime.startvalues import embed_parameters as embed
+
+        with tempfile.TemporaryDirectory(prefix="softarm_embed_") as work:
+            return write_ssp(embed(system, fmu_dir, work), fmu_dir, path)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     xml = ssd_xml(system, fmu_dir)
