@@ -285,6 +285,19 @@ def exchange_plan(system: SystemSpec, depends: dict[str, dict[str, set[str]]]
     return order, feedthrough, rewrite
 
 
+def step_size(t: float, t_next: float, step: float) -> float:
+    """The communication step from ``t`` to ``t_next`` (s): the nominal ``step`` for a full
+    step, else ``t_next - t`` (the shortened last one).
+
+    ``t_next - t`` of two points of the grid differs from ``step`` in the last bits, and
+    differently at every k; an error-controlled integrator inside an FMU can turn such a
+    difference into a different step-size decision (5e-8 m on study 1's plant after 8 s).
+    With the nominal step the FMUs see the steps libcosim, Ecos and fmpy's container pass;
+    their own clock (t + h) stays within rounding of the grid (``TIME_TOLERANCE`` there)."""
+    h = t_next - t
+    return step if abs(h - step) <= 1e-9 * step else h
+
+
 def time_grid(t0: float, stop: float, step: float) -> Iterator[float]:
     """The communication points ``t_k = t0 + k h`` (s), computed, never accumulated, ending
     exactly at ``stop`` (a last shorter step when ``stop - t0`` is not a multiple of ``h``),
@@ -627,7 +640,7 @@ class Master:
                 break
             if stop_requested():
                 raise KeyboardInterrupt
-            self._advance(blocks, visit, t, t_next - t)
+            self._advance(blocks, visit, t, step_size(t, t_next, self.step))
             if bar is not None:
                 bar.update(t_next)
             t = t_next
@@ -690,7 +703,7 @@ class _Progress:
 
 
 __all__ = ["Master", "Result", "CoSimulationError", "Interrupted", "SetupError",
-           "AlgebraicLoopError", "feedthrough_order", "time_grid", "check_times",
+           "AlgebraicLoopError", "feedthrough_order", "time_grid", "step_size", "check_times",
            "check_value", "check_component", "undriven_inputs",
            "exchange_plan", "real_interface",
            "FEEDTHROUGH", "JACOBI"]
