@@ -117,6 +117,8 @@ def _export_ssp(args) -> int:
     fmu_dir = build.ensure_built(args.fmus)
     try:
         path = write_ssp(system, fmu_dir, out, embed_parameters=args.embed_parameters)
+    except ValueError as exc:  # SSPError, StartValueError: a value the FMUs refuse
+        return _user_error(str(exc))
     except OSError as exc:
         return _user_error(f"--out {out}: cannot write there ({exc.strerror or exc})")
     print(f"wrote {path} ({system.description}"
@@ -126,7 +128,7 @@ def _export_ssp(args) -> int:
 
 def _export_fmu(args) -> int:
     """``softarm export-fmu``: the study's loop as one co-simulation FMU (issue #12.5)."""
-    from cosim.runtime.container import ContainerError, write_container
+    from cosim.runtime.container import write_container
     from cosim.runtime.outputs import OutputError, check_file
     from cosim.studies import scenarios
 
@@ -139,7 +141,7 @@ def _export_fmu(args) -> int:
     fmu_dir = build.ensure_built(args.fmus)
     try:
         path = write_container(system, fmu_dir, out)
-    except ContainerError as exc:
+    except ValueError as exc:  # ContainerError, StartValueError: a value the FMUs refuse
         return _user_error(str(exc))
     except OSError as exc:
         return _user_error(f"--out {out}: cannot write there ({exc.strerror or exc})")
@@ -190,11 +192,6 @@ def main(argv: list[str] | None = None) -> int:
                         "hosts that ignore ParameterSets")
     p.set_defaults(func=_export_ssp)
 
-    p = sub.add_parser("export-fmu", help="write a study's loop as one co-simulation FMU")
-    _loop_arguments(p)
-    p.add_argument("--out", required=True, help="FILE.fmu")
-    p.set_defaults(func=_export_fmu)
-
     p = sub.add_parser("openloop", help="run the plant FMU open loop; CSV and plot")
     openloop.add_arguments(p)
     p.set_defaults(func=openloop.run)
@@ -208,6 +205,12 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("bench", help="benchmark the model and the FMUs (prints figures)")
     bench.add_arguments(p)
     p.set_defaults(func=bench.run)
+
+    # issue 12: the loop as one FMU (after bench: the order of the older commands is kept)
+    p = sub.add_parser("export-fmu", help="write a study's loop as one co-simulation FMU")
+    _loop_arguments(p)
+    p.add_argument("--out", required=True, help="FILE.fmu")
+    p.set_defaults(func=_export_fmu)
 
     # issue 14: robustness campaigns on Dask (registered by its own package)
     from .campaign.cli import register as register_campaign

@@ -35,7 +35,11 @@ Metadata (Reference-FMUs convention)
     ``min``/``max`` in the modelDescription and checked, with the bound's message, before
     ``validate_parameters`` runs, so the XML and the refusal cannot disagree. Every unit gets
     a ``BaseUnit`` (``softarm.units``); every FMU a DefaultExperiment (0 to 10 s in steps of
-    1 ms; a block that integrates adds its default ``rtol`` as the tolerance).
+    1 ms; a block that integrates adds its default ``rtol`` as the tolerance). The Real
+    start values are written exactly (repr), and an instance starts its parameters and
+    inputs from the start values of its own modelDescription.xml: the code's defaults, unless
+    the XML was rewritten (cosim.runtime.startvalues); a start it cannot take is refused at
+    exitInitializationMode like an invalid parameter.
 
 Outputs and direct feedthrough
     ``output(..., depends_on=None)``: a state-like output, ``initial="exact"``, start = value,

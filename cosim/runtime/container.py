@@ -31,8 +31,10 @@ Ecos).
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 import tempfile
+import uuid
 from pathlib import Path
 
 from attrs import evolve
@@ -52,7 +54,7 @@ from cosim.runtime.master import feedthrough_order, real_interface
 from cosim.runtime.startvalues import start_text
 from cosim.runtime.system import SystemSpec, check_structure
 
-#: the container's own name (its model identifier is fmpy's ``container_fmu``)
+#: the modelDescription's generationTool (the model identifier is fmpy's ``container_fmu``)
 GENERATION_TOOL = "softarm-cosim export-fmu (fmpy container_fmu)"
 
 
@@ -173,9 +175,6 @@ def container_configuration(system: SystemSpec, fmu_dir: str | Path) -> Configur
 
 def _token(system: SystemSpec, paths: dict[str, Path]) -> str:
     """A GUID from the system and the nested FMUs' GUIDs: the same loop, the same token."""
-    import hashlib
-    import uuid
-
     h = hashlib.sha256(repr((system.name, system.step, [
         (c.name, load_description(paths[c.name])[0].guid, sorted(c.parameters.items()))
         for c in system.components], [str(c) for c in system.connections])).encode())
@@ -183,7 +182,8 @@ def _token(system: SystemSpec, paths: dict[str, Path]) -> str:
 
 
 def write_container(system: SystemSpec, fmu_dir: str | Path, path: str | Path) -> Path:
-    """Write ``system`` as one co-simulation FMU at ``path`` (see the module doc)."""
+    """Write ``system`` as one co-simulation FMU at ``path`` (see the module doc);
+    ContainerError or StartValueError (ValueErrors) name what does not match the FMUs."""
     path = Path(path)
     config = container_configuration(system, fmu_dir)
     work = Path(tempfile.mkdtemp(prefix="softarm_container_"))
@@ -191,8 +191,7 @@ def write_container(system: SystemSpec, fmu_dir: str | Path, path: str | Path) -
         target = work / "Container.fmu"
         (work / "unzipped").mkdir()  # fmpy removes and recreates it
         create_container_fmu(config, work / "unzipped", target)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(target), path)
+        shutil.move(str(target), path)  # an OSError when path's folder does not exist
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return path
