@@ -36,9 +36,11 @@ from cosim.runtime.system import ComponentSpec, SystemSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Statuses of every kind at a 0.3 s horizon, each run as cheap as a normal one: m < 0 is
-# refused by the plant (failed); a circle centred more than ~1.4 m above the base (the arm is
-# 0.15 m long) leaves a tracking RMS past the 1 m divergence bound (diverged); the rest is ok.
+# Statuses of every kind at a 0.3 s horizon, each run as cheap as a normal one: a circle
+# centred below the base is refused by the trajectory (failed; a negative m or K is refused
+# earlier, by the spec check against their declared min); a circle centred more than ~1.4 m
+# above the base (the arm is 0.15 m long) leaves a tracking RMS past the 1 m divergence bound
+# (diverged); the rest is ok.
 STATUS_SPEC = """
 study = 2
 controllers = ["pdfl", "passivity", "adaptive"]
@@ -47,9 +49,9 @@ samples = 10
 design = "monte-carlo"
 seed = 3
 [parameters]
-"plant.m" = { dist = "uniform", low = -0.04, high = 0.2 }
-"trajectory.centre[3]" = { dist = "uniform", low = 0.1, high = 3.0 }
-"plant.K[2]" = { dist = "normal", mean = 1700.0, std = 100.0 }
+"plant.m" = { dist = "uniform", low = 0.06, high = 0.2 }
+"trajectory.centre[3]" = { dist = "uniform", low = -0.4, high = 3.0 }
+"plant.K[2]" = { dist = "uniform", low = 1500.0, high = 1900.0 }
 "controller.tau_max" = { value = 600.0 }
 """
 FACTORS = ["plant.m", "trajectory.centre[3]", "plant.K[2]"]
@@ -118,6 +120,13 @@ def two_workers(built_fmus, spec_file, tmp_path_factory):
      "SoftArmPlant.hysteresis is Boolean: give { value = true } or { value = false }"),
     ('"plant.m" = { value = true }\n"plant.g" = { dist = "uniform", low = 9.0, high = 10.0 }',
      "parameter 'plant.m': SoftArmPlant.m is Real, not Boolean: value = true must be a number"),
+    # the ranges the FMUs declare (softarm.bounds): m > 0, K >= 0
+    ('"plant.m" = { dist = "uniform", low = -0.04, high = 0.2 }',
+     "parameter 'plant.m': values in [-0.04, 0.2] fall outside SoftArmPlant.m's declared "
+     "range [4.94066e-324, inf]"),
+    ('"plant.K[2]" = { dist = "normal", mean = 1700.0, std = 100.0 }',
+     "parameter 'plant.K[2]': values in [-inf, inf] fall outside SoftArmPlant.K[2]'s declared "
+     "range [0, inf]"),
 ])
 def test_a_bad_parameter_is_one_line_exit_2_before_anything_runs(built_fmus, tmp_path,
                                                                   capsys, entry, message):
@@ -190,11 +199,11 @@ def test_rows_columns_and_statuses(two_workers):
                                   *STUDY_METRICS, "worker"]
     assert set(runs["status"]) == {"ok", "failed", "diverged"}
     for r in runs.to_dict("records"):
-        m, status, error = r["plant.m"], r["status"], r["error"]
-        if m < 0:
+        z, status, error = r["trajectory.centre[3]"], r["status"], r["error"]
+        if z < 0:
             assert status == "failed"
             assert "returned fmi2Error from fmi2ExitInitializationMode" in error
-            assert f"invalid parameters: m = {m!r} must be > 0" in error
+            assert f"invalid parameters: tip z = {z!r} m must be > 0" in error
         elif status == "ok":
             assert pd.isna(error)
             assert 0 < r["rms_transient_m"] <= 1.0 and r["max_abs_tau_N"] > 0

@@ -180,11 +180,18 @@ def _fmt(value) -> str:
     return f"{value:.6g}" if isinstance(value, float) else repr(value)
 
 
+def _exact(value: float) -> str:
+    """The shortest text that reads back as exactly ``value`` (repr), without a trailing
+    ``.0`` (``0``, ``1700``, ``0.1``, ``5e-324``), as pythonfmu writes whole numbers."""
+    text = repr(float(value))
+    return text[:-2] if text.endswith(".0") else text
+
+
 def _set_range(element, bound: Bound) -> None:
-    """``min``/``max`` of a Real or Integer element from ``bound`` (repr: exact doubles)."""
+    """``min``/``max`` of a Real or Integer element from ``bound`` (exact)."""
     for attribute, value in (("min", bound.min), ("max", bound.max)):
         if value is not None:
-            element.set(attribute, repr(float(value)) if element.tag == "Real"
+            element.set(attribute, _exact(value) if element.tag == "Real"
                         else str(int(value)))
 
 
@@ -930,8 +937,8 @@ class BlockSlave(Fmi2Slave):
                 # pythonfmu writes 16 digits; the FMU starts from these values (see
                 # _xml_start): write them exactly (repr round-trips every double)
                 value = getattr(self, v.attr)
-                sv.find("Real").set("start", repr(float(value if v.index < 0
-                                                        else value[v.index])))
+                sv.find("Real").set("start", _exact(value if v.index < 0
+                                                    else value[v.index]))
             if v.bound is not None:
                 _set_range(sv.find(v.type), v.bound)
         if units:
