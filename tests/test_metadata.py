@@ -15,7 +15,7 @@ from fmi_testing import ERROR, Slave, status_of
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim.runtime.build import fmu_scripts, project_root
+from cosim.runtime.build import fmu_scripts, fmu_sources
 from softarm.bounds import BOUNDS, SMALLEST_POSITIVE
 from softarm.controllers import (
     AdaptivePassivityController,
@@ -30,7 +30,7 @@ from softarm.plant import check_integration_settings
 from softarm.sensor import NoisySensor
 from softarm.units import base_unit
 
-FMUS = [p.stem for p in fmu_scripts(project_root() / "components" / "fmus")]
+FMUS = [p.stem for p in fmu_scripts(fmu_sources()[0])]
 PROJECT_FMUS = [n for n in FMUS if n != "Gain"]  # Gain: the infrastructure's test FMU
 CONTROLLERS = {"KinematicController": ["K_kin"], "PDFLController": ["Kp", "Kd"],
                "PassivityController": ["Lambda", "K_G"],

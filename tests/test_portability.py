@@ -22,6 +22,7 @@ from pathlib import Path
 
 import fmpy
 import pytest
+from fmi_testing import TEST_FMU_SCRIPTS
 
 from cosim.runtime.build import (
     HOST_FILE,
@@ -156,7 +157,7 @@ def test_no_build_machine_path_is_in_any_fmu_binary(built_fmus):
 def moved_fmu(tmp_path_factory):
     """Gain.fmu built in a folder that is then deleted, copied to a folder of its own."""
     build = tmp_path_factory.mktemp("build_here")
-    built, = build_all(build, names=["Gain"], verbose=False)
+    built, = build_all(build, names=["Gain"], script_dir=TEST_FMU_SCRIPTS, verbose=False)
     elsewhere = tmp_path_factory.mktemp("elsewhere")
     fmu = Path(shutil.copy(built, elsewhere / "Gain.fmu"))
     shutil.rmtree(build)
@@ -362,7 +363,7 @@ def test_win64_and_linux64_shims_carry_the_same_error_messages(built_fmus):
 
 def test_build_without_mingw_keeps_pythonfmus_dll_and_says_so(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MINGW_CC", "")
-    fmu, = build_all(tmp_path, names=["Gain"], verbose=False)
+    fmu, = build_all(tmp_path, names=["Gain"], script_dir=TEST_FMU_SCRIPTS, verbose=False)
     assert ("warning: no x86_64-w64-mingw32-gcc (Debian: apt-get install "
             "gcc-mingw-w64-x86-64): the FMUs' win64 binaries are pythonfmu's DLL without the "
             "status shim (on Windows errors are then only logged)") in capsys.readouterr().err
