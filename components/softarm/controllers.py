@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .dynamics import ArmDynamics
+from .kernels import constants, series
 from .parameters import ArmParameters
 
 #: Sigma-modification variants (MODEL.md): leak toward 0 (paper) or toward theta_0.
@@ -83,20 +84,35 @@ class Controller:
 
     Subclasses implement ``raw_force(ref, q, qd, h)``; stateful ones also ``state``,
     ``set_state`` and ``advance``. ``model`` is the controller's own dynamics.
+    With ``kernels`` (``softarm.kernels.load()``), laws that have a compiled form
+    (``_compiled_force``) use it; a call the kernels decline runs the reference here.
     """
 
     def __init__(self, model_params: ArmParameters | None = None,
-                 saturation: Saturation | None = None) -> None:
+                 saturation: Saturation | None = None, kernels=None) -> None:
         self.model = ArmDynamics(model_params or ArmParameters())
         self.saturation = saturation or Saturation()
         problems = self.saturation.problems()
         if problems:
             raise ValueError(problems[0])
+        self.kernels = kernels
+        if kernels is not None:  # the kernels' arguments, built once
+            self._constants, self._series = constants(self.model.params, self.model), series()
+            self._bounds = np.concatenate([self.saturation.tau_min, self.saturation.tau_max])
 
     def force(self, ref: Reference, q, qd, h=None) -> np.ndarray:
         """Saturated actuator force (N)."""
+        if self.kernels is not None:
+            tau = self._compiled_force(ref, _array(q), _array(qd), h)
+            if tau is not None:
+                return tau
         return self.saturation.apply(self.raw_force(ref, np.asarray(q, float),
                                                     np.asarray(qd, float), h))
+
+    def _compiled_force(self, ref: Reference, q: np.ndarray, qd: np.ndarray, h
+                        ) -> np.ndarray | None:
+        """``force`` by the kernels, or None (no compiled form, or declined)."""
+        return None
 
     def raw_force(self, ref: Reference, q, qd, h) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
@@ -110,6 +126,11 @@ class Controller:
 
     def advance(self, ref: Reference, q, qd, interval: float, h=None) -> None:
         """Integrate internal state over ``interval`` s with the inputs held (ZOH)."""
+
+
+def _array(values) -> np.ndarray:
+    """values as the contiguous float array the kernels take (no copy when it is one)."""
+    return np.ascontiguousarray(values, dtype=float)
 
 
 def _positive(name: str, value) -> np.ndarray:
@@ -148,6 +169,7 @@ class PDFLController(Controller):
         super().__init__(**kwargs)
         self.Kp, self.Kd = _positive("Kp", Kp), _positive("Kd", Kd)
         self.hysteresis_compensation = bool(hysteresis_compensation)
+        self._gains = np.concatenate([self.Kp, self.Kd, [float(self.hysteresis_compensation)]])
 
     def raw_force(self, ref, q, qd, h):
         p = self.model.params
@@ -159,6 +181,14 @@ class PDFLController(Controller):
         if self.hysteresis_compensation:
             tau = tau + np.asarray(h, float)
         return tau
+
+    def _compiled_force(self, ref, q, qd, h):
+        h = _array(h) if self.hysteresis_compensation else np.zeros(3)
+        out = np.empty(3)
+        status = self.kernels.pdfl_force(_array(ref.q_d), _array(ref.qd_d), _array(ref.qdd_d),
+                                         q, qd, h, self._gains, self._bounds, self._constants,
+                                         self._series, out)
+        return None if status else out
 
 
 class AdaptivePassivityController(Controller):
@@ -188,7 +218,9 @@ class AdaptivePassivityController(Controller):
             raise ValueError(f"theta_0 = {theta_0} must be 6 finite numbers")
         self.theta_0 = theta_0.copy()
         self.theta_hat = theta_0.copy()
-        self._leak_cache: tuple = (None, None, None, None)
+        self._leak_cache: tuple = (None, None, None, None, None)
+        self._force_gains = np.concatenate([self.Lambda, self.K_G])
+        self._adapt_gains = np.concatenate([self.Lambda, self.gamma])
 
     def errors(self, ref: Reference, q, qd):
         """(v, a, r): reference velocity (m/s), its rate (m/s^2), filtered error r (m/s)."""
@@ -204,6 +236,13 @@ class AdaptivePassivityController(Controller):
                                                      a.tolist()))
                 + K_hat * q + D_hat * v - self.K_G * r)
 
+    def _compiled_force(self, ref, q, qd, h):
+        out = np.empty(3)
+        status = self.kernels.passivity_force(
+            _array(ref.q_d), _array(ref.qd_d), _array(ref.qdd_d), q, qd, self.theta_hat,
+            self._force_gains, self._bounds, self._constants, self._series, out)
+        return None if status else out
+
     def state(self) -> np.ndarray:
         return self.theta_hat.copy()
 
@@ -213,6 +252,14 @@ class AdaptivePassivityController(Controller):
     def advance(self, ref, q, qd, interval, h=None) -> None:
         """Exact solution of the adaptation ODE with Y and r held over the interval:
         theta' = -gamma Y^T r - sigma (theta - theta_leak) is linear with constant forcing."""
+        if self.kernels is not None:
+            _, decay, gain = self._leak_factors(interval)
+            theta = self.theta_hat.copy()  # a new array, as below: state() copies are kept
+            self.kernels.adaptive_advance(theta, _array(ref.q_d), _array(ref.qd_d), _array(q),
+                                          _array(qd), self._adapt_gains, decay, gain,
+                                          self._leak_cache[4])
+            self.theta_hat = theta
+            return
         q, qd = np.asarray(q, float), np.asarray(qd, float)
         v, _, r = self.errors(ref, q, qd)
         drive = -np.concatenate([self.gamma * q * r, self.gamma * v * r])  # -gamma Y^T r
@@ -222,15 +269,17 @@ class AdaptivePassivityController(Controller):
 
     def _leak_factors(self, interval: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(sigma, e^{-sigma h}, (1 - e^{-sigma h}) / sigma) per estimate; the last tends to
-        h as sigma -> 0. Kept while h and sigma stay the same (the master's step is constant)."""
+        h as sigma -> 0. Kept while h and sigma stay the same (the master's step is constant),
+        with the kernels' leak term sigma theta_leak (``_leak_cache[4]``)."""
         key = (interval, self.sigma.tobytes())
         if self._leak_cache[0] != key:
             sigma = np.concatenate([self.sigma, self.sigma])
             decay = np.exp(-sigma * interval)
             gain = np.array([-math.expm1(-s * interval) / s if s * interval > 1e-12 else interval
                              for s in sigma.tolist()])
-            self._leak_cache = (key, sigma, decay, gain)
-        return self._leak_cache[1:]
+            leak = sigma * (self.theta_0 if self.sigma_mode == SIGMA_TO_INITIAL else 0.0)
+            self._leak_cache = (key, sigma, decay, gain, np.ascontiguousarray(leak))
+        return self._leak_cache[1:4]
 
 
 class PassivityController(AdaptivePassivityController):

@@ -48,8 +48,8 @@ Errors (never an exception out of an FMI entry point: pythonfmu turns those into
     - any other exception in a hook -> fmi2Error, log with time, type and message.
     pythonfmu itself can only return fmi2OK, fmi2Discard (do_step returned False) or fmi2Fatal.
     fmi2Error needs the status shim that the project's build puts in the FMU binary: the slave
-    reports the status to it with ctypes (see cosim/runtime/fmi_shim.c). Without the shim (Windows, or
-    using the class directly) errors are only logged; doStep still returns fmi2Discard.
+    reports the status to it with ctypes (see cosim/runtime/fmi_shim.c). Without the shim
+    (Windows, or using the class directly) errors are only logged; doStep still returns fmi2Discard.
     Log lines appear only if the master instantiates with loggingOn. The worst status of the
     last failing call is also kept in ``self.last_error = (status, message)``.
 

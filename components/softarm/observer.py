@@ -38,6 +38,7 @@ from .integrator import (
     ros34pw2_step,
     substeps,
 )
+from .kernels import constants, series, tableau
 from .parameters import ArmParameters
 from .plant import PlantStateError, check_integration_settings
 
@@ -66,7 +67,8 @@ class HighGainObserver:
     def __init__(self, model_params: ArmParameters | None = None, g1: float | None = None,
                  g2: float | None = None, use_hysteresis: bool = False,
                  max_step: float = 1e-3, q0=None, qd0=None, method: int = METHOD_ROS34PW2,
-                 rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> None:
+                 rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+                 kernels=None) -> None:
         default_g1, default_g2 = gains_from_eps(DEFAULT_EPS)
         self.g1 = default_g1 if g1 is None else float(g1)
         self.g2 = default_g2 if g2 is None else float(g2)
@@ -85,6 +87,13 @@ class HighGainObserver:
         self.x_hat = np.concatenate([q0, qd0])
         p = self.model.params
         self._K, self._D = p.K.tolist(), p.D.tolist()
+        self.kernels = kernels
+        if kernels is not None:  # the kernels' arguments, built once; inputs: see advance
+            self._args = (float(max_step), int(method), constants(p, self.model), series(),
+                          tableau())
+            self._inputs = np.zeros(12)
+            self._inputs[9:] = self.g1, self.g2, 1.0 if self.use_hysteresis else 0.0
+            self._x, self._stats = np.empty(6), np.empty(3)
 
     @property
     def q_hat(self) -> np.ndarray:
@@ -154,7 +163,10 @@ class HighGainObserver:
         return solve
 
     def advance(self, y, tau, interval: float, h=None) -> None:
-        """Integrate the estimate over ``interval`` s with y, tau, h held (ZOH)."""
+        """Integrate the estimate over ``interval`` s with y, tau, h held (ZOH); with
+        ``kernels``, compiled (a call they decline is redone here, as in the plant)."""
+        if self.kernels is not None and self._advance_compiled(y, tau, interval, h):
+            return
         y, tau = _floats(y), _floats(tau)
         h = _floats(h) if self.use_hysteresis else None
 
@@ -179,6 +191,25 @@ class HighGainObserver:
         self.x_hat = np.array(x)
         self.steps_accepted += accepted
         self.steps_rejected += rejected
+
+    def _advance_compiled(self, y, tau, interval: float, h) -> bool:
+        max_step, method, c, shape_series, tab = self._args
+        inputs, x, stats = self._inputs, self._x, self._stats
+        inputs[0:3], inputs[3:6] = y, tau
+        if self.use_hysteresis:
+            inputs[6:9] = h
+        x[:] = self.x_hat
+        status = self.kernels.observer_advance(x, inputs, float(interval), float(self.h_next),
+                                               float(self.rtol), float(self.atol), max_step,
+                                               method, c, shape_series, tab, stats)
+        if status:
+            return False
+        self.x_hat = x.copy()
+        if method != METHOD_ROS2:
+            self.h_next = float(stats[0])
+        self.steps_accepted += int(stats[1])
+        self.steps_rejected += int(stats[2])
+        return True
 
     def state(self) -> np.ndarray:
         """The estimate x_hat = (q_hat, qd_hat) (m, m/s)."""

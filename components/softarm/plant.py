@@ -42,6 +42,7 @@ from .integrator import (
     ros34pw2_step,
     substeps,
 )
+from .kernels import constants, series, tableau
 from .kinematics import inverse_kinematics, tip_position
 from .parameters import INITIAL_TIP, ArmParameters
 
@@ -88,7 +89,8 @@ class SoftArmModel:
 
     def __init__(self, params: ArmParameters | None = None,
                  max_step: float = DEFAULT_MAX_STEP, method: int = METHOD_ROS34PW2,
-                 rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> None:
+                 rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+                 kernels=None) -> None:
         check_integration_settings(method, rtol, atol, max_step)
         self.params = params or ArmParameters()
         self.dynamics = ArmDynamics(self.params)
@@ -97,6 +99,11 @@ class SoftArmModel:
         self._K, self._D = p.K.tolist(), p.D.tolist()
         self._bw = (p.alpha_h.tolist(), p.beta_h.tolist(), p.gamma_h.tolist())
         self._hysteresis = bool(p.hysteresis)
+        self.kernels = kernels
+        if kernels is not None:  # the kernels' arguments, built once
+            self._args = (float(max_step), int(method), constants(p, self.dynamics), series(),
+                          tableau())
+            self._y, self._tau, self._stats = np.empty(9), np.empty(3), np.empty(3)
 
     # -- state helpers ---------------------------------------------------------------
     def initial_state(self, q0=None, qd0=None, h0=None) -> np.ndarray:
@@ -202,7 +209,15 @@ class SoftArmModel:
                        h_start: float = math.inf) -> Advanced:
         """``advance`` on plain floats, the FMU's hot path: the state (9 floats) after
         ``interval`` s under tau (3 floats, N), with the first try at ``h_start`` s (the
-        previous interval's ``h_next``; capped at ``max_step``)."""
+        previous interval's ``h_next``; capped at ``max_step``).
+
+        With ``kernels`` (``softarm.kernels.load()``) the compiled ``plant_advance`` does it;
+        a call it declines (kernel_code's status codes) is redone here, which raises the
+        reference's own error or computes what the kernels do not cover."""
+        if self.kernels is not None:
+            done = self._advance_compiled(y, tau, interval, h_start)
+            if done is not None:
+                return done
         if self.method == METHOD_ROS2:
             return Advanced(self.advance_at_cap(y, tau, interval), self.max_step,
                             substeps(interval, self.max_step), 0)
@@ -210,6 +225,18 @@ class SoftArmModel:
             lambda x, h: self._ros34pw2_step(x, tau, h), y, interval, h_start, self.rtol,
             self.atol, self.max_step)
         return Advanced(y, h_next, accepted, rejected)
+
+    def _advance_compiled(self, y, tau, interval: float, h_start: float) -> Advanced | None:
+        max_step, method, c, shape_series, tab = self._args
+        state, stats = self._y, self._stats
+        state[:], self._tau[:] = y, tau
+        status = self.kernels.plant_advance(state, self._tau, float(interval), float(h_start),
+                                            float(self.rtol), float(self.atol), max_step,
+                                            method, c, shape_series, tab, stats)
+        if status:
+            return None
+        h_next, accepted, rejected = stats.tolist()
+        return Advanced(state.tolist(), h_next, int(accepted), int(rejected))
 
     def advance_at_cap(self, y: list[float], tau: list[float], interval: float) -> list[float]:
         """The method's steps at its cap: ``interval`` in equal steps of at most ``max_step``.

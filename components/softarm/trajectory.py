@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import Reference
+from .kernels import arm_geometry, atanc_series
 from .kinematics import inverse_kinematics_rates
 
 CIRCLE = "circle"
@@ -66,3 +67,27 @@ class TipPath:
         """``reference`` and the tip position (m) it comes from, from one evaluation."""
         tip, rate, accel = self._tip_floats(t)
         return Reference(*inverse_kinematics_rates(tip, rate, accel, L0, r)), tip
+
+
+class PathEvaluator:
+    """``TipPath.reference_and_tip`` of one arm (L0, r in m) as one array (12,): q_d (m),
+    qd_d (m/s), qdd_d (m/s^2), tip_d (m). With ``kernels`` (``softarm.kernels.load()``) the
+    compiled ``tip_reference`` computes it; without, or for a call it declines (a tip at or
+    below the base, where the reference raises its ValueError), the reference does."""
+
+    def __init__(self, path: TipPath, L0: float, r: float, kernels=None) -> None:
+        self.path, self.L0, self.r, self.kernels = path, float(L0), float(r), kernels
+        if kernels is not None:
+            self._path = np.array([1.0 if path.mode == HOLD else 0.0, path.radius, path.rate,
+                                   *path.centre, *path.hold_tip], dtype=float)
+            self._arm, self._atanc = arm_geometry(L0, r), atanc_series()
+
+    def evaluate(self, t: float) -> np.ndarray:
+        """q_d, qd_d, qdd_d and tip_d at time t (s), concatenated."""
+        out = np.empty(12)
+        if self.kernels is not None and not self.kernels.tip_reference(
+                float(t), self._path, self._arm, self._atanc, out):
+            return out
+        ref, tip = self.path.reference_and_tip(t, self.L0, self.r)
+        out[0:3], out[3:6], out[6:9], out[9:12] = ref.q_d, ref.qd_d, ref.qdd_d, tip
+        return out
