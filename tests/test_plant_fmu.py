@@ -6,6 +6,7 @@ from fmi_testing import DISCARD, ERROR, Slave, status_of
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
+from softarm import kernels
 from softarm.kinematics import tip_position
 from softarm.parameters import INITIAL_TIP, ArmParameters
 from softarm.plant import SoftArmModel
@@ -55,8 +56,10 @@ def test_initial_outputs_are_the_papers_start_during_initialization(plant):
 
 
 def test_fmu_reproduces_the_plain_model(plant):
+    """Bit for bit, with the kernels the FMU runs (compiled, or the reference without numba;
+    tests/test_kernels.py holds the two to each other)."""
     plant.fmu.exitInitializationMode()
-    model = SoftArmModel()
+    model = SoftArmModel(kernels=kernels.load()[0])
     x, h_next = model.initial_state().tolist(), model.max_step
     h = 1e-3
     for k in range(200):

@@ -29,7 +29,8 @@ class AdaptivePassivityController(ControllerBlock):
         return Law(Lambda=self.Lambda.copy(), K_G=self.K_G.copy(), gamma=self.gamma.copy(),
                    sigma=self.sigma.copy(),
                    sigma_mode=SIGMA_TO_INITIAL if self.sigma_toward_initial else SIGMA_TO_ZERO,
-                   model_params=self.model_params(), saturation=self.saturation())
+                   model_params=self.model_params(), saturation=self.saturation(),
+                   kernels=self.compiled_kernels())
 
     def compute_outputs(self):
         super().compute_outputs()

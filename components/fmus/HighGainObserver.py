@@ -45,7 +45,7 @@ class HighGainObserver(BlockSlave):
         return Law(model_params=model_parameters(self), g1=self.g1, g2=self.g2,
                    use_hysteresis=self.use_hysteresis, max_step=self.max_step,
                    q0=self.q_hat0.copy(), qd0=self.qd_hat0.copy(), method=self.method,
-                   rtol=self.rtol, atol=self.atol)
+                   rtol=self.rtol, atol=self.atol, kernels=self.compiled_kernels())
 
     def validate_parameters(self):
         self.make_observer()

@@ -22,4 +22,5 @@ class PDFLController(ControllerBlock):
     def make_controller(self):
         return Law(Kp=self.Kp.copy(), Kd=self.Kd.copy(),
                    hysteresis_compensation=self.hysteresis_compensation,
-                   model_params=self.model_params(), saturation=self.saturation())
+                   model_params=self.model_params(), saturation=self.saturation(),
+                   kernels=self.compiled_kernels())

@@ -16,4 +16,5 @@ class PassivityController(ControllerBlock):
 
     def make_controller(self):
         return Law(Lambda=self.Lambda.copy(), K_G=self.K_G.copy(),
-                   model_params=self.model_params(), saturation=self.saturation())
+                   model_params=self.model_params(), saturation=self.saturation(),
+                   kernels=self.compiled_kernels())

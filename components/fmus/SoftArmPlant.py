@@ -61,7 +61,8 @@ class SoftArmPlant(BlockSlave):
     def validate_parameters(self):
         params = self._params()  # raises ValueError naming the first bad parameter
         self.model = SoftArmModel(params, max_step=self.max_step, method=self.method,
-                                  rtol=self.rtol, atol=self.atol)
+                                  rtol=self.rtol, atol=self.atol,
+                                  kernels=self.compiled_kernels())
         L = self.model.dynamics._arc(self.q0.tolist())[0]
         if not L > 0:
             raise ValueError(f"q0 = {self.q0.tolist()} gives arc length L = {L} m, must be > 0")

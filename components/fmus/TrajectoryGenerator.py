@@ -6,7 +6,7 @@ import numpy as np
 
 from softarm.blocks import DEFAULTS
 from softarm.fmi import BlockSlave
-from softarm.trajectory import CIRCLE, HOLD, TipPath
+from softarm.trajectory import CIRCLE, HOLD, PathEvaluator, TipPath
 
 _PATH = TipPath()
 
@@ -34,6 +34,7 @@ class TrajectoryGenerator(BlockSlave):
                     depends_on=spec)
         self.time = 0.0
         self.path = _PATH
+        self.evaluator = PathEvaluator(_PATH, DEFAULTS.L0, DEFAULTS.r)
 
     def make_path(self) -> TipPath:
         return TipPath(mode=HOLD if self.hold else CIRCLE, radius=self.radius, rate=self.rate,
@@ -59,11 +60,15 @@ class TrajectoryGenerator(BlockSlave):
     def initialize(self):
         self.path = self.make_path()
         self.time = self.start_time
+        self.evaluator = PathEvaluator(self.path, self.L0, self.r, self.compiled_kernels())
 
     def compute_outputs(self):
-        ref, tip = self.path.reference_and_tip(self.time, self.L0, self.r)
-        self.q_d[:], self.qd_d[:], self.qdd_d[:] = ref.q_d, ref.qd_d, ref.qdd_d
-        self.tip_d[:] = tip
+        e = self.evaluator
+        if e.path is not self.path or e.L0 != self.L0 or e.r != self.r:  # not initialized
+            e = self.evaluator = PathEvaluator(self.path, self.L0, self.r, e.kernels)
+        out = e.evaluate(self.time)
+        self.q_d[:], self.qd_d[:], self.qdd_d[:], self.tip_d[:] = (out[0:3], out[3:6],
+                                                                   out[6:9], out[9:12])
 
     def step(self, t, h):
         self.time = t + h

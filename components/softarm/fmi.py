@@ -108,6 +108,7 @@ from pythonfmu import (
 )
 from pythonfmu.enums import Fmi2Status
 
+from . import kernels
 from .fmustate import FmuState, StateFormatError, check_like, decode, encode, freeze, non_finite
 
 __all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment"]
@@ -260,6 +261,7 @@ class BlockSlave(Fmi2Slave):
         self.start_time = 0.0
         self.stop_time: float | None = None
         self.last_error: tuple[Fmi2Status, str] | None = None
+        self._kernels: Any = _NO_REPORTER  # not looked up yet (see compiled_kernels)
 
     #: the most internal substeps one doStep may take (see ``substeps``)
     max_substeps: int = 10_000
@@ -267,6 +269,17 @@ class BlockSlave(Fmi2Slave):
     @property
     def _initialized(self) -> bool:
         return self._phase >= STEPPING
+
+    def compiled_kernels(self):
+        """``softarm.kernels.load()``'s compiled module, or None. The first call of an
+        instance that gets None logs, once, that it runs the pure-Python reference model
+        and why (results agree with the compiled ones to rounding: tests/test_kernels.py)."""
+        if self._kernels is _NO_REPORTER:
+            self._kernels, why = kernels.load()
+            if self._kernels is None:
+                self._log(f"{self.modelName} '{self.instance_name}': running uncompiled, the "
+                          f"pure-Python reference model: {why}", Fmi2Status.warning)
+        return self._kernels
 
     # ------------------------------------------------------------------ declarations
     def parameter(self, name, value, unit="", description="", size=None, *, tunable=False):
