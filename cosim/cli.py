@@ -1,6 +1,7 @@
 """Command line ``softarm`` (``softarm -h`` lists the subcommands).
 
-    softarm build [NAME ...] [-o DIR]
+    softarm build [NAME ...] [-o DIR] [--no-cache-fill]
+    softarm cache info|clear
     softarm run SYSTEM.ssp [--ordering feedthrough|jacobi] [--step H] [--stop T] [--out DIR]
     softarm study N|all [--out DIR] [--step H] [--controllers a,b]
     softarm export-ssp --study N --controller C --out FILE.ssp
@@ -122,6 +123,27 @@ def _export_ssp(args) -> int:
     return 0
 
 
+def _cache(args) -> int:
+    """``softarm cache info|clear``: the per-user cache of the FMUs' compiled kernels
+    (softarm.kernels)."""
+    from softarm import kernels
+
+    if args.action == "clear":
+        removed = kernels.clear_cache()
+        print(f"removed {removed} cached kernel version(s) from {kernels.cache_root()}")
+        return 0
+    info = kernels.cache_info()
+    current = info["current"] or "none (numba is not importable: the FMUs run uncompiled)"
+    print(f"kernel cache: {info['root']}\nthis installation's kernels: {current}")
+    for folder in info["folders"]:
+        mark = "  <- current" if folder["current"] else ""
+        print(f"  {folder['hash']}  {folder['files']} files  "
+              f"{folder['bytes'] / 1e6:.1f} MB{mark}")
+    if not info["folders"]:
+        print("  (empty)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = cliargs.Parser(prog="softarm", description="softarm-cosim tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -129,6 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("build", help="build FMUs from components/fmus into fmus/")
     build.add_arguments(p)
     p.set_defaults(func=build.run)
+
+    p = sub.add_parser("cache", help="show or clear the FMUs' compiled-kernel cache")
+    p.add_argument("action", choices=["info", "clear"])
+    p.set_defaults(func=_cache)
 
     p = sub.add_parser("run", help="run one SSP system with the fmpy master")
     p.add_argument("system", help=".ssp archive or .ssd file")

@@ -18,6 +18,9 @@ Per FMU the build
      it (errors are then only logged) and a warning is printed;
   4. checks the result with ``fmpy.validate_fmu`` and fails on any problem.
 
+``softarm build`` then fills the per-user cache of the FMUs' numba kernels
+(``prefill_kernel_cache``; ``--no-cache-fill`` skips it), so no FMU process compiles them.
+
 The build runs in-process; it removes what it imported (the script and package modules) from
 ``sys.modules`` so the FMUs can later be loaded in the same process.
 """
@@ -29,6 +32,7 @@ import functools
 import hashlib
 import importlib
 import importlib.util
+import json
 import os
 import shutil
 import subprocess
@@ -43,6 +47,10 @@ PACKAGE = "softarm"
 SHIM_SOURCE = Path(__file__).with_name("fmi_shim.c")
 REAL_LIBRARY = "libpythonfmu-export.so"
 FMU_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+#: softarm.kernels.DISABLE_ENV: set while pythonfmu instantiates the slave for its
+#: modelDescription, so start values come from the reference model whether or not numba is
+#: installed (the same bytes either way), and building compiles nothing
+KERNELS_OFF_ENV = "SOFTARM_NO_NUMBA"
 
 
 class BuildError(RuntimeError):
@@ -207,6 +215,8 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None)
         dont_write = sys.dont_write_bytecode
         sys.dont_write_bytecode = True
         importlib.invalidate_caches()
+        kernels_env = os.environ.get(KERNELS_OFF_ENV)
+        os.environ[KERNELS_OFF_ENV] = "1"
         try:
             fmu = FmuBuilder.build_FMU(staged_script, dest=out_dir,
                                        project_files=[stage / bundled], **FMU_OPTIONS)
@@ -214,6 +224,10 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: Path | None)
             sys.path[:] = path_before
             sys.dont_write_bytecode = dont_write
             _forget_modules(module, bundled)
+            if kernels_env is None:
+                os.environ.pop(KERNELS_OFF_ENV, None)
+            else:
+                os.environ[KERNELS_OFF_ENV] = kernels_env
     fmu = Path(fmu)
     if fmu.name != f"{name}.fmu":
         raise BuildError(f"{script}: model name {fmu.stem!r} differs from the file name")
@@ -315,6 +329,28 @@ def add_arguments(parser) -> None:
     parser.add_argument("-o", "--out-dir", default=None,
                         help="output folder (default: fmus/ in the project root)")
     parser.add_argument("--no-validate", action="store_true", help="skip fmpy.validate_fmu")
+    parser.add_argument("--no-cache-fill", action="store_true",
+                        help="do not compile the FMUs' numba kernels into the per-user cache "
+                             "now (the first FMU to need them compiles them instead)")
+
+
+def prefill_kernel_cache(package_dir: str | os.PathLike | None = None) -> dict:
+    """Compile the kernels of ``package_dir`` (default components/softarm) into the per-user
+    cache (``softarm.kernels.fill_cache``), in a fresh process: the FMUs carry the same
+    kernel text, so every process that loads them afterwards finds it compiled. Returns
+    fill_cache's dict; {"compiled": False, "reason": ...} when that process fails."""
+    package = Path(package_dir) if package_dir else project_root() / "components" / PACKAGE
+    code = (f"import json, sys; sys.path.insert(0, {str(package.parent)!r}); "
+            f"from {package.name} import kernels; print(json.dumps(kernels.fill_cache()))")
+    try:
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              timeout=900)
+        if proc.returncode == 0:
+            return json.loads(proc.stdout.strip().splitlines()[-1])
+        why = (proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
+    except (OSError, subprocess.TimeoutExpired, ValueError, IndexError) as exc:
+        why = f"{type(exc).__name__}: {exc}"
+    return {"compiled": False, "seconds": 0.0, "folder": "", "reason": why}
 
 
 def run(args) -> int:
@@ -324,4 +360,11 @@ def run(args) -> int:
     except BuildError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    if not args.no_cache_fill:
+        filled = prefill_kernel_cache()
+        if filled["compiled"]:
+            print(f"kernel cache: ready in {filled['seconds']:.1f} s -> {filled['folder']}")
+        else:
+            print(f"warning: kernel cache not filled, the FMUs will run uncompiled: "
+                  f"{filled['reason']}", file=sys.stderr)
     return 0
