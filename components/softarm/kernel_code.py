@@ -680,3 +680,20 @@ def tip_reference(t, path, arm, atanc_series, out):
         out[6 + i] = L[2] - r * (u[2] * dx + w_[2] * dy)
     out[9], out[10], out[11] = x0, y0, z0
     return STATUS_OK
+
+
+# ------------------------------------------------------------------------ cosim.bench.jit
+@_jit()
+def rhs(y, tau, c, series, mass):
+    """The plant's dx/dt at y (9) under tau (3), M (3 x 3) into mass; NaN where the kernels
+    decline (compiled on first use only: the benchmark's, not the FMUs')."""
+    sh = np.empty(14)
+    wk = np.empty(WORK)
+    out = np.empty(9)
+    if _plant_rhs(y, tau, c, series, sh, True, wk, out) != STATUS_OK:
+        out[:] = np.nan
+    for j in range(3):
+        for k in range(3):
+            lo, hi = min(j, k), max(j, k)
+            mass[j, k] = wk[lo * 3 - lo * (lo - 1) // 2 + hi - lo]
+    return out

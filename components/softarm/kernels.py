@@ -215,5 +215,41 @@ def arm_geometry(L0: float, r: float) -> np.ndarray:
     return np.array([L0, r, *ACTUATOR_DIRECTIONS.ravel().tolist()], dtype=float)
 
 
+# ---------------------------------------------------------------- cosim.bench.jit's view
+#: offset of the stiffnesses K in the constants vector (kernel_code.K_)
+K_OFFSET = 5
+
+
+def model_constants(model) -> np.ndarray:
+    """``constants`` of a SoftArmModel."""
+    return constants(model.params, model.dynamics)
+
+
+def plant_rhs_and_ros2_step():
+    """(derivative(y, tau, c, series, mass), ros2_step(y, tau, h, c, series)) on arrays,
+    compiled: the plant's right-hand side and one ROS2 step of h, with c =
+    ``model_constants`` and series = ``series()`` (``softarm bench --jit``). ImportError
+    when the kernels do not load (numba missing or disabled)."""
+    module, why = load()
+    if module is None:
+        raise ImportError(why)
+    tab, stats = tableau(), np.empty(3)
+    writable: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # id -> (read-only, its copy)
+
+    def ros2_step(y, tau, h, c, series):
+        out = np.array(y, dtype=float)
+        if not series.flags.writeable:  # dynamics' shared matrix: the signature's copy
+            kept = writable.get(id(series))
+            if kept is None or kept[0] is not series:
+                kept = writable[id(series)] = (series, series.copy())
+            series = kept[1]
+        if module.plant_advance(out, tau, h, h, 1.0, 1.0, h, 2, c, series, tab, stats):
+            out[:] = np.nan  # declined: outside the series or the model's domain
+        return out
+
+    return module.rhs, ros2_step
+
+
 __all__ = ["load", "fill_cache", "cache_info", "clear_cache", "cache_root", "source_hash",
-           "constants", "tableau", "series", "atanc_series", "arm_geometry", "DISABLE_ENV"]
+           "constants", "tableau", "series", "atanc_series", "arm_geometry", "DISABLE_ENV",
+           "K_OFFSET", "model_constants", "plant_rhs_and_ros2_step"]
