@@ -57,15 +57,33 @@ A2 = "float64[:, ::1]"
 # ------------------------------------------------------------------------ dynamics
 @_jit()
 def _shape(S, series, out):
-    """The 7 shape integrals and their 7 S-derivatives at S (the series path)."""
-    rows, terms = series.shape
-    for i in range(rows):
-        out[i] = 0.0
-    power = 1.0
-    for k in range(terms):
-        for i in range(rows):
-            out[i] += series[i, k] * power
-        power *= S
+    """The 7 shape integrals and their 7 S-derivatives at S (the series path), by Horner's
+    rule per row. A 15th row of ``series`` (``softarm.kernels.series``) bounds each
+    column's coefficients: the terms from the first k where that bound times S**k is below
+    1e-20 and falls at least twofold per term are left out (their sum is below 2e-20, and
+    the smallest value at S = 0 is 3e-4), which at the studies' bending halves the work."""
+    terms = series.shape[1]
+    n = terms
+    if series.shape[0] > 14:
+        power = 1.0
+        for k in range(terms - 1):
+            if series[14, k] * power < 1e-20 and S * series[14, k + 1] < 0.5 * series[14, k]:
+                n = k
+                break
+            power *= S
+    # seven independent Horner chains at a time: one chain's latency would dominate
+    for i in (0, 7):
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = 0.0
+        for k in range(n - 1, -1, -1):
+            a0 = a0 * S + series[i, k]
+            a1 = a1 * S + series[i + 1, k]
+            a2 = a2 * S + series[i + 2, k]
+            a3 = a3 * S + series[i + 3, k]
+            a4 = a4 * S + series[i + 4, k]
+            a5 = a5 * S + series[i + 5, k]
+            a6 = a6 * S + series[i + 6, k]
+        out[i], out[i + 1], out[i + 2], out[i + 3] = a0, a1, a2, a3
+        out[i + 4], out[i + 5], out[i + 6] = a4, a5, a6
 
 
 @_jit()

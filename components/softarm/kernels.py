@@ -200,9 +200,10 @@ def tableau() -> np.ndarray:
 
 
 def series() -> np.ndarray:
-    """The shape integrals' series matrix (dynamics._series_matrix), as the kernels take it
-    (a writable copy: the signatures name writable arrays)."""
-    return _series_matrix()[0].copy()
+    """The shape integrals' series matrix (dynamics._series_matrix) and, as a 15th row, the
+    largest magnitude in each of its columns (kernel_code._shape's truncation bound)."""
+    matrix = _series_matrix()[0]
+    return np.vstack([matrix, np.abs(matrix).max(axis=0)])
 
 
 def atanc_series() -> np.ndarray:
@@ -241,7 +242,8 @@ def plant_rhs_and_ros2_step():
         if not series.flags.writeable:  # dynamics' shared matrix: the signature's copy
             kept = writable.get(id(series))
             if kept is None or kept[0] is not series:
-                kept = writable[id(series)] = (series, series.copy())
+                kept = writable[id(series)] = (series, np.vstack([series, np.abs(
+                    series).max(axis=0)]))
             series = kept[1]
         if module.plant_advance(out, tau, h, h, 1.0, 1.0, h, 2, c, series, tab, stats):
             out[:] = np.nan  # declined: outside the series or the model's domain
