@@ -56,6 +56,24 @@ def freeze(value: Any, where: str = "state", depth: int = 0) -> Any:
     the first value of an unsupported type (by its path, e.g. ``internal.rng``)."""
     if depth > MAX_DEPTH:
         raise TypeError(f"{where}: nested deeper than {MAX_DEPTH} levels")
+    # exact types first: this runs before and after every doStep (BlockSlave.do_step), and
+    # the isinstance chain below costs several times as much for the common values
+    kind = type(value)
+    if kind is float or kind is str or kind is bool or kind is int:
+        return value
+    if kind is np.ndarray and value.dtype.kind == "f":
+        return np.array(value, dtype=float)
+    if kind is dict and all(type(k) is str for k in value):
+        out = {}
+        for k, v in value.items():  # the common leaves without building their path
+            leaf = type(v)
+            if leaf is float or leaf is str or leaf is bool or leaf is int:
+                out[k] = v
+            elif leaf is np.ndarray and v.dtype.kind == "f":
+                out[k] = np.array(v, dtype=float)
+            else:
+                out[k] = freeze(v, f"{where}.{k}", depth + 1)
+        return out
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     if isinstance(value, (int, np.integer)):
@@ -83,6 +101,21 @@ def freeze(value: Any, where: str = "state", depth: int = 0) -> Any:
 
 def non_finite(value: Any, where: str = "state") -> str | None:
     """``"path = value"`` of the first non-finite float in ``value``, else None."""
+    kind = type(value)
+    if kind is float:
+        return None if math.isfinite(value) else f"{where} = {value!r}"
+    if kind is np.ndarray and value.ndim == 1 and all(map(math.isfinite, value.tolist())):
+        return None
+    if kind is dict:
+        for k, v in value.items():  # finite floats and 1-D arrays without building paths
+            leaf = type(v)
+            if leaf is float and math.isfinite(v) or leaf is int or leaf is str or (
+                    leaf is np.ndarray and v.ndim == 1 and all(map(math.isfinite, v.tolist()))):
+                continue
+            found = non_finite(v, f"{where}.{k}")
+            if found:
+                return found
+        return None
     if isinstance(value, float):
         return None if math.isfinite(value) else f"{where} = {value!r}"
     if isinstance(value, np.ndarray):

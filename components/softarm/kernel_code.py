@@ -30,7 +30,7 @@ import numpy as np
 
 # ``softarm.kernels`` puts numba's decorator factory here before the module runs; run plainly
 # (no numba) the functions stay Python, which the tests use to read the code, not to time it.
-_jit = globals().get("KERNEL_JIT") or (lambda signature=None: (lambda f: f))
+_jit = globals().get("KERNEL_JIT") or (lambda signature=None, inline=False: (lambda f: f))
 
 STATUS_OK = 0
 STATUS_FAILED = 1  # the reference raises here (domain, singular W, non-finite, work bound)
@@ -55,7 +55,7 @@ A2 = "float64[:, ::1]"
 
 
 # ------------------------------------------------------------------------ dynamics
-@_jit()
+@_jit(inline=True)
 def _shape(S, series, out):
     """The 7 shape integrals and their 7 S-derivatives at S (the series path), by Horner's
     rule per row. A 15th row of ``series`` (``softarm.kernels.series``) bounds each
@@ -86,7 +86,7 @@ def _shape(S, series, out):
         out[i + 4], out[i + 5], out[i + 6] = a4, a5, a6
 
 
-@_jit()
+@_jit(inline=True)
 def _coriolis(L, u, w, Ld, ud, wd, sh, c):
     m, ixx = c[M_], c[IXX_]
     d0, av, cv = sh[1], sh[2], sh[3]
@@ -107,7 +107,7 @@ def _coriolis(L, u, w, Ld, ud, wd, sh, c):
     return n_L, along_b * u + along_bd * ud, along_b * w + along_bd * wd
 
 
-@_jit()
+@_jit(inline=True)
 def _mass(e, d, a, cc, u, w, c, out):
     """M's upper triangle (11, 12, 13, 22, 23, 33) into out[0:6]."""
     inv3r = 1.0 / (3.0 * c[R_])
@@ -124,7 +124,7 @@ def _mass(e, d, a, cc, u, w, c, out):
     out[4] = off + d3 * (g2 + g3) + cc * g2 * g3
 
 
-@_jit()
+@_jit(inline=True)
 def _forward(q1, q2, q3, v1, v2, v3, f1, f2, f3, c, series, sh, with_mass, mass):
     """(status, qdd1, qdd2, qdd3); M's upper triangle into mass[0:6] if with_mass."""
     r, m = c[R_], c[M_]
@@ -164,7 +164,7 @@ def _forward(q1, q2, q3, v1, v2, v3, f1, f2, f3, c, series, sh, with_mass, mass)
             Ldd + r * (0.5 * udd + SQRT3 / 2 * wdd))
 
 
-@_jit()
+@_jit(inline=True)
 def _inverse3(a11, a12, a13, a22, a23, a33, out):
     """integrator.inverse3_symmetric into out[0:6]; False when singular."""
     c11 = a22 * a33 - a23 * a23
@@ -182,7 +182,7 @@ def _inverse3(a11, a12, a13, a22, a23, a33, out):
 
 
 # ------------------------------------------------------------------------ the plant
-@_jit()
+@_jit(inline=True)
 def _lane_rate(v, h, al, be, ga):
     return v * (al - ga * abs(h)) - be * abs(v) * h
 
@@ -386,7 +386,7 @@ def _ros34pw2(kind, y, inp, h, c, series, tab, sh, wk, ws, y_new, err):
     return STATUS_OK
 
 
-@_jit()
+@_jit(inline=True)
 def _error_norm(err, y, y_new, rtol, atol):
     n = err.shape[0]
     total = 0.0
@@ -399,7 +399,7 @@ def _error_norm(err, y, y_new, rtol, atol):
     return value if math.isfinite(value) and math.isfinite(s) else math.inf
 
 
-@_jit()
+@_jit(inline=True)
 def _substeps(interval, max_step):
     return max(1, math.ceil(interval / max_step * (1 - 1e-12)))
 
@@ -511,7 +511,7 @@ def observer_advance(x, inp, interval, h_start, rtol, atol, max_step, method, c,
 
 
 # ------------------------------------------------------------------------ control laws
-@_jit()
+@_jit(inline=True)
 def _arc_rate(x1, x2, x3, c):
     r = c[R_]
     L = c[L0_] + (x1 + x2 + x3) / 3.0
@@ -555,7 +555,7 @@ def _inverse_dynamics(q, qd, v, a, with_v, c, series, sh, out):
     return STATUS_OK
 
 
-@_jit()
+@_jit(inline=True)
 def _saturate(tau, lo, hi, out):
     """np.minimum(np.maximum(tau, lo), hi) (NaN passes through, as in numpy)."""
     for i in range(3):
@@ -625,23 +625,23 @@ def adaptive_advance(theta, q_d, qd_d, q, qd, gains, decay, gain, leak):
 
 
 # ------------------------------------------------------------------------ trajectory
-@_jit()
+@_jit(inline=True)
 def _jmul(a0, a1, a2, b0, b1, b2):
     return a0 * b0, a1 * b0 + a0 * b1, a2 * b0 + 2 * a1 * b1 + a0 * b2
 
 
-@_jit()
+@_jit(inline=True)
 def _jscale(a0, a1, a2, k):
     return a0 * k, a1 * k, a2 * k
 
 
-@_jit()
+@_jit(inline=True)
 def _jrecip(a0, a1, a2):
     inv = 1.0 / a0
     return inv, -a1 * inv ** 2, (2 * a1 ** 2 * inv - a2) * inv ** 2
 
 
-@_jit()
+@_jit(inline=True)
 def _atanc(tau, atanc_series):
     if tau < 0.25:
         terms = atanc_series.shape[1]

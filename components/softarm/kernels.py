@@ -124,8 +124,11 @@ def load():
         module = importlib.util.module_from_spec(spec)
         module.KERNEL_HASH, module.KERNEL_CACHE_DIR = key, str(folder)
 
-        def jit(signature=None):
+        def jit(signature=None, inline=False):
             options = {"cache": True, "error_model": "numpy", "nogil": True}
+            if inline:  # a leaf: inlined where it is called (numba's IR), so LLVM optimises
+                # across the call and drops the reference counting of its array arguments
+                options["inline"] = "always"
             if signature is None:
                 return numba.njit(**options)
             return numba.njit(signature, **options)
