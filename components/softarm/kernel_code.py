@@ -187,7 +187,7 @@ def _lane_rate(v, h, al, be, ga):
     return v * (al - ga * abs(h)) - be * abs(v) * h
 
 
-@_jit()
+@_jit(inline=True)
 def _plant_rhs(x, inp, c, series, sh, with_mass, mass, out):
     """SoftArmModel._derivative: dx/dt into out (inp = tau); returns the status."""
     q1, q2, q3, v1, v2, v3, h1, h2, h3 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8]
@@ -208,7 +208,7 @@ def _plant_rhs(x, inp, c, series, sh, with_mass, mass, out):
     return status
 
 
-@_jit()
+@_jit(inline=True)
 def _plant_w(x, gh, c, wk):
     """SoftArmModel._w_solver's set-up at x (M already in wk[WM_:]); False when singular."""
     for i in range(3):
@@ -236,7 +236,7 @@ def _plant_w(x, gh, c, wk):
     return ok
 
 
-@_jit()
+@_jit(inline=True)
 def _plant_solve(wk, r, out):
     m11, m12, m13, m22, m23, m33 = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5]
     w11, w12, w13, w22, w23, w33 = wk[6], wk[7], wk[8], wk[9], wk[10], wk[11]
@@ -257,7 +257,7 @@ def _plant_solve(wk, r, out):
 
 
 # ------------------------------------------------------------------------ the observer
-@_jit()
+@_jit(inline=True)
 def _observer_rhs(x, inp, c, series, sh, with_mass, mass, out):
     """HighGainObserver._derivative (inp = y, tau, h, (g1, g2, use_h))."""
     q1, q2, q3, v1, v2, v3 = x[0], x[1], x[2], x[3], x[4], x[5]
@@ -275,7 +275,7 @@ def _observer_rhs(x, inp, c, series, sh, with_mass, mass, out):
     return status
 
 
-@_jit()
+@_jit(inline=True)
 def _observer_w(inp, gh, c, wk):
     cc = 1.0 / (1.0 + gh * inp[9])
     gc = gh * cc
@@ -292,7 +292,7 @@ def _observer_w(inp, gh, c, wk):
     return ok
 
 
-@_jit()
+@_jit(inline=True)
 def _observer_solve(wk, r, out):
     m11, m12, m13, m22, m23, m33 = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5]
     w11, w12, w13, w22, w23, w33 = wk[6], wk[7], wk[8], wk[9], wk[10], wk[11]
