@@ -63,17 +63,20 @@ def freeze(value: Any, where: str = "state", depth: int = 0) -> Any:
         return value
     if kind is np.ndarray and value.dtype.kind == "f":
         return np.array(value, dtype=float)
-    if kind is dict and all(type(k) is str for k in value):
+    if kind is dict:
         out = {}
         for k, v in value.items():  # the common leaves without building their path
+            if type(k) is not str:
+                break  # the general path below names it
             leaf = type(v)
             if leaf is float or leaf is str or leaf is bool or leaf is int:
                 out[k] = v
             elif leaf is np.ndarray and v.dtype.kind == "f":
-                out[k] = np.array(v, dtype=float)
+                out[k] = v.copy() if v.dtype == np.float64 else np.array(v, dtype=float)
             else:
                 out[k] = freeze(v, f"{where}.{k}", depth + 1)
-        return out
+        else:
+            return out
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     if isinstance(value, (int, np.integer)):

@@ -24,6 +24,7 @@ class NoisySensor:
         self.seed = int(seed)
         self._rng = np.random.Generator(np.random.PCG64(self.seed))
         self.noise = self._draw()
+        self._rng_state = None  # the generator's state dict while it is unchanged
 
     def _draw(self) -> np.ndarray:
         return self.std * self._rng.standard_normal(3)
@@ -35,10 +36,18 @@ class NoisySensor:
     def advance(self) -> None:
         """Move to the next sample (draws the next noise vector)."""
         self.noise = self._draw()
+        self._rng_state = None
 
     def state(self) -> dict:
-        return {"rng": self._rng.bit_generator.state, "noise": self.noise.copy()}
+        """The generator's state and the current noise (m). The FMU asks for it before and
+        after every step (to restore it on failure, to check it): numpy builds the
+        generator's dict afresh at each request, so it is kept until the generator moves
+        (callers copy it: BlockSlave freezes what it keeps)."""
+        if self._rng_state is None:
+            self._rng_state = self._rng.bit_generator.state
+        return {"rng": self._rng_state, "noise": self.noise.copy()}
 
     def set_state(self, state: dict) -> None:
         self._rng.bit_generator.state = state["rng"]
+        self._rng_state = None
         self.noise = np.array(state["noise"], float)
