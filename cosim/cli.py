@@ -152,10 +152,6 @@ def main(argv: list[str] | None = None) -> int:
     build.add_arguments(p)
     p.set_defaults(func=build.run)
 
-    p = sub.add_parser("cache", help="show or clear the FMUs' compiled-kernel cache")
-    p.add_argument("action", choices=["info", "clear"])
-    p.set_defaults(func=_cache)
-
     p = sub.add_parser("run", help="run one SSP system with the fmpy master")
     p.add_argument("system", help=".ssp archive or .ssd file")
     p.add_argument("--ordering", choices=["feedthrough", "jacobi"], default="feedthrough")
@@ -195,6 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("bench", help="benchmark the model and the FMUs (prints figures)")
     bench.add_arguments(p)
     p.set_defaults(func=bench.run)
+
+    p = sub.add_parser("cache", help="show or clear the FMUs' compiled-kernel cache")
+    p.add_argument("action", choices=["info", "clear"])
+    p.set_defaults(func=_cache)
 
     # issue 14: robustness campaigns on Dask (registered by its own package)
     from .campaign.cli import register as register_campaign
