@@ -59,7 +59,8 @@ def _floats(values) -> list[float]:
 class HighGainObserver:
     """Args: model_params (nominal model), g1 (1/s), g2 (1/s^2), use_hysteresis (subtract
     the measured h in Theta0), q0 and qd0 initial estimates, and the integration settings
-    as the plant's (``SoftArmModel``): max_step (s), method, rtol (1), atol (m, m/s).
+    as the plant's (``SoftArmModel``): max_step (s), method, rtol (1), atol (m, m/s), and
+    ``kernels`` (the compiled module, or None for this reference).
 
     The estimate ``x_hat`` and the step-size controller's proposal ``h_next`` (s) are the
     observer's state."""

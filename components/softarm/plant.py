@@ -85,6 +85,8 @@ class SoftArmModel:
         rtol: relative tolerance of the local error per step (ROS34PW2), dimensionless.
         atol: absolute tolerance of the local error per step, in each state's own unit
             (m for q, m/s for qd, N for h).
+        kernels: ``softarm.kernels.load()``'s compiled module (None: this pure-Python
+            reference); ``advance_floats`` then runs compiled and agrees to rounding.
     """
 
     def __init__(self, params: ArmParameters | None = None,
