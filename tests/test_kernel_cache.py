@@ -128,6 +128,19 @@ def test_the_cache_survives_extraction(warm_cache, built_fmus):
               f"instantiated and initialised in {run['five_fmus_s']:.2f} s")
 
 
+def test_without_a_writable_cache_folder_the_kernels_compile_for_the_process(tmp_path):
+    """XDG_CACHE_HOME a file: nothing can be cached, the kernels still compile (no cache
+    file anywhere) and fill_cache says why."""
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("")
+    code = ("import json; from softarm import kernels; r = kernels.fill_cache(); "
+            "m, _ = kernels.load(); print(json.dumps([r, m.KERNEL_CACHE_DIR]))")
+    filled, folder = finish(start(code, blocker))
+    assert filled["compiled"] and filled["folder"] == "" == folder
+    assert filled["reason"] == (f"{blocker}/softarm-cosim/numba is not writable: compiled "
+                                "for this process only")
+
+
 def test_the_key_is_the_text_and_numbas_version():
     key = kernels.source_hash("0.68.1")
     assert len(key) == 16 and int(key, 16) >= 0

@@ -26,6 +26,7 @@ import importlib.util
 import os
 import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -118,14 +119,14 @@ def load():
         import numba
 
         _register_locator()
-        folder = cache_root() / key
-        folder.mkdir(parents=True, exist_ok=True)
+        folder = _writable_folder(cache_root() / key)
         spec = importlib.util.spec_from_file_location(name, SOURCE)
         module = importlib.util.module_from_spec(spec)
-        module.KERNEL_HASH, module.KERNEL_CACHE_DIR = key, str(folder)
+        module.KERNEL_HASH, module.KERNEL_CACHE_DIR = key, folder or ""
 
         def jit(signature=None, inline=False):
-            options = {"cache": True, "error_model": "numpy", "nogil": True}
+            # without a writable cache folder: compiled for this process only
+            options = {"cache": bool(folder), "error_model": "numpy", "nogil": True}
             if inline:  # a leaf: inlined where it is called (numba's IR), so LLVM optimises
                 # across the call and drops the reference counting of its array arguments
                 options["inline"] = "always"
@@ -142,12 +143,26 @@ def load():
     return module, ""
 
 
+def _writable_folder(folder: Path) -> str | None:
+    """``folder`` (created) if this process can write there, else None."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError:
+        return None
+    return str(folder)
+
+
 def fill_cache() -> dict:
     """Compile (or load) the kernels now, as ``softarm build`` does: {"compiled": bool,
-    "seconds": float, "folder": str, "reason": str (why not, when not compiled)}."""
+    "seconds": float, "folder": str, "reason": str (why not, when not compiled or not
+    cached)}."""
     start = time.perf_counter()
     module, why = load()
     folder = getattr(module, "KERNEL_CACHE_DIR", "")
+    if module is not None and not folder:
+        why = f"{cache_root()} is not writable: compiled for this process only"
     return {"compiled": module is not None, "seconds": time.perf_counter() - start,
             "folder": folder, "reason": why}
 

@@ -362,8 +362,10 @@ def run(args) -> int:
         return 1
     if not args.no_cache_fill:
         filled = prefill_kernel_cache()
-        if filled["compiled"]:
+        if filled["compiled"] and filled["folder"]:
             print(f"kernel cache: ready in {filled['seconds']:.1f} s -> {filled['folder']}")
+        elif filled["compiled"]:
+            print(f"warning: kernel cache not filled: {filled['reason']}", file=sys.stderr)
         else:
             print(f"warning: kernel cache not filled, the FMUs will run uncompiled: "
                   f"{filled['reason']}", file=sys.stderr)
