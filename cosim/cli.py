@@ -1,7 +1,8 @@
 """Command line ``softarm`` (``softarm -h`` lists the subcommands).
 
     softarm --version
-    softarm build [NAME ...] [--out DIR] [--quiet]
+    softarm build [NAME ...] [--out DIR] [--quiet] [--no-cache-fill]
+    softarm cache info|clear
     softarm run SYSTEM.ssp [--ordering feedthrough|jacobi] [--step H] [--stop T] [--out DIR]
     softarm study N|all [--out DIR] [--step H] [--controllers a,b] [--quiet]
     softarm export-ssp --study N --controller C --out FILE.ssp [--embed-parameters]
@@ -177,6 +178,27 @@ def _loop_arguments(p) -> None:
     cliargs.add_fmus(p, "the loop's FMUs")
 
 
+def _cache(args) -> int:
+    """``softarm cache info|clear``: the per-user cache of the FMUs' compiled kernels
+    (softarm.kernels)."""
+    from softarm import kernels
+
+    if args.action == "clear":
+        removed = kernels.clear_cache()
+        print(f"removed {removed} cached kernel version(s) from {kernels.cache_root()}")
+        return 0
+    info = kernels.cache_info()
+    current = info["current"] or "none (numba is not importable: the FMUs run uncompiled)"
+    print(f"kernel cache: {info['root']}\nthis installation's kernels: {current}")
+    for folder in info["folders"]:
+        mark = "  <- current" if folder["current"] else ""
+        print(f"  {folder['hash']}  {folder['files']} files  "
+              f"{folder['bytes'] / 1e6:.1f} MB{mark}")
+    if not info["folders"]:
+        print("  (empty)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = cliargs.Parser(prog="softarm", description="softarm-cosim tools")
     parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
@@ -231,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     _loop_arguments(p)
     p.add_argument("--out", required=True, help="FILE.fmu")
     p.set_defaults(func=_export_fmu)
+    p = sub.add_parser("cache", help="show or clear the FMUs' compiled-kernel cache")
+    p.add_argument("action", choices=["info", "clear"])
+    p.set_defaults(func=_cache)
 
     # issue 14: robustness campaigns on Dask (registered by its own package)
     from .campaign.cli import register as register_campaign
