@@ -113,3 +113,18 @@ def test_bench_jit_without_numba_says_so_before_measuring(monkeypatch, capsys, t
         "softarm bench --jit: numba is not installed; install the jit extra: "
         "python3 -m pip install -e '.[jit]'\n")
     assert not (tmp_path / "none").exists()
+
+
+def test_the_yardstick_is_the_cosimulated_loop(built_fmus):
+    """The compiled whole loop (``softarm bench``'s yardstick) steps the same physics through
+    the same exchange: the plant's q over 0.3 s equals the co-simulation's to rounding (the
+    loop amplifies last-bit differences only after 0.5 s, see tests/test_kernels.py)."""
+    from cosim.bench import yardstick
+
+    args = yardstick.loop_arguments(built_fmus)
+    q, cpu = yardstick.run(args, 0.3)
+    system = heaviest_system(stop=0.3)
+    cosim = Master(system, built_fmus, progress=False).run().signal("plant", "q", 3)
+    assert q.shape == (300, 3) and cpu > 0
+    np.testing.assert_allclose(q, cosim[:300], rtol=1e-12, atol=1e-15)
+    assert np.ptp(q[:, 0]) > 1e-3  # the arm moved: the comparison is not of constants

@@ -441,14 +441,14 @@ def startup_s(fmu_dir: Path, launches: int = 2) -> float:
     return elapsed
 
 
-def yardstick_us_per_step(stop: float) -> float | None:
+def yardstick_us_per_step(stop: float, fmu_dir: Path) -> float | None:
     """Per-step thread CPU time (us) of the whole loop compiled in process
     (``cosim.bench.yardstick``), or None when numba is not importable."""
     try:
         from cosim.bench.yardstick import loop_us_per_step
     except ImportError:
         return None
-    return loop_us_per_step(stop)
+    return loop_us_per_step(stop, fmu_dir)
 
 
 def internal_steps(loop: DirectLoop, intervals: int) -> dict:
@@ -505,7 +505,7 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
     floor_us = floor_loop / steps * 1e6
     stock_wall_us, stock_cpu_us = (float(np.median(v)) / steps * 1e6 for v in zip(*stock))
     cosim_cpu_us = cpu / steps * 1e6
-    yardstick_us = yardstick_us_per_step(stop)
+    yardstick_us = yardstick_us_per_step(stop, fmu_dir)
     # the peer on a shorter horizon, at matched accuracy against a tight reference
     short = heaviest_system(stop=peer_horizon)
     cosim = Master(short, fmu_dir, progress=False, logging=False).run()
