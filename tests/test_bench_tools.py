@@ -27,10 +27,10 @@ def test_direct_loop_reproduces_the_cosimulation(built_fmus):
                                rtol=1e-13, atol=1e-14)
 
 
-@pytest.mark.parametrize("stock", [False, True], ids=["base_class", "stock_pythonfmu"])
-def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path, stock):
+@pytest.mark.parametrize("kind", ["base", "stock", "null"])
+def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path, kind):
     system = heaviest_system(stop=0.01)
-    floor = floor_system(system, built_fmus, tmp_path, stock=stock)
+    floor = floor_system(system, built_fmus, tmp_path, kind=kind)
     for real, fake in zip(system.components, floor.components):
         md_real = read_model_description(str(system.fmu_path(real, built_fmus)))
         md_fake = read_model_description(fake.fmu)

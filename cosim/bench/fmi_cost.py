@@ -19,6 +19,10 @@
     yardstick_us_per_step    the whole loop compiled in process by numba from the FMUs' own
                              kernels (``cosim.bench.yardstick``), per step, thread CPU time;
                              cosim_over_yardstick = study4_cpu_us_per_step / it
+    null_floor_cpu_us_per_step  the same stand-ins answering with nothing (a constant list of
+                             outputs, inputs and steps ignored): pythonfmu's bridge and fmpy
+                             alone, the least any pythonfmu FMU costs; plus the yardstick (the
+                             physics), the least the loop can cost through pythonfmu
     startup_warm_s           a new process that imports the master, instantiates and
                              initialises study 4's five FMUs and makes one step, wall time
                              from exec to exit, with the caches warm (the second launch)
@@ -169,7 +173,21 @@ class {cls}(BlockSlave):
 
     def step(self, t, h):
         pass
-{stock}'''
+{entry_points}'''
+
+# The null floor answers them with nothing at all: a constant list of outputs, inputs and steps
+# ignored. What remains is pythonfmu's C++ bridge and fmpy's ctypes calls, the part of a step no
+# Python code inside the FMU can remove.
+_NULL_ENTRY_POINTS = '''
+    def get_real(self, vrs):
+        return [0.0] * len(vrs)
+
+    def set_real(self, vrs, values):
+        pass
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
 
 # The stock floor keeps the declarations (and so the modelDescription, whose ModelStructure the
 # master's ordering needs) but answers the per-step calls with pythonfmu's own Fmi2Slave code:
@@ -182,6 +200,9 @@ _STOCK_ENTRY_POINTS = '''
         return True
 '''
 
+#: the per-step entry points of each kind of floor (see floor_system)
+_FLOOR_KINDS = {"base": "", "stock": _STOCK_ENTRY_POINTS, "null": _NULL_ENTRY_POINTS}
+
 
 def _vectors(names: list[str]) -> dict[str, int]:
     sizes: dict[str, int] = {}
@@ -191,9 +212,10 @@ def _vectors(names: list[str]) -> dict[str, int]:
     return sizes
 
 
-def floor_script(fmu_path: Path, cls: str, stock: bool = False) -> str:
-    """A trivial FMU script with the interface of ``fmu_path`` (``stock``: its per-step FMI
-    calls answered by pythonfmu's own Fmi2Slave, see ``_STOCK_ENTRY_POINTS``)."""
+def floor_script(fmu_path: Path, cls: str, kind: str = "base") -> str:
+    """A trivial FMU script with the interface of ``fmu_path``, its per-step FMI calls
+    answered by the project's base class (``kind="base"``), by pythonfmu's own Fmi2Slave
+    (``"stock"``) or by nothing (``"null"``), see :func:`floor_system`."""
     md, _ = load_description(fmu_path)
     ins = [v.name for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
     lines = [f'        self.input("{b}", np.zeros({n}), "1", "input")'
@@ -208,24 +230,28 @@ def floor_script(fmu_path: Path, cls: str, stock: bool = False) -> str:
         lines.append(f'        self.output("{base}", np.zeros({n}), "1", "output", '
                      f'depends_on={spec if spec else None})')
     return _FLOOR_SCRIPT.format(model=md.modelName, cls=cls, declarations="\n".join(lines),
-                                stock=_STOCK_ENTRY_POINTS if stock else "")
+                                entry_points=_FLOOR_KINDS[kind])
 
 
 def floor_system(system: SystemSpec, fmu_dir: Path, out_dir: Path,
-                 stock: bool = False) -> SystemSpec:
-    """The system with every component replaced by its trivial stand-in (built here), on the
-    project's base class, or (``stock``) answering the per-step calls with pythonfmu's own
-    code: the floor of ``floor_us_per_step``."""
-    scripts = out_dir / ("stock_floor_scripts" if stock else "floor_scripts")
+                 kind: str = "base") -> SystemSpec:
+    """The system with every component replaced by a trivial stand-in (built here) with the
+    same variables and ModelStructure, doing no computation. Its per-step calls are answered
+    by the project's base class (``kind="base"``: ``fmi_floor_us_per_step``), by pythonfmu's
+    own Fmi2Slave code (``"stock"``: ``floor_us_per_step``, the cost of five pythonfmu FMUs),
+    or by nothing at all (``"null"``: what pythonfmu's bridge and fmpy cost by themselves)."""
+    if kind not in _FLOOR_KINDS:
+        raise ValueError(f"floor kind {kind!r}: one of {', '.join(_FLOOR_KINDS)}")
+    scripts = out_dir / f"{kind}_floor_scripts"
     scripts.mkdir(parents=True, exist_ok=True)
     components = []
     for comp in system.components:
         md, _ = load_description(system.fmu_path(comp, fmu_dir))
         model = md.coSimulation.modelIdentifier
-        cls = f"{'Stock' if stock else ''}Floor{model}"
+        cls = f"{kind.capitalize()}Floor{model}"
         if not (scripts / f"{cls}.py").exists():
             (scripts / f"{cls}.py").write_text(floor_script(system.fmu_path(comp, fmu_dir), cls,
-                                                            stock))
+                                                            kind))
         components.append(ComponentSpec(comp.name, str(out_dir / f"{cls}.fmu")))
     build_all(out_dir, script_dir=scripts, verbose=False)
     return SystemSpec(f"floor_{system.name}", components, system.connections,
@@ -477,10 +503,11 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
     system = heaviest_system(stop=stop)
     steps = int(round(stop / system.step))
     load_before = os.getloadavg()[0]
-    walls, loops, cpus, direct_loops, floor_loops, stock = [], [], [], [], [], []
+    walls, loops, cpus, direct_loops, floor_loops, stock, null = [], [], [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="floor_fmus_") as tmp:
         floor = floor_system(system, fmu_dir, Path(tmp))
-        stock_floor = floor_system(system, fmu_dir, Path(tmp), stock=True)
+        stock_floor = floor_system(system, fmu_dir, Path(tmp), kind="stock")
+        null_floor = floor_system(system, fmu_dir, Path(tmp), kind="null")
         for _ in range(repeats):  # the setups interleaved, so that load hits them alike
             result = Master(system, fmu_dir, ordering=FEEDTHROUGH, progress=False,
                             logging=False).run()
@@ -495,6 +522,8 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
                                       logging=False).run().loop_time)
             bare = Master(stock_floor, fmu_dir, progress=False, logging=False).run()
             stock.append((bare.loop_time, bare.loop_cpu_time))
+            null.append(Master(null_floor, fmu_dir, progress=False,
+                               logging=False).run().loop_cpu_time)
         floor_plant = next(c.fmu for c in floor.components if "SoftArmPlant" in c.fmu)
         floor_plant_calls = exchange_call_us(Path(floor_plant))
         bare_calls = exchange_call_us(bare_pythonfmu_fmu(Path(tmp)), stock_pythonfmu=True)
@@ -505,6 +534,7 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
     floor_us = floor_loop / steps * 1e6
     stock_wall_us, stock_cpu_us = (float(np.median(v)) / steps * 1e6 for v in zip(*stock))
     cosim_cpu_us = cpu / steps * 1e6
+    null_cpu_us = float(np.median(null)) / steps * 1e6
     yardstick_us = yardstick_us_per_step(stop, fmu_dir)
     # the peer on a shorter horizon, at matched accuracy against a tight reference
     short = heaviest_system(stop=peer_horizon)
@@ -537,6 +567,7 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "floor_us_per_step": stock_wall_us,
         "floor_cpu_us_per_step": stock_cpu_us,
         "cosim_over_floor": cosim_cpu_us / stock_cpu_us,
+        "null_floor_cpu_us_per_step": null_cpu_us,
         "yardstick_us_per_step": yardstick_us,
         "cosim_over_yardstick": (cosim_cpu_us / yardstick_us if yardstick_us else None),
         "startup_warm_s": startup_s(fmu_dir),
