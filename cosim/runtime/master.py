@@ -202,29 +202,30 @@ class _Block:
         self.in_values = np.zeros(len(inputs))
         self.in_ptr = _pointer(self.in_values)
         self.sources = np.zeros(len(inputs), dtype=np.intp)  # per input: its bus position
+        self._gather = bus.take  # bound once: np.take's Python wrapper costs a microsecond
+        self.n_out, self.n_in, self.n_link = len(outputs), len(inputs), len(link)
         self.feedthrough = True  # some output depends on an input (set by Master._wire)
 
     def read(self, bus: np.ndarray, linked_only: bool = False) -> None:
         """Read the outputs into the bus (``linked_only``: only those feeding connections)."""
-        if not self.outputs:
+        if not self.n_out:
             return
         if linked_only and not self.all_linked:
-            if len(self.link_values):
-                status = self._get_real(self.component, self.link_refs, len(self.link_values),
+            if self.n_link:
+                status = self._get_real(self.component, self.link_refs, self.n_link,
                                         self.link_ptr)
                 if status > _WARNING:
                     raise _CallFailed(status, "fmi2GetReal", self.instance)
                 bus[self.link_positions] = self.link_values
             return
-        status = self._get_real(self.component, self.out_refs, len(self.outputs), self.out_ptr)
+        status = self._get_real(self.component, self.out_refs, self.n_out, self.out_ptr)
         if status > _WARNING:
             raise _CallFailed(status, "fmi2GetReal", self.instance)
 
     def write(self, bus: np.ndarray) -> None:
-        if len(self.in_values):
-            np.take(bus, self.sources, out=self.in_values)
-            status = self._set_real(self.component, self.in_refs, len(self.in_values),
-                                    self.in_ptr)
+        if self.n_in:
+            self._gather(self.sources, out=self.in_values)
+            status = self._set_real(self.component, self.in_refs, self.n_in, self.in_ptr)
             if status > _WARNING:
                 raise _CallFailed(status, "fmi2SetReal", self.instance)
 
