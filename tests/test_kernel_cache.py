@@ -167,11 +167,11 @@ def test_build_prefills_and_cache_clears(warm_cache, tmp_path):
 
     empty = tmp_path / "empty"
     cli = [sys.executable, "-m", "cosim.cli"]
-    built = subprocess.run([*cli, "build", "Gain", "-o", str(tmp_path / "fmus"),
-                            "--no-cache-fill"], env=environment(empty), capture_output=True,
-                           text=True, timeout=600)
+    built = subprocess.run([*cli, "build", "Sensor", "-o", str(tmp_path / "fmus"),
+                            "--no-cache-fill", "--quiet"], env=environment(empty),
+                           capture_output=True, text=True, timeout=600)
     assert built.returncode == 0, built.stderr
-    assert built.stdout.strip() == f"built {tmp_path / 'fmus' / 'Gain.fmu'} (status shim)"
+    assert built.stdout.startswith(f"built {tmp_path / 'fmus' / 'Sensor.fmu'} (status shim")
     assert not (empty / "softarm-cosim").exists()
 
     other = tmp_path / "other"

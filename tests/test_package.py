@@ -78,7 +78,9 @@ class User:
         self.cwd, self.home, self.tmp = base / "work", base / "home", base / "tmp"
         for folder in (self.cwd, self.home, self.tmp):
             folder.mkdir()
-        self.env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+        # the user's own HOME, so XDG_CACHE_HOME (the kernel cache) must not point elsewhere
+        self.env = {k: v for k, v in os.environ.items()
+                    if k not in ("PYTHONPATH", "XDG_CACHE_HOME")}
         self.env |= {"HOME": str(self.home), "TMPDIR": str(self.tmp),
                      "PATH": f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}"}
 
@@ -196,7 +198,10 @@ def test_the_installed_package_works_from_an_empty_folder(venv, tmp_path, built_
     assert again.stderr == ""  # up to date: nothing rebuilt
 
     # nothing outside the folder: not at the root, not in TMPDIR, in HOME only matplotlib's
-    # own font cache (written by matplotlib on its first import, not by the package)
+    # own font cache (written by matplotlib on its first import, not by the package) and the
+    # FMUs' compiled-kernel cache, the one per-user folder the package writes (#13, README)
     assert set(os.listdir("/")) == root_before
+    assert _files(user.home / ".cache" / "softarm-cosim" / "numba")  # filled by the build
     assert _files(user.tmp) == set()
-    assert {f for f in _files(user.home) if "matplotlib" not in f} <= {".cache", ".config"}
+    assert {f for f in _files(user.home) if "matplotlib" not in f
+            and not f.startswith(".cache/softarm-cosim")} <= {".cache", ".config"}

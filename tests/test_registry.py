@@ -151,8 +151,9 @@ def test_export_ssp_builds_a_users_controller_and_warns_of_its_loose_inputs(tmp_
                                                                              fmu_copy):
     _script(tmp_path / "mine", "ProbeController", PROBE)
     out = tmp_path / "probe.ssp"
+    # no --fmus: the default ./fmus (fmu_copy) gets the user's FMU built on demand
     done = subprocess.run([sys.executable, "-m", "cosim.cli", "export-ssp", "--study", "3",
-                           "--controller", "probe", "--out", str(out), "--fmus", str(fmu_copy)],
+                           "--controller", "probe", "--out", str(out)],
                           capture_output=True, text=True, cwd=tmp_path,
                           env=_env(SOFTARM_FMU_PATH="mine"), timeout=600)
     assert done.returncode == 0, done.stderr
@@ -262,8 +263,8 @@ def test_the_tutorial_page_includes_the_file_the_tests_run():
 
 
 def test_the_tutorial_runs_as_written(tmp_path, fmu_copy):
-    """The page's commands, from a folder that has the checkout's docs/ (with --fmus added,
-    so the build goes to a private folder): the new controller is built, runs in study 1,
+    """The page's commands, from a folder that has the checkout's docs/ and the built-in FMUs
+    in ./fmus (a private copy): the new controller is built there, runs in study 1,
     reaches the target and appears in metrics.csv with the figures the page shows."""
     (tmp_path / "docs").symlink_to(ROOT / "docs")
     env = _env()
@@ -275,9 +276,11 @@ def test_the_tutorial_runs_as_written(tmp_path, fmu_copy):
             env[key] = value
             continue
         assert words[0] == "softarm", line
-        done = subprocess.run([sys.executable, "-m", "cosim.cli", *words[1:], "--fmus",
-                               str(fmu_copy)], capture_output=True, text=True, cwd=tmp_path,
-                              env=env, timeout=900)
+        # as written: tmp_path's default ./fmus is fmu_copy, where the user's FMU is built
+        # on demand (a folder given with --fmus is only read)
+        done = subprocess.run([sys.executable, "-m", "cosim.cli", *words[1:]],
+                              capture_output=True, text=True, cwd=tmp_path, env=env,
+                              timeout=900)
         assert done.returncode == 0, f"{line}\n{done.stderr}"
         assert "warning" not in done.stderr, done.stderr
     out = tmp_path / "out" / "tutorial"
