@@ -8,7 +8,7 @@ from softarm.blocks import (
     model_parameters,
 )
 from softarm.bounds import BOUNDS
-from softarm.fmi import BlockSlave, StepRejected
+from softarm.fmi import BlockSlave, StepRejected, all_finite
 from softarm.integrator import IntegrationError
 from softarm.kinematics import inverse_kinematics
 from softarm.observer import DEFAULT_EPS, gains_from_eps
@@ -71,3 +71,15 @@ class HighGainObserver(BlockSlave):
 
     def restore_internal_state(self, state):
         self.observer.set_state(state["x_hat"], state["h_next"])
+
+    # per step (BlockSlave.do_step): internal_state() without the dict and fmustate's copy
+    def step_snapshot(self):
+        return self.observer.state(), self.observer.h_next
+
+    def step_restore(self, snapshot):
+        self.observer.set_state(*snapshot)
+
+    def step_non_finite(self):
+        values = self.observer.x_hat.tolist()
+        values.append(self.observer.h_next)
+        return None if all_finite(values) else super().step_non_finite()

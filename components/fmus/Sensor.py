@@ -3,7 +3,7 @@
 import numpy as np
 
 from softarm.bounds import BOUNDS
-from softarm.fmi import BlockSlave
+from softarm.fmi import BlockSlave, all_finite
 from softarm.sensor import DEFAULT_SEED, NoisySensor
 
 
@@ -38,3 +38,15 @@ class Sensor(BlockSlave):
 
     def restore_internal_state(self, state):
         self.sensor.set_state(state["sensor"])
+
+    # per step (BlockSlave.do_step): the generator's state dict is numpy's fresh one, which
+    # nothing changes (NoisySensor keeps it read-only), so it needs no deep copy, and it holds
+    # ints only: the noise is all a check has to look at
+    def step_snapshot(self):
+        return self.sensor.state()
+
+    def step_restore(self, snapshot):
+        self.sensor.set_state(snapshot)
+
+    def step_non_finite(self):
+        return None if all_finite(self.sensor.noise.tolist()) else super().step_non_finite()

@@ -93,3 +93,15 @@ class SoftArmPlant(BlockSlave):
 
     def restore_internal_state(self, state):
         self._h_next = state["h_next"]
+
+    # per step (BlockSlave.do_step): q, qd, h are state outputs, saved by the base class;
+    # the rest of the state is the step-size proposal
+    def step_snapshot(self):
+        return self._h_next
+
+    def step_restore(self, snapshot):
+        self._h_next = snapshot
+
+    def step_non_finite(self):
+        h_next = self._h_next
+        return None if h_next - h_next == 0.0 else super().step_non_finite()

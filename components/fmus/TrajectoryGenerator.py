@@ -78,3 +78,14 @@ class TrajectoryGenerator(BlockSlave):
 
     def restore_internal_state(self, state):
         self.time = state["time"]
+
+    # per step (BlockSlave.do_step): the time is the whole internal state
+    def step_snapshot(self):
+        return self.time
+
+    def step_restore(self, snapshot):
+        self.time = snapshot
+
+    def step_non_finite(self):
+        time = self.time
+        return None if time - time == 0.0 else super().step_non_finite()

@@ -12,7 +12,7 @@ import numpy as np
 
 from .bounds import BOUNDS
 from .controllers import Controller, Reference, Saturation
-from .fmi import BlockSlave
+from .fmi import BlockSlave, all_finite
 from .integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS34PW2, METHODS
 from .parameters import ArmParameters
 
@@ -93,6 +93,7 @@ class ControllerBlock(BlockSlave):
                     depends_on=[*self.tau_depends_on, "K_hat", "D_hat", "m", "L0", "r", "Ixx",
                                 "g", "tau_min[i]", "tau_max[i]", *self.gain_names()])
         self.controller: Controller | None = None
+        self._reference: Reference | None = None  # see reference()
 
     # -- what each law adds ------------------------------------------------------------
     def declare_gains(self) -> None:
@@ -131,7 +132,14 @@ class ControllerBlock(BlockSlave):
         self.controller.set_state(state)
 
     def reference(self) -> Reference:
-        return Reference(self.q_d, self.qd_d, self.qdd_d)
+        # twice per step (force, advance): the Reference holds the input arrays themselves,
+        # which set* updates in place, so the one built for them stays valid until an input
+        # is rebound (then a new one is built)
+        ref = self._reference
+        if (ref is None or ref.q_d is not self.q_d or ref.qd_d is not self.qd_d
+                or ref.qdd_d is not self.qdd_d):
+            ref = self._reference = Reference(self.q_d, self.qd_d, self.qdd_d)
+        return ref
 
     def hysteresis_input(self):
         return self.h if self.uses_hysteresis_input else None
@@ -148,6 +156,17 @@ class ControllerBlock(BlockSlave):
 
     def restore_internal_state(self, state):
         self.controller.set_state(state["controller"])
+
+    # per step (BlockSlave.do_step): the law's state array without the dict and fmustate
+    def step_snapshot(self):
+        return self.controller.state()  # a copy
+
+    def step_restore(self, snapshot):
+        self.controller.set_state(snapshot)
+
+    def step_non_finite(self):
+        state = self.controller.state()
+        return None if all_finite(state.tolist()) else super().step_non_finite()
 
 
 __all__ = ["ControllerBlock", "declare_model_parameters", "model_parameters", "DEFAULTS"]

@@ -128,7 +128,7 @@ from .bounds import Bound
 from .fmustate import FmuState, StateFormatError, check_like, decode, encode, freeze, non_finite
 from .units import base_unit
 
-__all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment"]
+__all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment", "all_finite"]
 
 OK, DISCARD, ERROR = Fmi2Status.ok, Fmi2Status.discard, Fmi2Status.error
 _NO_REPORTER = object()
@@ -158,6 +158,7 @@ _ALLOWED = {
 }
 #: every FMU's DefaultExperiment (s): the studies' horizon and communication step
 DEFAULT_START, DEFAULT_STOP, DEFAULT_STEP = 0.0, 10.0, 1e-3
+_INF = math.inf
 TIME_TOLERANCE = 1e-12  # relative to max(1 s, |t|): hosts round t_k = t0 + k h differently
 
 
@@ -179,6 +180,20 @@ def _fmt(value) -> str:
     if isinstance(value, np.ndarray):
         return "[" + ", ".join(f"{v:.6g}" for v in value.tolist()) + "]"
     return f"{value:.6g}" if isinstance(value, float) else repr(value)
+
+
+def all_finite(values: list) -> bool:
+    """True when every float of ``values`` is finite (False may also mean that their sum
+    overflows: callers then look at each value). A sum is finite only if every term is (nan
+    and inf propagate, inf - inf is nan), and summing a short list costs a fraction of a
+    per-element test."""
+    total = sum(values)
+    return total - total == 0.0
+
+
+def _step_where(t: float, h: float) -> str:
+    """The start of a doStep message: ``fmi2DoStep: t = 0.25, h = 0.001``."""
+    return f"fmi2DoStep: t = {t:.9g}, h = {h:.3g}"
 
 
 def _exact(value: float) -> str:
@@ -323,6 +338,9 @@ class BlockSlave(Fmi2Slave):
         self.last_error: tuple[Fmi2Status, str] | None = None
         self.default_experiment = DefaultExperiment(DEFAULT_START, DEFAULT_STOP, DEFAULT_STEP)
         self._kernels: Any = _NO_REPORTER  # not looked up yet (see compiled_kernels)
+        # value references of a get/set request -> how to serve it (see get_real, set_real)
+        self._get_plans: dict[tuple, tuple] = {}
+        self._set_plans: dict[tuple, tuple] = {}
 
     #: the most internal substeps one doStep may take (see ``substeps``)
     max_substeps: int = 10_000
@@ -478,6 +496,25 @@ class BlockSlave(Fmi2Slave):
         """Restore what :meth:`internal_state` returned (a private copy, already checked to
         have the same structure, types and shapes as the instance's own)."""
 
+    # Per-step hooks: the base class saves the internal state before every doStep and checks
+    # it after. The defaults go through internal_state() and fmustate (generic, ~1-7 us per
+    # step with nested dicts); a block overrides the three with cheap copies of its own state
+    # when that matters. They must agree with internal_state(): step_restore(step_snapshot())
+    # puts back exactly what restore_internal_state(freeze(internal_state())) would.
+    def step_snapshot(self) -> Any:
+        """A private copy of what a step may change outside the state outputs, taken before
+        the step; an exception here refuses the step with nothing changed."""
+        return freeze(self.internal_state(), "internal")
+
+    def step_restore(self, snapshot: Any) -> None:
+        """Put back what :meth:`step_snapshot` returned (the step failed)."""
+        self.restore_internal_state(snapshot)
+
+    def step_non_finite(self) -> str | None:
+        """``"internal.x_hat[2] = nan"`` for the first non-finite value of the internal state
+        after a step, else None (the text of :func:`fmustate.non_finite`)."""
+        return non_finite(self.internal_state(), "internal")
+
     def substeps(self, h: float) -> float:
         """The number of internal steps a doStep of ``h`` s takes: ``h / max_step`` for a
         block with a ``max_step`` parameter, else 1."""
@@ -579,7 +616,18 @@ class BlockSlave(Fmi2Slave):
 
     def _non_finite_output(self, state_only: bool = False) -> str | None:
         """``"tau[2] = nan"`` for the first non-finite Real output, else None."""
-        for attr in self._output_attrs(state_only):
+        attrs = self._outputs[1 if state_only else 0] if self._outputs else \
+            self._output_attrs(state_only)
+        try:  # runs after every step and refresh: the sum of all outputs first (all_finite)
+            total = 0.0
+            for attr in attrs:
+                value = getattr(self, attr)
+                total += sum(value.tolist()) if type(value) is np.ndarray else value
+            if total - total == 0.0:
+                return None
+        except TypeError:
+            pass  # e.g. a 2-D array: the loop below tells
+        for attr in attrs:
             value = getattr(self, attr)
             if isinstance(value, np.ndarray):
                 values = value.tolist()
@@ -601,11 +649,12 @@ class BlockSlave(Fmi2Slave):
         return self._largest(deps or self._inputs_and_parameters())
 
     def _save_outputs(self, state_only: bool = False) -> list:
-        saved = []
-        for attr in self._output_attrs(state_only):
-            value = getattr(self, attr)
-            saved.append((attr, value.tolist() if isinstance(value, np.ndarray) else value))
-        return saved
+        # runs before every step and every refresh: one comprehension, no method calls
+        # beyond getattr/tolist (a list keeps the values whatever the hook does to the array)
+        attrs = self._outputs[1 if state_only else 0] if self._outputs else \
+            self._output_attrs(state_only)
+        return [(a, v.tolist() if type(v) is np.ndarray else v)
+                for a in attrs for v in (getattr(self, a),)]
 
     def _restore_outputs(self, saved: list) -> None:
         for attr, value in saved:
@@ -670,17 +719,21 @@ class BlockSlave(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         t, h = current_time, step_size
-        if self._refused("fmi2DoStep"):
-            return False
-        problem = self._step_arguments(t, h)
-        if problem is not None:
-            self._fail(ERROR, f"fmi2DoStep: calling sequence: {problem}; nothing changed")
-            return False
+        # the success path tests the common case first (stepping, t the end of the previous
+        # step, 0 < h < inf: false for nan) and builds no message; anything else takes the
+        # checks that name what is wrong
+        if self._phase != STEPPING or t != self._time or not (0.0 < h < _INF and -_INF < t < _INF):
+            if self._refused("fmi2DoStep"):
+                return False
+            problem = self._step_arguments(t, h)
+            if problem is not None:
+                self._fail(ERROR, f"fmi2DoStep: calling sequence: {problem}; nothing changed")
+                return False
         if self._check_params and not self._retune(f"fmi2DoStep: t = {t:.9g}"):
             return False
-        where = f"fmi2DoStep: t = {t:.9g}, h = {h:.3g}"
         n = self.substeps(h)
         if n > self.max_substeps:
+            where = _step_where(t, h)
             max_step = getattr(self, "max_step", None)
             how = (f" (h / max_step, max_step = {max_step:g} s)" if isinstance(max_step, float)
                    else "")
@@ -692,21 +745,21 @@ class BlockSlave(Fmi2Slave):
             return False
         # only state outputs and internal_state() may change in a step (module doc)
         try:
-            outputs, internal = self._save_outputs(True), freeze(self.internal_state(),
-                                                                 "internal")
+            outputs, internal = self._save_outputs(True), self.step_snapshot()
         except Exception as exc:  # e.g. internal_state() holds a type fmustate refuses
-            self._fail(ERROR, f"{where}: cannot save the state before the step: "
+            self._fail(ERROR, f"{_step_where(t, h)}: cannot save the state before the step: "
                               f"{_describe(exc)}; nothing changed")
             return False
         try:
             self.step(t, h)
-            bad = self._non_finite_output(True) or non_finite(self.internal_state(), "internal")
+            bad = self._non_finite_output(True) or self.step_non_finite()
             if bad:
                 raise _NonFinite(f"the new state is not finite: {bad} (largest inputs and "
                                  f"parameters: {self._largest(self._inputs_and_parameters())})")
         except Exception as exc:
+            where = _step_where(t, h)
             self._restore_outputs(outputs)
-            self.restore_internal_state(internal)
+            self.step_restore(internal)
             if isinstance(exc, StepRejected | _NonFinite | ArithmeticError):
                 why = str(exc) if isinstance(exc, StepRejected | _NonFinite) else _describe(exc)
                 self._fail(DISCARD, f"{where}: step rejected: {why}; state unchanged")
@@ -722,10 +775,62 @@ class BlockSlave(Fmi2Slave):
             self._phase = TERMINATED
 
     def get_real(self, vrs):
-        if self._refused("fmi2GetReal"):
+        if self._phase == INSTANTIATED:  # the only phase that refuses fmi2GetReal
+            self._refused("fmi2GetReal")
             return [math.nan] * len(vrs)
         if self._dirty:
             self._refresh("fmi2GetReal")
+        # a master asks for the same value references at every step: a plan per request
+        # reads each vector with one tolist(); anything unusual takes the general path
+        plan = self._get_plans.get(key := tuple(vrs))
+        if plan is None:
+            plan = self._get_plan(key)
+        if plan:
+            out: list = []
+            try:
+                for attr, n in plan:
+                    value = getattr(self, attr)
+                    if n < 0:
+                        out.append(float(value))
+                    elif value.shape == (n,):
+                        out += value.tolist()
+                    else:
+                        break
+                else:
+                    return out
+            except Exception:
+                pass  # the general path below reports it
+        return self._get_real(vrs)
+
+    def _get_plan(self, key: tuple) -> tuple:
+        """``((attr, n), ...)``: read ``attr`` whole (``n`` elements) or as a scalar (-1), in
+        the order of ``key``; () when ``key`` is not whole vectors and scalars in order (or
+        names an unknown value reference), which the general path then serves."""
+        table, plan, k = self._get["Real"], [], 0
+        while k < len(key):
+            entry = table.get(key[k])
+            if entry is None:
+                plan = []
+                break
+            attr, index = entry
+            size = self._attrs[attr]
+            if index < 0:
+                plan.append((attr, -1))
+                k += 1
+                continue
+            if index != 0 or [table.get(vr) for vr in key[k:k + size]] != [
+                    (attr, i) for i in range(size)]:
+                plan = []
+                break
+            plan.append((attr, size))
+            k += size
+        if len(self._get_plans) >= 64:  # a host asking for ever new lists: bound the cache
+            self._get_plans.clear()
+        self._get_plans[key] = plan = tuple(plan)
+        return plan
+
+    def _get_real(self, vrs):
+        """fmi2GetReal element by element (what a plan cannot serve, and its errors)."""
         try:
             table = self._get["Real"]
             out = []
@@ -738,8 +843,48 @@ class BlockSlave(Fmi2Slave):
             return [math.nan] * len(vrs)
 
     def set_real(self, vrs, values):
-        if self._refused("fmi2SetReal"):
+        if self._phase == TERMINATED:  # the only phase that refuses fmi2SetReal
+            self._refused("fmi2SetReal")
             return
+        # the common call sets inputs only, all finite: a plan per request, one finiteness
+        # test of all values; a non-finite value or a parameter take the general path (which
+        # names the value and applies the rest, as before)
+        plan = self._set_plans.get(key := tuple(vrs))
+        if plan is None:
+            plan = self._set_plan(key)
+        if plan and len(values) == len(plan):
+            try:
+                if not all_finite(values):
+                    raise _NonFinite  # named (or found finite) by the general path
+                for (attr, i), value in zip(plan, values):
+                    if i < 0:
+                        setattr(self, attr, value)
+                    else:
+                        getattr(self, attr)[i] = value
+            except Exception:
+                pass  # the general path repeats it and reports what failed
+            else:
+                self._dirty = True
+                return
+        self._set_real(vrs, values)
+
+    def _set_plan(self, key: tuple) -> tuple:
+        """``((attr, index), ...)`` when every value reference of ``key`` is an input (mode
+        0: settable in every phase without checks), else ()."""
+        table, plan = self._set["Real"], []
+        for vr in key:
+            entry = table.get(vr)
+            if entry is None or entry[3] != 0:
+                plan = []
+                break
+            plan.append(entry[:2])
+        if len(self._set_plans) >= 64:
+            self._set_plans.clear()
+        self._set_plans[key] = plan = tuple(plan)
+        return plan
+
+    def _set_real(self, vrs, values):
+        """fmi2SetReal element by element (parameters, non-finite values, errors)."""
         try:
             table = self._set["Real"]
             for vr, value in zip(vrs, values):
