@@ -909,11 +909,11 @@ class BlockSlave(Fmi2Slave):
         In initialization mode, ``initialize()`` runs first (if the parameters validate), so
         that state outputs derived from parameters are valid before exitInitializationMode.
         """
-        if self._initialized and self._check_params and not self._retune(where):
+        if self._check_params and self._phase >= STEPPING and not self._retune(where):
             return  # outputs keep their values; the error names the parameter
         saved = self._save_outputs()
         try:
-            if not self._initialized:
+            if self._phase < STEPPING:
                 try:
                     self._validate()
                 except Exception:
