@@ -108,6 +108,8 @@ import math
 import os
 import sys
 import traceback
+from itertools import chain
+from operator import attrgetter
 from typing import Any
 
 import numpy as np
@@ -285,6 +287,50 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}{where}"
 
 
+_tolist = np.ndarray.tolist
+_chain = chain.from_iterable
+
+
+class _OutputGroup:
+    """Output attributes read together before and after every step and refresh: one
+    ``attrgetter`` call fetches them all, and when all are arrays ``map`` lists them
+    without a Python-level loop (~0.5 us instead of ~1 us for four vectors)."""
+
+    __slots__ = ("attrs", "fetch", "arrays")
+
+    def __init__(self, attrs: list[str], sizes: dict[str, int | None]) -> None:
+        self.attrs = attrs
+        if len(attrs) == 1:
+            name = attrs[0]
+            self.fetch = lambda obj: (getattr(obj, name),)
+        else:
+            self.fetch = attrgetter(*attrs) if attrs else (lambda obj: ())
+        self.arrays = all(sizes[a] is not None for a in attrs)
+
+    def save(self, obj) -> list:
+        """The values (lists for arrays), in the order of ``attrs``."""
+        values = self.fetch(obj)
+        if self.arrays:
+            try:
+                return list(map(_tolist, values))
+            except TypeError:
+                pass  # an attribute rebound to something else than an array
+        return [v.tolist() if isinstance(v, np.ndarray) else v for v in values]
+
+    def finite(self, obj) -> bool:
+        """True when every value is finite; False may be an overflowing sum (all_finite)."""
+        try:
+            if self.arrays:
+                total = sum(_chain(map(_tolist, self.fetch(obj))))
+            else:
+                total = 0.0
+                for v in self.fetch(obj):
+                    total += sum(v.tolist()) if type(v) is np.ndarray else v
+        except TypeError:
+            return False  # e.g. a 2-D array: the caller looks at each value
+        return total - total == 0.0
+
+
 class _Var:
     """Book-keeping of one FMI scalar: backing attribute, element index (-1 = scalar)."""
 
@@ -330,7 +376,7 @@ class BlockSlave(Fmi2Slave):
         # --embed-parameters), so hosts that only read the XML see what runs
         self._guid, self._xml_starts = _model_description(self.resources)
         self._start_problems: list[str] = []  # reported as invalid parameters
-        self._outputs: tuple[list[str], list[str]] | None = None  # see _output_attrs
+        self._outputs: tuple[_OutputGroup, _OutputGroup] | None = None  # _output_attrs
         self._check_params = False  # validate parameters before the next step
         self._params_invalid = False
         self.start_time = 0.0
@@ -587,10 +633,15 @@ class BlockSlave(Fmi2Slave):
     def _output_attrs(self, state_only: bool = False) -> list[str]:
         """The attributes of the Real outputs; with ``state_only`` those without declared
         dependencies (state outputs, the ones a step may change)."""
+        return self._output_group(state_only).attrs
+
+    def _output_group(self, state_only: bool = False) -> _OutputGroup:
         if self._outputs is None:
             outs = [v for v in self._decl if v.causality == Fmi2Causality.output]
-            self._outputs = (list(dict.fromkeys(v.attr for v in outs)),
-                             list(dict.fromkeys(v.attr for v in outs if v.depends_on is None)))
+            self._outputs = (
+                _OutputGroup(list(dict.fromkeys(v.attr for v in outs)), self._attrs),
+                _OutputGroup(list(dict.fromkeys(v.attr for v in outs if v.depends_on is None)),
+                             self._attrs))
         return self._outputs[1 if state_only else 0]
 
     def _largest(self, attrs, count: int = 4) -> str:
@@ -616,18 +667,11 @@ class BlockSlave(Fmi2Slave):
 
     def _non_finite_output(self, state_only: bool = False) -> str | None:
         """``"tau[2] = nan"`` for the first non-finite Real output, else None."""
-        attrs = self._outputs[1 if state_only else 0] if self._outputs else \
-            self._output_attrs(state_only)
-        try:  # runs after every step and refresh: the sum of all outputs first (all_finite)
-            total = 0.0
-            for attr in attrs:
-                value = getattr(self, attr)
-                total += sum(value.tolist()) if type(value) is np.ndarray else value
-            if total - total == 0.0:
-                return None
-        except TypeError:
-            pass  # e.g. a 2-D array: the loop below tells
-        for attr in attrs:
+        group = self._outputs[1 if state_only else 0] if self._outputs else \
+            self._output_group(state_only)
+        if group.finite(self):  # runs after every step and refresh: the quick test first
+            return None
+        for attr in group.attrs:
             value = getattr(self, attr)
             if isinstance(value, np.ndarray):
                 values = value.tolist()
@@ -648,16 +692,15 @@ class BlockSlave(Fmi2Slave):
                 deps.extend(d.partition("[")[0] for d in v.depends_on)
         return self._largest(deps or self._inputs_and_parameters())
 
-    def _save_outputs(self, state_only: bool = False) -> list:
-        # runs before every step and every refresh: one comprehension, no method calls
-        # beyond getattr/tolist (a list keeps the values whatever the hook does to the array)
-        attrs = self._outputs[1 if state_only else 0] if self._outputs else \
-            self._output_attrs(state_only)
-        return [(a, v.tolist() if type(v) is np.ndarray else v)
-                for a in attrs for v in (getattr(self, a),)]
+    def _save_outputs(self, state_only: bool = False) -> tuple[list[str], list]:
+        # runs before every step and every refresh (lists keep the values whatever the
+        # hook then does to the arrays)
+        group = self._outputs[1 if state_only else 0] if self._outputs else \
+            self._output_group(state_only)
+        return group.attrs, group.save(self)
 
-    def _restore_outputs(self, saved: list) -> None:
-        for attr, value in saved:
+    def _restore_outputs(self, saved: tuple[list[str], list]) -> None:
+        for attr, value in zip(*saved):
             current = getattr(self, attr)
             if isinstance(current, np.ndarray) and isinstance(value, list):
                 current[:] = value
@@ -719,10 +762,11 @@ class BlockSlave(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         t, h = current_time, step_size
-        # the success path tests the common case first (stepping, t the end of the previous
-        # step, 0 < h < inf: false for nan) and builds no message; anything else takes the
-        # checks that name what is wrong
-        if self._phase != STEPPING or t != self._time or not (0.0 < h < _INF and -_INF < t < _INF):
+        # the success path tests the common case first (stepping, finite t at the end of the
+        # previous step, 0 < h < inf: false for nan) and builds no message; anything else
+        # takes the checks that name what is wrong (_step_arguments)
+        if (self._phase != STEPPING or not (0.0 < h < _INF and -_INF < t < _INF)
+                or (t != self._time and abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)))):
             if self._refused("fmi2DoStep"):
                 return False
             problem = self._step_arguments(t, h)
@@ -743,22 +787,27 @@ class BlockSlave(Fmi2Slave):
                                 f"{how}, more than the limit of {self.max_substeps} per "
                                 f"fmi2DoStep{use}")
             return False
-        # only state outputs and internal_state() may change in a step (module doc)
+        # only state outputs and internal_state() may change in a step (module doc); most
+        # blocks have no state outputs
+        states = self._outputs[1] if self._outputs else self._output_group(True)
         try:
-            outputs, internal = self._save_outputs(True), self.step_snapshot()
+            outputs = (states.attrs, states.save(self)) if states.attrs else None
+            internal = self.step_snapshot()
         except Exception as exc:  # e.g. internal_state() holds a type fmustate refuses
             self._fail(ERROR, f"{_step_where(t, h)}: cannot save the state before the step: "
                               f"{_describe(exc)}; nothing changed")
             return False
         try:
             self.step(t, h)
-            bad = self._non_finite_output(True) or self.step_non_finite()
+            bad = (None if outputs is None or states.finite(self)
+                   else self._non_finite_output(True)) or self.step_non_finite()
             if bad:
                 raise _NonFinite(f"the new state is not finite: {bad} (largest inputs and "
                                  f"parameters: {self._largest(self._inputs_and_parameters())})")
         except Exception as exc:
             where = _step_where(t, h)
-            self._restore_outputs(outputs)
+            if outputs is not None:
+                self._restore_outputs(outputs)
             self.step_restore(internal)
             if isinstance(exc, StepRejected | _NonFinite | ArithmeticError):
                 why = str(exc) if isinstance(exc, StepRejected | _NonFinite) else _describe(exc)
@@ -911,7 +960,8 @@ class BlockSlave(Fmi2Slave):
         """
         if self._check_params and self._phase >= STEPPING and not self._retune(where):
             return  # outputs keep their values; the error names the parameter
-        saved = self._save_outputs()
+        group = self._outputs[0] if self._outputs else self._output_group()
+        saved = group.attrs, group.save(self)
         try:
             if self._phase < STEPPING:
                 try:
@@ -921,7 +971,7 @@ class BlockSlave(Fmi2Slave):
                 else:
                     self.initialize()
             self.compute_outputs()
-            bad = self._non_finite_output()
+            bad = None if group.finite(self) else self._non_finite_output()
             if bad:
                 raise _NonFinite(f"{bad} is not finite (largest of what it depends on: "
                                  f"{self._causes(bad)}); outputs kept at their previous values")
