@@ -78,15 +78,14 @@ class SoftArmPlant(BlockSlave):
         self.tip = tip_position(self.q, self.L0, self.r)  # a fresh array: no copy needed
 
     def step(self, t, h):
-        try:
-            done = self.model.advance_floats(self._x.tolist(), self.tau.tolist(), h,
-                                             self._h_next)
+        try:  # q, qd, h at once (views of _x), only on success: nothing changed if rejected
+            h_next, accepted, rejected = self.model.advance_array(self._x, self.tau, h,
+                                                                  self._h_next)
         except (PlantStateError, IntegrationError) as exc:
             raise StepRejected(str(exc)) from None
-        self._x[:] = done.y  # q, qd, h at once (views); nothing changed if rejected
-        self._h_next = done.h_next
-        self.steps_accepted += done.accepted
-        self.steps_rejected += done.rejected
+        self._h_next = h_next
+        self.steps_accepted += accepted
+        self.steps_rejected += rejected
 
     def internal_state(self):
         return {"h_next": self._h_next}

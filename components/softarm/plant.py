@@ -219,6 +219,33 @@ class SoftArmModel:
             done = self._advance_compiled(y, tau, interval, h_start)
             if done is not None:
                 return done
+        return self._advance_reference(y, tau, interval, h_start)
+
+    def advance_array(self, x: np.ndarray, tau: np.ndarray, interval: float,
+                      h_start: float = math.inf) -> tuple[float, int, int]:
+        """``advance_floats`` in place, the FMU's hot path: the state array ``x`` (9 floats:
+        q m, qd m/s, h N) becomes the state after ``interval`` s under ``tau`` (3 floats, N);
+        returns (h_next s, accepted, rejected). ``x`` changes only on success: an exception
+        (PlantStateError, IntegrationError) leaves it as it was. With the kernels the arrays
+        are copied array to array (no lists), which gives the same floats."""
+        if self.kernels is not None:
+            max_step, method, c, shape_series, tab = self._args
+            state, stats = self._y, self._stats
+            state[:], self._tau[:] = x, tau
+            if not self.kernels.plant_advance(state, self._tau, float(interval),
+                                              float(h_start), float(self.rtol),
+                                              float(self.atol), max_step, method, c,
+                                              shape_series, tab, stats):
+                x[:] = state
+                h_next, accepted, rejected = stats.tolist()
+                return h_next, int(accepted), int(rejected)
+        done = self._advance_reference(x.tolist(), tau.tolist(), interval, h_start)
+        x[:] = done.y
+        return done.h_next, done.accepted, done.rejected
+
+    def _advance_reference(self, y: list[float], tau: list[float], interval: float,
+                           h_start: float) -> Advanced:
+        """``advance_floats`` by the pure-Python reference (also what the kernels decline)."""
         if self.method == METHOD_ROS2:
             return Advanced(self.advance_at_cap(y, tau, interval), self.max_step,
                             substeps(interval, self.max_step), 0)
