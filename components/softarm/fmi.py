@@ -81,7 +81,9 @@ Never fmi2OK with a non-finite value
     naming it and the largest of the inputs and parameters it depends on, and the outputs
     keep their previous values. After ``step`` the outputs and ``internal_state()`` are
     checked: a non-finite value rejects the step (fmi2Discard, naming it and the largest
-    inputs and parameters) and restores the state from before the step. So do an
+    inputs and parameters) and restores the state from before the step (the hooks
+    ``step_snapshot``/``step_restore``/``step_non_finite`` do this for ``internal_state()``;
+    a block may override them with cheap copies of its own state). So do an
     ``ArithmeticError`` (OverflowError, ZeroDivisionError) in ``step`` (fmi2Discard, so a
     master can retry with a smaller step) and any other exception (fmi2Error).
 
@@ -901,10 +903,10 @@ class BlockSlave(Fmi2Slave):
         plan = self._set_plans.get(key := tuple(vrs))
         if plan is None:
             plan = self._set_plan(key)
-        if plan and len(values) == len(plan):
+        if plan:
             try:
-                if not all_finite(values):
-                    raise _NonFinite  # named (or found finite) by the general path
+                if len(values) != len(plan) or not all_finite(values):
+                    raise _NonFinite  # the general path names it (or finds it finite)
                 for (attr, i), value in zip(plan, values):
                     if i < 0:
                         setattr(self, attr, value)
