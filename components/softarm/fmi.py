@@ -378,7 +378,7 @@ class BlockSlave(Fmi2Slave):
         # --embed-parameters), so hosts that only read the XML see what runs
         self._guid, self._xml_starts = _model_description(self.resources)
         self._start_problems: list[str] = []  # reported as invalid parameters
-        self._outputs: tuple[_OutputGroup, _OutputGroup] | None = None  # _output_attrs
+        self._outputs: tuple[_OutputGroup, _OutputGroup] | None = None  # _output_group
         self._check_params = False  # validate parameters before the next step
         self._params_invalid = False
         self.start_time = 0.0
@@ -632,12 +632,9 @@ class BlockSlave(Fmi2Slave):
             return False
         return True
 
-    def _output_attrs(self, state_only: bool = False) -> list[str]:
-        """The attributes of the Real outputs; with ``state_only`` those without declared
-        dependencies (state outputs, the ones a step may change)."""
-        return self._output_group(state_only).attrs
-
     def _output_group(self, state_only: bool = False) -> _OutputGroup:
+        """The Real outputs' attributes; with ``state_only`` those without declared
+        dependencies (state outputs, the ones a step may change)."""
         if self._outputs is None:
             outs = [v for v in self._decl if v.causality == Fmi2Causality.output]
             self._outputs = (
@@ -694,14 +691,8 @@ class BlockSlave(Fmi2Slave):
                 deps.extend(d.partition("[")[0] for d in v.depends_on)
         return self._largest(deps or self._inputs_and_parameters())
 
-    def _save_outputs(self, state_only: bool = False) -> tuple[list[str], list]:
-        # runs before every step and every refresh (lists keep the values whatever the
-        # hook then does to the arrays)
-        group = self._outputs[1 if state_only else 0] if self._outputs else \
-            self._output_group(state_only)
-        return group.attrs, group.save(self)
-
     def _restore_outputs(self, saved: tuple[list[str], list]) -> None:
+        """Put back ``(attrs, values)`` as an _OutputGroup saved them."""
         for attr, value in zip(*saved):
             current = getattr(self, attr)
             if isinstance(current, np.ndarray) and isinstance(value, list):
