@@ -81,7 +81,9 @@ Never fmi2OK with a non-finite value
     naming it and the largest of the inputs and parameters it depends on, and the outputs
     keep their previous values. After ``step`` the outputs and ``internal_state()`` are
     checked: a non-finite value rejects the step (fmi2Discard, naming it and the largest
-    inputs and parameters) and restores the state from before the step. So do an
+    inputs and parameters) and restores the state from before the step (the hooks
+    ``step_snapshot``/``step_restore``/``step_non_finite`` do this for ``internal_state()``;
+    a block may override them with cheap copies of its own state). So do an
     ``ArithmeticError`` (OverflowError, ZeroDivisionError) in ``step`` (fmi2Discard, so a
     master can retry with a smaller step) and any other exception (fmi2Error).
 
@@ -108,6 +110,8 @@ import math
 import os
 import sys
 import traceback
+from itertools import chain
+from operator import attrgetter
 from typing import Any
 
 import numpy as np
@@ -128,7 +132,7 @@ from .bounds import Bound
 from .fmustate import FmuState, StateFormatError, check_like, decode, encode, freeze, non_finite
 from .units import base_unit
 
-__all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment"]
+__all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment", "all_finite"]
 
 OK, DISCARD, ERROR = Fmi2Status.ok, Fmi2Status.discard, Fmi2Status.error
 _NO_REPORTER = object()
@@ -158,6 +162,7 @@ _ALLOWED = {
 }
 #: every FMU's DefaultExperiment (s): the studies' horizon and communication step
 DEFAULT_START, DEFAULT_STOP, DEFAULT_STEP = 0.0, 10.0, 1e-3
+_INF = math.inf
 TIME_TOLERANCE = 1e-12  # relative to max(1 s, |t|): hosts round t_k = t0 + k h differently
 
 
@@ -179,6 +184,20 @@ def _fmt(value) -> str:
     if isinstance(value, np.ndarray):
         return "[" + ", ".join(f"{v:.6g}" for v in value.tolist()) + "]"
     return f"{value:.6g}" if isinstance(value, float) else repr(value)
+
+
+def all_finite(values: list) -> bool:
+    """True when every float of ``values`` is finite (False may also mean that their sum
+    overflows: callers then look at each value). A sum is finite only if every term is (nan
+    and inf propagate, inf - inf is nan), and summing a short list costs a fraction of a
+    per-element test."""
+    total = sum(values)
+    return total - total == 0.0
+
+
+def _step_where(t: float, h: float) -> str:
+    """The start of a doStep message: ``fmi2DoStep: t = 0.25, h = 0.001``."""
+    return f"fmi2DoStep: t = {t:.9g}, h = {h:.3g}"
 
 
 def _exact(value: float) -> str:
@@ -270,6 +289,50 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}{where}"
 
 
+_tolist = np.ndarray.tolist
+_chain = chain.from_iterable
+
+
+class _OutputGroup:
+    """Output attributes read together before and after every step and refresh: one
+    ``attrgetter`` call fetches them all, and when all are arrays ``map`` lists them
+    without a Python-level loop (~0.5 us instead of ~1 us for four vectors)."""
+
+    __slots__ = ("attrs", "fetch", "arrays")
+
+    def __init__(self, attrs: list[str], sizes: dict[str, int | None]) -> None:
+        self.attrs = attrs
+        if len(attrs) == 1:
+            name = attrs[0]
+            self.fetch = lambda obj: (getattr(obj, name),)
+        else:
+            self.fetch = attrgetter(*attrs) if attrs else (lambda obj: ())
+        self.arrays = all(sizes[a] is not None for a in attrs)
+
+    def save(self, obj) -> list:
+        """The values (lists for arrays), in the order of ``attrs``."""
+        values = self.fetch(obj)
+        if self.arrays:
+            try:
+                return list(map(_tolist, values))
+            except TypeError:
+                pass  # an attribute rebound to something else than an array
+        return [v.tolist() if isinstance(v, np.ndarray) else v for v in values]
+
+    def finite(self, obj) -> bool:
+        """True when every value is finite; False may be an overflowing sum (all_finite)."""
+        try:
+            if self.arrays:
+                total = sum(_chain(map(_tolist, self.fetch(obj))))
+            else:
+                total = 0.0
+                for v in self.fetch(obj):
+                    total += sum(v.tolist()) if type(v) is np.ndarray else v
+        except TypeError:
+            return False  # e.g. a 2-D array: the caller looks at each value
+        return total - total == 0.0
+
+
 class _Var:
     """Book-keeping of one FMI scalar: backing attribute, element index (-1 = scalar)."""
 
@@ -315,7 +378,7 @@ class BlockSlave(Fmi2Slave):
         # --embed-parameters), so hosts that only read the XML see what runs
         self._guid, self._xml_starts = _model_description(self.resources)
         self._start_problems: list[str] = []  # reported as invalid parameters
-        self._outputs: tuple[list[str], list[str]] | None = None  # see _output_attrs
+        self._outputs: tuple[_OutputGroup, _OutputGroup] | None = None  # _output_group
         self._check_params = False  # validate parameters before the next step
         self._params_invalid = False
         self.start_time = 0.0
@@ -323,6 +386,9 @@ class BlockSlave(Fmi2Slave):
         self.last_error: tuple[Fmi2Status, str] | None = None
         self.default_experiment = DefaultExperiment(DEFAULT_START, DEFAULT_STOP, DEFAULT_STEP)
         self._kernels: Any = _NO_REPORTER  # not looked up yet (see compiled_kernels)
+        # value references of a get/set request -> how to serve it (see get_real, set_real)
+        self._get_plans: dict[tuple, tuple] = {}
+        self._set_plans: dict[tuple, tuple] = {}
 
     #: the most internal substeps one doStep may take (see ``substeps``)
     max_substeps: int = 10_000
@@ -478,6 +544,25 @@ class BlockSlave(Fmi2Slave):
         """Restore what :meth:`internal_state` returned (a private copy, already checked to
         have the same structure, types and shapes as the instance's own)."""
 
+    # Per-step hooks: the base class saves the internal state before every doStep and checks
+    # it after. The defaults go through internal_state() and fmustate (generic, ~1-7 us per
+    # step with nested dicts); a block overrides the three with cheap copies of its own state
+    # when that matters. They must agree with internal_state(): step_restore(step_snapshot())
+    # puts back exactly what restore_internal_state(freeze(internal_state())) would.
+    def step_snapshot(self) -> Any:
+        """A private copy of what a step may change outside the state outputs, taken before
+        the step; an exception here refuses the step with nothing changed."""
+        return freeze(self.internal_state(), "internal")
+
+    def step_restore(self, snapshot: Any) -> None:
+        """Put back what :meth:`step_snapshot` returned (the step failed)."""
+        self.restore_internal_state(snapshot)
+
+    def step_non_finite(self) -> str | None:
+        """``"internal.x_hat[2] = nan"`` for the first non-finite value of the internal state
+        after a step, else None (the text of :func:`fmustate.non_finite`)."""
+        return non_finite(self.internal_state(), "internal")
+
     def substeps(self, h: float) -> float:
         """The number of internal steps a doStep of ``h`` s takes: ``h / max_step`` for a
         block with a ``max_step`` parameter, else 1."""
@@ -547,13 +632,15 @@ class BlockSlave(Fmi2Slave):
             return False
         return True
 
-    def _output_attrs(self, state_only: bool = False) -> list[str]:
-        """The attributes of the Real outputs; with ``state_only`` those without declared
+    def _output_group(self, state_only: bool = False) -> _OutputGroup:
+        """The Real outputs' attributes; with ``state_only`` those without declared
         dependencies (state outputs, the ones a step may change)."""
         if self._outputs is None:
             outs = [v for v in self._decl if v.causality == Fmi2Causality.output]
-            self._outputs = (list(dict.fromkeys(v.attr for v in outs)),
-                             list(dict.fromkeys(v.attr for v in outs if v.depends_on is None)))
+            self._outputs = (
+                _OutputGroup(list(dict.fromkeys(v.attr for v in outs)), self._attrs),
+                _OutputGroup(list(dict.fromkeys(v.attr for v in outs if v.depends_on is None)),
+                             self._attrs))
         return self._outputs[1 if state_only else 0]
 
     def _largest(self, attrs, count: int = 4) -> str:
@@ -579,7 +666,11 @@ class BlockSlave(Fmi2Slave):
 
     def _non_finite_output(self, state_only: bool = False) -> str | None:
         """``"tau[2] = nan"`` for the first non-finite Real output, else None."""
-        for attr in self._output_attrs(state_only):
+        group = self._outputs[1 if state_only else 0] if self._outputs else \
+            self._output_group(state_only)
+        if group.finite(self):  # runs after every step and refresh: the quick test first
+            return None
+        for attr in group.attrs:
             value = getattr(self, attr)
             if isinstance(value, np.ndarray):
                 values = value.tolist()
@@ -600,15 +691,9 @@ class BlockSlave(Fmi2Slave):
                 deps.extend(d.partition("[")[0] for d in v.depends_on)
         return self._largest(deps or self._inputs_and_parameters())
 
-    def _save_outputs(self, state_only: bool = False) -> list:
-        saved = []
-        for attr in self._output_attrs(state_only):
-            value = getattr(self, attr)
-            saved.append((attr, value.tolist() if isinstance(value, np.ndarray) else value))
-        return saved
-
-    def _restore_outputs(self, saved: list) -> None:
-        for attr, value in saved:
+    def _restore_outputs(self, saved: tuple[list[str], list]) -> None:
+        """Put back ``(attrs, values)`` as an _OutputGroup saved them."""
+        for attr, value in zip(*saved):
             current = getattr(self, attr)
             if isinstance(current, np.ndarray) and isinstance(value, list):
                 current[:] = value
@@ -670,17 +755,22 @@ class BlockSlave(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         t, h = current_time, step_size
-        if self._refused("fmi2DoStep"):
-            return False
-        problem = self._step_arguments(t, h)
-        if problem is not None:
-            self._fail(ERROR, f"fmi2DoStep: calling sequence: {problem}; nothing changed")
-            return False
+        # the success path tests the common case first (stepping, finite t at the end of the
+        # previous step, 0 < h < inf: false for nan) and builds no message; anything else
+        # takes the checks that name what is wrong (_step_arguments)
+        if (self._phase != STEPPING or not (0.0 < h < _INF and -_INF < t < _INF)
+                or (t != self._time and abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)))):
+            if self._refused("fmi2DoStep"):
+                return False
+            problem = self._step_arguments(t, h)
+            if problem is not None:
+                self._fail(ERROR, f"fmi2DoStep: calling sequence: {problem}; nothing changed")
+                return False
         if self._check_params and not self._retune(f"fmi2DoStep: t = {t:.9g}"):
             return False
-        where = f"fmi2DoStep: t = {t:.9g}, h = {h:.3g}"
         n = self.substeps(h)
         if n > self.max_substeps:
+            where = _step_where(t, h)
             max_step = getattr(self, "max_step", None)
             how = (f" (h / max_step, max_step = {max_step:g} s)" if isinstance(max_step, float)
                    else "")
@@ -690,23 +780,28 @@ class BlockSlave(Fmi2Slave):
                                 f"{how}, more than the limit of {self.max_substeps} per "
                                 f"fmi2DoStep{use}")
             return False
-        # only state outputs and internal_state() may change in a step (module doc)
+        # only state outputs and internal_state() may change in a step (module doc); most
+        # blocks have no state outputs
+        states = self._outputs[1] if self._outputs else self._output_group(True)
         try:
-            outputs, internal = self._save_outputs(True), freeze(self.internal_state(),
-                                                                 "internal")
+            outputs = (states.attrs, states.save(self)) if states.attrs else None
+            internal = self.step_snapshot()
         except Exception as exc:  # e.g. internal_state() holds a type fmustate refuses
-            self._fail(ERROR, f"{where}: cannot save the state before the step: "
+            self._fail(ERROR, f"{_step_where(t, h)}: cannot save the state before the step: "
                               f"{_describe(exc)}; nothing changed")
             return False
         try:
             self.step(t, h)
-            bad = self._non_finite_output(True) or non_finite(self.internal_state(), "internal")
+            bad = (None if outputs is None or states.finite(self)
+                   else self._non_finite_output(True)) or self.step_non_finite()
             if bad:
                 raise _NonFinite(f"the new state is not finite: {bad} (largest inputs and "
                                  f"parameters: {self._largest(self._inputs_and_parameters())})")
         except Exception as exc:
-            self._restore_outputs(outputs)
-            self.restore_internal_state(internal)
+            where = _step_where(t, h)
+            if outputs is not None:
+                self._restore_outputs(outputs)
+            self.step_restore(internal)
             if isinstance(exc, StepRejected | _NonFinite | ArithmeticError):
                 why = str(exc) if isinstance(exc, StepRejected | _NonFinite) else _describe(exc)
                 self._fail(DISCARD, f"{where}: step rejected: {why}; state unchanged")
@@ -722,10 +817,62 @@ class BlockSlave(Fmi2Slave):
             self._phase = TERMINATED
 
     def get_real(self, vrs):
-        if self._refused("fmi2GetReal"):
+        if self._phase == INSTANTIATED:  # the only phase that refuses fmi2GetReal
+            self._refused("fmi2GetReal")
             return [math.nan] * len(vrs)
         if self._dirty:
             self._refresh("fmi2GetReal")
+        # a master asks for the same value references at every step: a plan per request
+        # reads each vector with one tolist(); anything unusual takes the general path
+        plan = self._get_plans.get(key := tuple(vrs))
+        if plan is None:
+            plan = self._get_plan(key)
+        if plan:
+            out: list = []
+            try:
+                for attr, n in plan:
+                    value = getattr(self, attr)
+                    if n < 0:
+                        out.append(float(value))
+                    elif value.shape == (n,):
+                        out += value.tolist()
+                    else:
+                        break
+                else:
+                    return out
+            except Exception:
+                pass  # the general path below reports it
+        return self._get_real(vrs)
+
+    def _get_plan(self, key: tuple) -> tuple:
+        """``((attr, n), ...)``: read ``attr`` whole (``n`` elements) or as a scalar (-1), in
+        the order of ``key``; () when ``key`` is not whole vectors and scalars in order (or
+        names an unknown value reference), which the general path then serves."""
+        table, plan, k = self._get["Real"], [], 0
+        while k < len(key):
+            entry = table.get(key[k])
+            if entry is None:
+                plan = []
+                break
+            attr, index = entry
+            size = self._attrs[attr]
+            if index < 0:
+                plan.append((attr, -1))
+                k += 1
+                continue
+            if index != 0 or [table.get(vr) for vr in key[k:k + size]] != [
+                    (attr, i) for i in range(size)]:
+                plan = []
+                break
+            plan.append((attr, size))
+            k += size
+        if len(self._get_plans) >= 64:  # a host asking for ever new lists: bound the cache
+            self._get_plans.clear()
+        self._get_plans[key] = plan = tuple(plan)
+        return plan
+
+    def _get_real(self, vrs):
+        """fmi2GetReal element by element (what a plan cannot serve, and its errors)."""
         try:
             table = self._get["Real"]
             out = []
@@ -738,8 +885,48 @@ class BlockSlave(Fmi2Slave):
             return [math.nan] * len(vrs)
 
     def set_real(self, vrs, values):
-        if self._refused("fmi2SetReal"):
+        if self._phase == TERMINATED:  # the only phase that refuses fmi2SetReal
+            self._refused("fmi2SetReal")
             return
+        # the common call sets inputs only, all finite: a plan per request, one finiteness
+        # test of all values; a non-finite value or a parameter take the general path (which
+        # names the value and applies the rest, as before)
+        plan = self._set_plans.get(key := tuple(vrs))
+        if plan is None:
+            plan = self._set_plan(key)
+        if plan:
+            try:
+                if len(values) != len(plan) or not all_finite(values):
+                    raise _NonFinite  # the general path names it (or finds it finite)
+                for (attr, i), value in zip(plan, values):
+                    if i < 0:
+                        setattr(self, attr, value)
+                    else:
+                        getattr(self, attr)[i] = value
+            except Exception:
+                pass  # the general path repeats it and reports what failed
+            else:
+                self._dirty = True
+                return
+        self._set_real(vrs, values)
+
+    def _set_plan(self, key: tuple) -> tuple:
+        """``((attr, index), ...)`` when every value reference of ``key`` is an input (mode
+        0: settable in every phase without checks), else ()."""
+        table, plan = self._set["Real"], []
+        for vr in key:
+            entry = table.get(vr)
+            if entry is None or entry[3] != 0:
+                plan = []
+                break
+            plan.append(entry[:2])
+        if len(self._set_plans) >= 64:
+            self._set_plans.clear()
+        self._set_plans[key] = plan = tuple(plan)
+        return plan
+
+    def _set_real(self, vrs, values):
+        """fmi2SetReal element by element (parameters, non-finite values, errors)."""
         try:
             table = self._set["Real"]
             for vr, value in zip(vrs, values):
@@ -764,11 +951,12 @@ class BlockSlave(Fmi2Slave):
         In initialization mode, ``initialize()`` runs first (if the parameters validate), so
         that state outputs derived from parameters are valid before exitInitializationMode.
         """
-        if self._initialized and self._check_params and not self._retune(where):
+        if self._check_params and self._phase >= STEPPING and not self._retune(where):
             return  # outputs keep their values; the error names the parameter
-        saved = self._save_outputs()
+        group = self._outputs[0] if self._outputs else self._output_group()
+        saved = group.attrs, group.save(self)
         try:
-            if not self._initialized:
+            if self._phase < STEPPING:
                 try:
                     self._validate()
                 except Exception:
@@ -776,7 +964,7 @@ class BlockSlave(Fmi2Slave):
                 else:
                     self.initialize()
             self.compute_outputs()
-            bad = self._non_finite_output()
+            bad = None if group.finite(self) else self._non_finite_output()
             if bad:
                 raise _NonFinite(f"{bad} is not finite (largest of what it depends on: "
                                  f"{self._causes(bad)}); outputs kept at their previous values")
