@@ -174,6 +174,11 @@ def run_ecos(fmu: Path, env_changes: dict[str, str]) -> tuple[subprocess.Complet
            "--stopTime", "0.2", "--noParallel", "--logLevel", "warn"]
     proc = subprocess.run(cmd, cwd=fmu.parent, env=env, capture_output=True, text=True,
                           timeout=300)
+    # Ecos itself marks the extracted binary executable with an unquoted shell `chmod`, which
+    # fails (harmlessly: the file keeps its mode) when the path has a space: its own lines,
+    # not the FMU's, so they are left out of what the tests compare
+    proc.stderr = "".join(line for line in proc.stderr.splitlines(keepends=True)
+                          if not line.startswith("chmod: cannot access"))
     table = fmu.with_suffix(".csv")
     rows = []
     if table.is_file():

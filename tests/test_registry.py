@@ -174,11 +174,11 @@ def test_export_ssp_builds_a_users_controller_and_warns_of_its_loose_inputs(tmp_
         @controller("pdfl")
         class OtherPD(ControllerBlock):
             pass
-        '''}, r"^the controller 'pdfl' is registered twice: by \S+/components/fmus/"
-              r"PDFLController.py and by \S+/OtherPD.py$"),
+        '''}, r"^the controller 'pdfl' is registered twice: by .+/components/fmus/"
+              r"PDFLController.py and by .+/OtherPD.py$"),
     ({"PDFLController": "class PDFLController:\n    pass\n"},
-     r"^two FMU scripts for the model 'PDFLController': \S+/components/fmus/PDFLController.py "
-     r"and \S+/PDFLController.py$"),
+     r"^two FMU scripts for the model 'PDFLController': .+/components/fmus/PDFLController.py "
+     r"and .+/PDFLController.py$"),
 ])
 def test_clashes_name_both_files(tmp_path, monkeypatch, files, message):
     for name, source in files.items():
@@ -211,7 +211,7 @@ def test_a_broken_user_script_is_named_not_a_traceback(tmp_path):
                           capture_output=True, text=True, cwd=tmp_path,
                           env=_env(SOFTARM_FMU_PATH="mine"), timeout=300)
     assert done.returncode == 2
-    assert re.fullmatch(r"error: \S+/mine/Broken.py cannot be imported: SyntaxError: .*\n",
+    assert re.fullmatch(r"error: .+/mine/Broken.py cannot be imported: SyntaxError: .*\n",
                         done.stderr), done.stderr
     assert not (tmp_path / "x.ssp").exists()
 
