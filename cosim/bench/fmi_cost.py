@@ -24,8 +24,10 @@
                              alone, the least any pythonfmu FMU costs; plus the yardstick (the
                              physics), the least the loop can cost through pythonfmu
     startup_warm_s           a new process that imports the master, instantiates and
-                             initialises study 4's five FMUs and makes one step, wall time
-                             from exec to exit, with the caches warm (the second launch)
+                             initialises study 4's five FMUs and makes one step: wall time
+                             from the imports to the end of that step, with the caches warm
+                             (the second launch); startup_process_s the same process from
+                             exec to exit (interpreter start and teardown included)
     load_average_before/after  the machine's 1-min load average around these runs
     fmi_floor_us_per_step    the same system made of trivial FMUs on the project's base
                              class (same variables; each output vector depends on whole
@@ -448,23 +450,31 @@ def peak_rss_mb(fmu_dir: Path, stop: float) -> float:
 
 
 _STARTUP = """
+import time
+start = time.perf_counter()
 from pathlib import Path
-from cosim.bench.fmi_cost import heaviest_system
 from cosim.runtime.master import Master
-Master(heaviest_system(stop=0.001), Path({fmu_dir!r}), progress=False, logging=False).run()
+from cosim.studies import scenarios
+system = scenarios.system({study}, {controller!r})
+system.stop_time = system.step
+Master(system, Path({fmu_dir!r}), progress=False, logging=False).run()
+print(time.perf_counter() - start)
 """
 
 
-def startup_s(fmu_dir: Path, launches: int = 2) -> float:
-    """Wall time (s) of the last of ``launches`` new processes that each import the master,
-    instantiate and initialise study 4's five FMUs and step once (the first fills the
-    caches, e.g. numba's)."""
-    code = _STARTUP.format(fmu_dir=str(Path(fmu_dir).resolve()))
+def startup_s(fmu_dir: Path, launches: int = 2) -> tuple[float, float]:
+    """(in the process, the whole process), wall s, of the last of ``launches`` new
+    processes that each import the master, instantiate and initialise study 4's five FMUs
+    and make one step (the first launch fills the caches, e.g. numba's). The first figure
+    runs from the imports to the end of that step; the second from exec to exit."""
+    code = _STARTUP.format(study=HEAVIEST[0], controller=HEAVIEST[1],
+                           fmu_dir=str(Path(fmu_dir).resolve()))
     for _ in range(launches):
         start = time.perf_counter()
-        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+        done = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                              text=True)
         elapsed = time.perf_counter() - start
-    return elapsed
+    return float(done.stdout.strip().splitlines()[-1]), elapsed
 
 
 def yardstick_us_per_step(stop: float, fmu_dir: Path) -> float | None:
@@ -570,7 +580,7 @@ def bench_cosim(fmu_dir: Path, stop: float = 10.0, repeats: int = 3,
         "null_floor_cpu_us_per_step": null_cpu_us,
         "yardstick_us_per_step": yardstick_us,
         "cosim_over_yardstick": (cosim_cpu_us / yardstick_us if yardstick_us else None),
-        "startup_warm_s": startup_s(fmu_dir),
+        **dict(zip(("startup_warm_s", "startup_process_s"), startup_s(fmu_dir))),
         "fmi_floor_us_per_step": floor_us,
         "fmi_tax_ratio": (loop - direct_loop) / floor_loop,
         "floor_plant_calls_us": floor_plant_calls,
