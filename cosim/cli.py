@@ -115,20 +115,29 @@ def _write_manifest(path: Path, data: dict) -> None:
         print(f"warning: could not write {path} ({exc.strerror or exc})", file=sys.stderr)
 
 
-def _export_ssp(args) -> int:
-    from cosim.runtime.outputs import OutputError, check_file
-    from cosim.runtime.ssp import write_ssp
+def _study_loop(args):
+    """(the study's loop, the checked --out file, the FMU folder) of an export command;
+    ValueError or OutputError naming a bad argument. Warns of unconnected inputs."""
+    from cosim.runtime.outputs import check_file
     from cosim.studies import scenarios
 
-    try:
-        system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
-                                  sigma_toward_initial=args.sigma_toward_initial or None)
-        out = check_file(args.out)
-        fmu_dir = fmudir.fmu_folder(args.fmus, fmudir.models(system), quiet=args.quiet)
-    except (ValueError, OutputError) as exc:
-        return _user_error(str(exc))
+    system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
+                              sigma_toward_initial=args.sigma_toward_initial or None)
+    out = check_file(args.out)
+    fmu_dir = fmudir.fmu_folder(args.fmus, fmudir.models(system), quiet=args.quiet)
     for line in scenarios.unconnected_inputs(system):
         print(f"warning: {line}", file=sys.stderr)
+    return system, out, fmu_dir
+
+
+def _export_ssp(args) -> int:
+    from cosim.runtime.outputs import OutputError
+    from cosim.runtime.ssp import write_ssp
+
+    try:
+        system, out, fmu_dir = _study_loop(args)
+    except (ValueError, OutputError) as exc:
+        return _user_error(str(exc))
     try:
         path = write_ssp(system, fmu_dir, out, embed_parameters=args.embed_parameters)
     except ValueError as exc:  # SSPError, StartValueError: a value the FMUs refuse
@@ -143,18 +152,12 @@ def _export_ssp(args) -> int:
 def _export_fmu(args) -> int:
     """``softarm export-fmu``: the study's loop as one co-simulation FMU (issue #12.5)."""
     from cosim.runtime.container import write_container
-    from cosim.runtime.outputs import OutputError, check_file
-    from cosim.studies import scenarios
+    from cosim.runtime.outputs import OutputError
 
     try:
-        system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
-                                  sigma_toward_initial=args.sigma_toward_initial or None)
-        out = check_file(args.out)
-        fmu_dir = fmudir.fmu_folder(args.fmus, fmudir.models(system), quiet=args.quiet)
+        system, out, fmu_dir = _study_loop(args)
     except (ValueError, OutputError) as exc:
         return _user_error(str(exc))
-    for line in scenarios.unconnected_inputs(system):
-        print(f"warning: {line}", file=sys.stderr)
     try:
         path = write_container(system, fmu_dir, out)
     except ValueError as exc:  # ContainerError, StartValueError: a value the FMUs refuse

@@ -79,6 +79,20 @@ HEAVIEST = (4, "adaptive_sigma")
 
 
 # -- the same classes without FMI ------------------------------------------------------
+def in_process_slave(comp: ComponentSpec, fmu_path: Path):
+    """(the FMU's class instantiated in process with the component's parameter values, its
+    value references by name, its model description)."""
+    md, _ = load_description(fmu_path)
+    slave = slave_class(md.coSimulation.modelIdentifier)(instance_name=comp.name)
+    refs = {v.name: v.valueReference for v in md.modelVariables}
+    kinds = {v.name: v.type for v in md.modelVariables}
+    for name, value in comp.parameters.items():
+        setter = {"Real": slave.set_real, "Integer": slave.set_integer,
+                  "Boolean": slave.set_boolean}[kinds[name]]
+        setter([refs[name]], [value])
+    return slave, refs, md
+
+
 class DirectLoop:
     """The feedthrough-ordered master's exchange and stepping, calling the slaves directly.
 
@@ -91,15 +105,7 @@ class DirectLoop:
         self.system = system
         self.slaves, self.outputs, depends = {}, {}, {}
         for comp in system.components:
-            md, _ = load_description(system.fmu_path(comp, fmu_dir))
-            cls = slave_class(md.coSimulation.modelIdentifier)
-            slave = cls(instance_name=comp.name)
-            refs = {v.name: v.valueReference for v in md.modelVariables}
-            kinds = {v.name: v.type for v in md.modelVariables}
-            for name, value in comp.parameters.items():
-                setter = {"Real": slave.set_real, "Integer": slave.set_integer,
-                          "Boolean": slave.set_boolean}[kinds[name]]
-                setter([refs[name]], [value])
+            slave, refs, md = in_process_slave(comp, system.fmu_path(comp, fmu_dir))
             self.outputs[comp.name], depends[comp.name] = real_interface(md)
             self.slaves[comp.name] = (slave, refs)
         self.order, self.feedthrough, self.rewrite = exchange_plan(system, depends)

@@ -22,9 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.runtime.build import slave_class
-from cosim.runtime.fmu import load_description
-from cosim.runtime.master import real_interface
+from cosim.bench.fmi_cost import in_process_slave
 from cosim.studies import scenarios
 
 #: the loop it compiles (the co-simulation benchmark's heaviest)
@@ -55,15 +53,7 @@ def _slaves(system, fmu_dir: Path) -> dict:
     initialised (the FMI calling sequence), by component name."""
     slaves = {}
     for comp in system.components:
-        md, _ = load_description(system.fmu_path(comp, fmu_dir))
-        slave = slave_class(md.coSimulation.modelIdentifier)(instance_name=comp.name)
-        refs = {v.name: v.valueReference for v in md.modelVariables}
-        kinds = {v.name: v.type for v in md.modelVariables}
-        for name, value in comp.parameters.items():
-            setter = {"Real": slave.set_real, "Integer": slave.set_integer,
-                      "Boolean": slave.set_boolean}[kinds[name]]
-            setter([refs[name]], [value])
-        real_interface(md)  # the FMU's interface is what the loop below wires
+        slave, _, _ = in_process_slave(comp, system.fmu_path(comp, fmu_dir))
         slave.setup_experiment(0.0)
         slave.enter_initialization_mode()
         slave.exit_initialization_mode()
