@@ -185,6 +185,8 @@ class _Block:
         self.inputs = inputs
         self.offset = offset
         self.view = bus[offset:offset + len(outputs)]
+        # fmpy keeps the loaded ctypes functions (argtypes and restype set) in _functions;
+        # AttributeError here means an fmpy that no longer does (pyproject: fmpy >= 0.3.32)
         functions, self.component = self.fmu._functions, self.fmu.component
         self._get_real = functions["fmi2GetReal"]
         self._set_real = functions["fmi2SetReal"]
@@ -222,7 +224,8 @@ class _Block:
         if status > _WARNING:
             raise _CallFailed(status, "fmi2GetReal", self.instance)
 
-    def write(self, bus: np.ndarray) -> None:
+    def write(self) -> None:
+        """Set the inputs from their sources on the bus."""
         if self.n_in:
             self._gather(self.sources, out=self.in_values)
             status = self._set_real(self.component, self.in_refs, self.n_in, self.in_ptr)
@@ -663,19 +666,19 @@ class Master:
         if self.ordering == FEEDTHROUGH:
             for block in visit:
                 if block.feedthrough:
-                    block.write(bus)
+                    block.write()
                 block.read(bus, linked_only)
             # the blocks without feedthrough (e.g. the plant), and the inputs of the others
             # fed by blocks visited later
             for block, reread in self._rewrite:
-                block.write(bus)
+                block.write()
                 if reread and record:  # an unconnected output depends on that input
                     block.read(bus)
         else:
             for block in blocks:
                 block.read(bus, linked_only)
             for block in blocks:
-                block.write(bus)
+                block.write()
 
     def _loop(self, blocks, visit, times, stop, result, sink, keep_rows, stop_requested):
         bar = _Progress(self._time, stop) if self.progress else None
