@@ -128,6 +128,32 @@ def test_the_cache_survives_extraction(warm_cache, built_fmus):
               f"instantiated and initialised in {run['five_fmus_s']:.2f} s")
 
 
+def test_an_fmus_deleted_extraction_folder_does_not_break_its_loaded_kernels(tmp_path):
+    """A host may delete the folder it extracted an FMU to while the FMU's package stays
+    imported (libcosim does, and the master's next instance of that FMU then reuses the
+    package): loading the kernels must not read kernel_code.py again."""
+    import importlib.util
+    import shutil
+
+    loaded = kernels.load()  # as the host's first instance of the FMU did
+    copy = tmp_path / "softarm_copy"
+    shutil.copytree(Path(kernels.__file__).parent, copy)
+    spec = importlib.util.spec_from_file_location("softarm_copy", copy / "__init__.py",
+                                                  submodule_search_locations=[str(copy)])
+    package = importlib.util.module_from_spec(spec)
+    sys.modules["softarm_copy"] = package
+    try:
+        spec.loader.exec_module(package)
+        import softarm_copy.kernels as copied  # noqa: PLC0415 (the copy, imported by path)
+
+        shutil.rmtree(copy)
+        module, why = copied.load()
+        assert (module, why) == loaded  # the same compiled module, no error
+    finally:
+        for name in [n for n in sys.modules if n.startswith("softarm_copy")]:
+            del sys.modules[name]
+
+
 def test_without_a_writable_cache_folder_the_kernels_compile_for_the_process(tmp_path):
     """XDG_CACHE_HOME a file: nothing can be cached, the kernels still compile (no cache
     file anywhere) and fill_cache says why."""

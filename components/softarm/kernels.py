@@ -40,6 +40,9 @@ from .kinematics import ACTUATOR_DIRECTIONS
 #: set to 1 to run the reference model even where numba is importable
 DISABLE_ENV = "SOFTARM_NO_NUMBA"
 SOURCE = Path(__file__).with_name("kernel_code.py")
+# read once, at import: a host may delete the folder it extracted an FMU to while the package
+# stays imported (libcosim does), and the cache key must not need the file again
+_SOURCE_BYTES = SOURCE.read_bytes()
 MODULE_PREFIX = "softarm_kernels_"
 
 
@@ -57,7 +60,7 @@ def _numba_version() -> str:
 
 def source_hash(numba_version: str) -> str:
     """The cache key: kernel_code.py's text, numba's and Python's versions (16 hex digits)."""
-    digest = hashlib.sha256(SOURCE.read_bytes())
+    digest = hashlib.sha256(_SOURCE_BYTES)
     digest.update(f"\0numba {numba_version}\0python {sys.implementation.cache_tag}".encode())
     return digest.hexdigest()[:16]
 
