@@ -130,43 +130,43 @@ def _study_loop(args):
     return system, out, fmu_dir
 
 
-def _export_ssp(args) -> int:
+def _export(args, write, summary) -> int:
+    """An export command: the study's loop (``_study_loop``), then ``write(system, fmu_dir,
+    out)``; every mistake is one line and exit code 2. ``summary(system)`` ends the line
+    that names the written file."""
     from cosim.runtime.outputs import OutputError
-    from cosim.runtime.ssp import write_ssp
 
     try:
         system, out, fmu_dir = _study_loop(args)
     except (ValueError, OutputError) as exc:
         return _user_error(str(exc))
     try:
-        path = write_ssp(system, fmu_dir, out, embed_parameters=args.embed_parameters)
-    except ValueError as exc:  # SSPError, StartValueError: a value the FMUs refuse
+        path = write(system, fmu_dir, out)
+    except ValueError as exc:  # SSPError, ContainerError, StartValueError: values refused
         return _user_error(str(exc))
     except OSError as exc:
         return _user_error(f"--out {out}: cannot write there ({exc.strerror or exc})")
-    print(f"wrote {path} ({system.description}"
-          f"{'; parameters built into the FMUs' if args.embed_parameters else ''})")
+    print(f"wrote {path} ({system.description}{summary(system)})")
     return 0
+
+
+def _export_ssp(args) -> int:
+    """``softarm export-ssp``: the study's loop as an SSP archive."""
+    from cosim.runtime.ssp import write_ssp
+
+    return _export(
+        args, lambda system, fmu_dir, out: write_ssp(system, fmu_dir, out,
+                                                     embed_parameters=args.embed_parameters),
+        lambda system: "; parameters built into the FMUs" if args.embed_parameters else "")
 
 
 def _export_fmu(args) -> int:
     """``softarm export-fmu``: the study's loop as one co-simulation FMU (issue #12.5)."""
     from cosim.runtime.container import write_container
-    from cosim.runtime.outputs import OutputError
 
-    try:
-        system, out, fmu_dir = _study_loop(args)
-    except (ValueError, OutputError) as exc:
-        return _user_error(str(exc))
-    try:
-        path = write_container(system, fmu_dir, out)
-    except ValueError as exc:  # ContainerError, StartValueError: a value the FMUs refuse
-        return _user_error(str(exc))
-    except OSError as exc:
-        return _user_error(f"--out {out}: cannot write there ({exc.strerror or exc})")
-    print(f"wrote {path} ({system.description}; one FMU, outputs named instance.variable, "
-          f"step {system.step:g} s)")
-    return 0
+    return _export(args, write_container,
+                   lambda system: f"; one FMU, outputs named instance.variable, step "
+                                  f"{system.step:g} s")
 
 
 def _loop_arguments(p) -> None:

@@ -504,11 +504,6 @@ def stale_scripts(out_dir: str | os.PathLike, extra_scripts: Iterable[Path] = ()
             or (out / f"{s.stem}.fmu").stat().st_mtime < max(newest_shared, s.stat().st_mtime)]
 
 
-def stale_fmus(out_dir: str | os.PathLike) -> list[str]:
-    """The names of the project's FMUs that :func:`stale_scripts` finds stale."""
-    return [s.stem for s in stale_scripts(out_dir)]
-
-
 def build_scripts(out_dir: str | os.PathLike, scripts: Iterable[Path],
                   quiet: bool = True) -> list[Path]:
     """Build the given FMU scripts into ``out_dir``, folder by folder; the FMUs built."""

@@ -181,10 +181,6 @@ class _Block:
                  bus: np.ndarray, offset: int, linked: set[str]) -> None:
         self.instance = instance
         self.fmu = instance.fmu
-        self.outputs = outputs
-        self.inputs = inputs
-        self.offset = offset
-        self.view = bus[offset:offset + len(outputs)]
         # fmpy keeps the loaded ctypes functions (argtypes and restype set) in _functions;
         # AttributeError here means an fmpy that no longer does (pyproject: fmpy >= 0.3.32)
         functions, self.component = self.fmu._functions, self.fmu.component
@@ -192,7 +188,7 @@ class _Block:
         self._set_real = functions["fmi2SetReal"]
         self._do_step = functions["fmi2DoStep"]
         self.out_refs = (fmi2ValueReference * len(outputs))(*instance.refs(outputs))
-        self.out_ptr = _pointer(self.view)
+        self.out_ptr = _pointer(bus[offset:offset + len(outputs)])  # this block's slice
         # the outputs that feed a connection: all that is read between recorded samples
         link = [i for i, name in enumerate(outputs) if name in linked]
         self.all_linked = len(link) == len(outputs)
