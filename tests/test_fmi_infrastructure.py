@@ -84,9 +84,18 @@ def test_each_fmu_binary_is_the_status_shim(built_fmus):
     with zipfile.ZipFile(built_fmus / "Gain.fmu") as z:
         names = z.namelist()
         shim = z.read("binaries/linux64/Gain.so")
+        caches = {n for n in names if "__pycache__" in n}
+        flags = {int.from_bytes(z.read(n)[4:8], "little") for n in caches}
     assert "binaries/linux64/libpythonfmu-export.so" in names
-    assert b"softarm_report_status" in shim
-    assert not any("__pycache__" in n for n in names)
+    assert b"softarm_report_status" in shim and b"softarm_fast_attach" in shim
+    # every module of the resources has its bytecode beside it, checked against the
+    # source's hash (PEP 552), not against the extracted file's new modification time
+    sources = [n.rpartition("/") for n in names if n.startswith("resources/")
+               and n.endswith(".py")]
+    tag = sys.implementation.cache_tag
+    assert caches == {f"{folder}/__pycache__/{file[:-3]}.{tag}.pyc"
+                      for folder, _, file in sources}
+    assert flags == {0b11}
     module, package = bundled_names(TEST_FMU_SCRIPTS / "Gain.py",
                                     ROOT / "components" / "softarm")
     assert f"resources/{package}/fmi.py" in names and f"resources/{module}.py" in names

@@ -8,6 +8,7 @@ from softarm.blocks import (
     model_parameters,
 )
 from softarm.bounds import BOUNDS
+from softarm.fastpath import Plan
 from softarm.fmi import BlockSlave, StepRejected, all_finite
 from softarm.integrator import IntegrationError
 from softarm.kinematics import inverse_kinematics
@@ -83,3 +84,28 @@ class HighGainObserver(BlockSlave):
         values = self.observer.x_hat.tolist()
         values.append(self.observer.h_next)
         return None if all_finite(values) else super().step_non_finite()
+
+    # the compiled step path (softarm/fastpath.py): kernel_code.observer_step and _outputs
+    def fast_plan(self, kernels):
+        if self.observer.kernels is None:
+            return None
+        return Plan(kernels.observer_step, kernels.observer_outputs, kernels.OBSERVER_FIELDS,
+                    self._fast_state, self._fast_constants, self._fast_unpack)
+
+    def _fast_state(self):
+        o = self.observer
+        return {"x_hat": o.x_hat, "inp": o._inputs, "h_next": [o.h_next],
+                "counts": [o.steps_accepted, o.steps_rejected], "stats": np.zeros(3)}
+
+    def _fast_constants(self):
+        o = self.observer
+        max_step, method, c, series, tab = o._args
+        return {"settings": [o.rtol, o.atol, max_step, method], "c": c, "series": series,
+                "tab": tab}
+
+    def _fast_unpack(self, views):
+        o = self.observer
+        o.x_hat = views["x_hat"].copy()
+        o._inputs[:] = views["inp"]
+        o.h_next = float(views["h_next"][0])
+        o.steps_accepted, o.steps_rejected = map(int, views["counts"].tolist())

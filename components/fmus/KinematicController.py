@@ -20,4 +20,4 @@ class KinematicController(ControllerBlock):
 
     def make_controller(self):
         return Law(K_kin=self.K_kin.copy(), model_params=self.model_params(),
-                   saturation=self.saturation())
+                   saturation=self.saturation(), kernels=self.compiled_kernels())

@@ -3,6 +3,7 @@
 import numpy as np
 
 from softarm.bounds import BOUNDS
+from softarm.fastpath import Plan
 from softarm.fmi import BlockSlave, all_finite
 from softarm.sensor import DEFAULT_SEED, NoisySensor
 
@@ -50,3 +51,19 @@ class Sensor(BlockSlave):
 
     def step_non_finite(self):
         return None if all_finite(self.sensor.noise.tolist()) else super().step_non_finite()
+
+    # the compiled step path (softarm/fastpath.py): kernel_code.sensor_step and _outputs take
+    # the noise from a block of samples drawn ahead from a copy of the generator; a pull moves
+    # the generator itself past the samples used, so its state is always the Python one's
+    def fast_plan(self, kernels):
+        return Plan(kernels.sensor_step, kernels.sensor_outputs, kernels.SENSOR_FIELDS,
+                    lambda: {"noise": self.sensor.noise, "index": [0.0]},
+                    lambda: {"block": self.sensor.draws_ahead(SAMPLES_AHEAD)},
+                    self._fast_unpack)
+
+    def _fast_unpack(self, views):
+        self.sensor.skip(int(views["index"][0]), views["noise"])
+
+
+#: noise samples the step path draws at a time (a Python call every so many steps)
+SAMPLES_AHEAD = 1024

@@ -5,8 +5,10 @@ import numpy as np
 
 from softarm.blocks import declare_integration_parameters
 from softarm.bounds import BOUNDS
+from softarm.fastpath import Plan
 from softarm.fmi import BlockSlave, StepRejected
 from softarm.integrator import IntegrationError
+from softarm.kernels import tip_series
 from softarm.kinematics import inverse_kinematics, tip_position
 from softarm.parameters import INITIAL_TIP, ArmParameters
 from softarm.plant import DEFAULT_MAX_STEP, PlantStateError, SoftArmModel
@@ -104,3 +106,24 @@ class SoftArmPlant(BlockSlave):
     def step_non_finite(self):
         h_next = self._h_next
         return None if h_next - h_next == 0.0 else super().step_non_finite()
+
+    # the compiled step path (softarm/fastpath.py): kernel_code.plant_step and plant_outputs
+    def fast_plan(self, kernels):
+        if self.model.kernels is None:
+            return None
+        return Plan(kernels.plant_step, kernels.plant_outputs, kernels.PLANT_FIELDS,
+                    self._fast_state, self._fast_constants, self._fast_unpack)
+
+    def _fast_state(self):
+        return {"h_next": [self._h_next], "counts": [self.steps_accepted, self.steps_rejected],
+                "stats": np.zeros(3)}
+
+    def _fast_constants(self):
+        m = self.model
+        max_step, method, c, series, tab = m._args
+        return {"settings": [m.rtol, m.atol, max_step, method], "c": c, "series": series,
+                "tab": tab, "tip_series": tip_series(self.L0, self.r)}
+
+    def _fast_unpack(self, views):
+        self._h_next = float(views["h_next"][0])
+        self.steps_accepted, self.steps_rejected = map(int, views["counts"].tolist())

@@ -6,6 +6,7 @@ import numpy as np
 
 from softarm.blocks import DEFAULTS
 from softarm.bounds import BOUNDS
+from softarm.fastpath import Plan
 from softarm.fmi import BlockSlave
 from softarm.trajectory import CIRCLE, HOLD, PathEvaluator, TipPath
 
@@ -89,3 +90,16 @@ class TrajectoryGenerator(BlockSlave):
     def step_non_finite(self):
         time = self.time
         return None if time - time == 0.0 else super().step_non_finite()
+
+    # the compiled step path (softarm/fastpath.py): kernel_code.trajectory_step and _outputs
+    def fast_plan(self, kernels):
+        e = self.evaluator
+        if e.kernels is None or e.path is not self.path or e.L0 != self.L0 or e.r != self.r:
+            return None
+        return Plan(kernels.trajectory_step, kernels.trajectory_outputs,
+                    kernels.TRAJECTORY_FIELDS, lambda: {"time": [self.time]},
+                    lambda: {"path": e._path, "arm": e._arm, "atanc": e._atanc},
+                    self._fast_unpack)
+
+    def _fast_unpack(self, views):
+        self.time = float(views["time"][0])

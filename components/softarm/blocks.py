@@ -12,6 +12,7 @@ import numpy as np
 
 from .bounds import BOUNDS
 from .controllers import Controller, Reference, Saturation
+from .fastpath import Plan
 from .fmi import BlockSlave, all_finite
 from .integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS34PW2, METHODS
 from .parameters import ArmParameters
@@ -163,6 +164,33 @@ class ControllerBlock(BlockSlave):
 
     def step_restore(self, snapshot):
         self.controller.set_state(snapshot)
+
+    # the compiled step path (softarm/fastpath.py): the law's C callbacks (step_kernels);
+    # a field the callbacks read that this block does not declare (no h input, no
+    # theta_hat output) is an empty or zero constant
+    def fast_plan(self, kernels):
+        law = self.controller
+        spec = law.step_kernels(kernels) if law.kernels is not None else None
+        if spec is None:
+            return None
+        step, outputs, order = spec
+        return Plan(step, outputs, order, self._fast_state, self._fast_constants,
+                    self._fast_unpack)
+
+    def _fast_state(self):
+        return {"theta": self.controller.state()}
+
+    def _fast_constants(self):
+        constants = self.controller.kernel_constants()
+        if "h" not in self._attrs:
+            constants["h"] = np.zeros(3)
+        if "theta_hat" not in self._attrs:
+            constants["theta_hat"] = np.zeros(0)
+        return constants
+
+    def _fast_unpack(self, views):
+        if "theta" in views:
+            self.controller.set_state(views["theta"])
 
     def step_non_finite(self):
         state = self.controller.state()

@@ -118,6 +118,15 @@ class Controller:
     def raw_force(self, ref: Reference, q, qd, h) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
+    def step_kernels(self, kernels) -> tuple | None:
+        """(step, outputs, field order) of kernel_code's C callbacks for this law in an FMU's
+        compiled step path (softarm/fastpath.py), or None: the law has no compiled form."""
+        return None
+
+    def kernel_constants(self) -> dict:
+        """The constant fields of those callbacks (kernel_code's *_FIELDS), by name."""
+        return {}
+
     # stateless by default
     def state(self) -> np.ndarray:
         return np.zeros(0)
@@ -152,6 +161,14 @@ class KinematicController(Controller):
     def raw_force(self, ref, q, qd, h):
         return self.K_kin * (ref.q_d - q)
 
+    def step_kernels(self, kernels):
+        if type(self).raw_force is not KinematicController.raw_force:
+            return None  # a subclass's own law: only its Python knows it
+        return kernels.static_step, kernels.kinematic_outputs, kernels.KINEMATIC_FIELDS
+
+    def kernel_constants(self):
+        return {"gains": self.K_kin, "bounds": self._bounds}
+
 
 class PDFLController(Controller):
     """PD + feedback linearisation; with ``hysteresis_compensation`` it adds the measured h."""
@@ -173,6 +190,13 @@ class PDFLController(Controller):
         if self.hysteresis_compensation:
             tau = tau + np.asarray(h, float)
         return tau
+
+    def step_kernels(self, kernels):
+        return kernels.static_step, kernels.pdfl_outputs, kernels.PDFL_FIELDS
+
+    def kernel_constants(self):
+        return {"gains": self._gains, "bounds": self._bounds, "c": self._constants,
+                "series": self._series}
 
     def _compiled_force(self, ref, q, qd, h):
         h = _array(h) if self.hysteresis_compensation else np.zeros(3)
@@ -227,6 +251,26 @@ class AdaptivePassivityController(Controller):
         return (np.array(self.model.inverse_dynamics(q.tolist(), qd.tolist(), v.tolist(),
                                                      a.tolist()))
                 + K_hat * q + D_hat * v - self.K_G * r)
+
+    def step_kernels(self, kernels):
+        advance = type(self).advance
+        if advance not in (Controller.advance, AdaptivePassivityController.advance):
+            return None  # a subclass's own adaptation: only its Python knows it
+        static = advance is Controller.advance  # the passivity law: no adaptation
+        return (kernels.static_step if static else kernels.adaptive_step,
+                kernels.passivity_outputs, kernels.PASSIVITY_FIELDS)
+
+    def kernel_constants(self):
+        """With ``leak`` = (the step h the leak factors are for, decay, gain, sigma
+        theta_leak), once ``_leak_factors`` computed them for the current sigma."""
+        key, _, decay, gain, leak = self._leak_cache
+        if key is None or key[1] != self.sigma.tobytes():
+            factors = np.zeros(19)
+            factors[0] = -1.0  # no step has this length: the first step runs in Python
+        else:
+            factors = np.concatenate([[key[0]], decay, gain, leak])
+        return {"gains": self._force_gains, "bounds": self._bounds, "c": self._constants,
+                "series": self._series, "adapt": self._adapt_gains, "leak": factors}
 
     def _compiled_force(self, ref, q, qd, h):
         out = np.empty(3)

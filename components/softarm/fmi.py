@@ -92,6 +92,16 @@ Work per doStep
     doStep needing more than ``max_substeps`` (class attribute, default 1e4) of them is
     rejected up front with fmi2Discard naming the limit (``substeps(h)`` is the hook).
 
+The compiled step path (softarm/fastpath.py)
+    A block whose ``fast_plan(kernels)`` returns a plan (numba C callbacks doing what
+    ``step`` and ``compute_outputs`` do, and the fields they read) gets, at
+    exitInitializationMode, a workspace that the status shim steps without Python: fmi2SetReal
+    of inputs, fmi2GetReal of inputs and outputs, fmi2DoStep. Everything else, and every call a
+    callback declines, runs this class as described here; the shim hands the state over
+    before (``StepPath.pull``) and takes it back after (``StepPath.push``, which arms the path
+    only while stepping with parameters that validated). Not with ``SOFTARM_NO_STEP_PATH=1``,
+    without kernels, without the shim, or for a block that overrides ``substeps``.
+
 FMU state (no pickle: see softarm/fmustate.py)
     fmi2GetFMUstate copies every declared variable, ``internal_state()`` (a dict of floats,
     ints, bools, strs, float arrays, lists/tuples and dicts of those; copied by ``freeze``)
@@ -127,7 +137,7 @@ from pythonfmu import (
 )
 from pythonfmu.enums import Fmi2Status
 
-from . import kernels
+from . import fastpath, kernels
 from .bounds import Bound
 from .fmustate import FmuState, StateFormatError, check_like, decode, encode, freeze, non_finite
 from .units import base_unit
@@ -136,7 +146,7 @@ __all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment", "all
 
 OK, DISCARD, ERROR = Fmi2Status.ok, Fmi2Status.discard, Fmi2Status.error
 _NO_REPORTER = object()
-_REPORTERS: dict[str, Any] = {}  # binary path -> ctypes function softarm_report_status or None
+_REPORTERS: dict[tuple, Any] = {}  # (binary path, name) -> a shim's ctypes function or None
 _LIBRARIES: list[ctypes.CDLL] = []  # never unloaded, so the functions above stay valid
 
 
@@ -259,22 +269,29 @@ def _binary_path(resources: str, model_identifier: str) -> str:
     return os.path.join(os.path.dirname(resources), "binaries", platform, model_identifier + ext)
 
 
-def _status_reporter(resources: str | None, model_identifier: str):
-    """The shim's ``softarm_report_status`` of this FMU's binary, or None."""
+def _shim_function(resources: str | None, model_identifier: str, name: str, argtypes,
+                   restype):
+    """The function ``name`` of this FMU's binary (the status shim), or None."""
     if not resources:
         return None
     path = _binary_path(resources, model_identifier)
-    fn = _REPORTERS.get(path, _NO_REPORTER)
+    fn = _REPORTERS.get((path, name), _NO_REPORTER)
     if fn is _NO_REPORTER:
         try:
             lib = ctypes.CDLL(path)  # same handle as the host's; our reference keeps it loaded
-            fn = lib.softarm_report_status
-            fn.argtypes, fn.restype = [ctypes.c_int], None
+            fn = getattr(lib, name)
+            fn.argtypes, fn.restype = argtypes, restype
             _LIBRARIES.append(lib)
         except (OSError, AttributeError):
             fn = None
-        _REPORTERS[path] = fn
+        _REPORTERS[(path, name)] = fn
     return fn
+
+
+def _status_reporter(resources: str | None, model_identifier: str):
+    """The shim's ``softarm_report_status`` of this FMU's binary, or None."""
+    return _shim_function(resources, model_identifier, "softarm_report_status", [ctypes.c_int],
+                          None)
 
 
 def _describe(exc: BaseException) -> str:
@@ -389,6 +406,7 @@ class BlockSlave(Fmi2Slave):
         # value references of a get/set request -> how to serve it (see get_real, set_real)
         self._get_plans: dict[tuple, tuple] = {}
         self._set_plans: dict[tuple, tuple] = {}
+        self.step_path: fastpath.StepPath | None = None  # see fast_plan
 
     #: the most internal substeps one doStep may take (see ``substeps``)
     max_substeps: int = 10_000
@@ -571,6 +589,51 @@ class BlockSlave(Fmi2Slave):
             return h / max_step
         return 1.0
 
+    def fast_plan(self, kernels) -> fastpath.Plan | None:
+        """The compiled step path of this block (softarm/fastpath.py), or None (default):
+        the C callbacks of ``kernels`` that do what ``step`` and ``compute_outputs`` do, and
+        the fields they read. Asked once, at fmi2ExitInitializationMode."""
+        return None
+
+    # ------------------------------------------------------------------ the step path
+    def _step_path_allowed(self) -> bool:
+        """The shim may serve calls: stepping, with parameters that validated."""
+        return (self._phase == STEPPING and not self._check_params
+                and not self._params_invalid)
+
+    def _attach_step_path(self) -> None:
+        """Build and attach the step path when the block, its kernels and the shim allow."""
+        if self.step_path is not None or fastpath.disabled():
+            return
+        kernels_module = self.compiled_kernels()
+        attach = _shim_function(self.resources, self.modelName, "softarm_fast_attach",
+                                [ctypes.c_void_p], ctypes.c_int)
+        if kernels_module is None or attach is None or \
+                type(self).substeps is not BlockSlave.substeps:
+            return
+        try:
+            plan = self.fast_plan(kernels_module)
+            if plan is None:
+                return
+            max_step = getattr(self, "max_step", None) if "max_step" in self._attrs else None
+            if isinstance(max_step, float) and max_step > 0:
+                # a little under the limit: steps at the limit take the Python path, which
+                # decides them exactly as before
+                plan.max_h = self.max_substeps * max_step * (1 - 1e-12)
+            io = (Fmi2Causality.input, Fmi2Causality.output)
+            variables = {v.attr: self._attrs[v.attr] for v in self._decl
+                         if v.type == "Real" and v.causality in io}
+            settable = {vr: e[:2] for vr, e in self._set["Real"].items() if e[3] == 0}
+            gettable = {vr: e for vr, e in self._get["Real"].items() if e[0] in variables}
+            path = fastpath.StepPath(self, plan, variables, settable, gettable,
+                                     len(self._decl), TIME_TOLERANCE)
+        except Exception as exc:
+            self._log(f"{self.modelName} '{self.instance_name}': no compiled step path: "
+                      f"{_describe(exc)}", Fmi2Status.warning)
+            return
+        if attach(ctypes.addressof(path.context)):
+            self.step_path = path
+
     # ------------------------------------------------------------------ errors
     def _fail(self, status: Fmi2Status, message: str) -> None:
         """Log ``message`` and make the current FMI call return ``status``."""
@@ -741,6 +804,7 @@ class BlockSlave(Fmi2Slave):
                 self._fail(ERROR, f"fmi2ExitInitializationMode: {_describe(exc)}")
                 return
             self._refresh("fmi2ExitInitializationMode")
+            self._attach_step_path()
 
     def _step_arguments(self, t: float, h: float) -> str | None:
         """Why (t, h) is not a valid next step, or None."""
@@ -815,6 +879,13 @@ class BlockSlave(Fmi2Slave):
     def terminate(self):
         if not self._refused("fmi2Terminate"):
             self._phase = TERMINATED
+            if self.step_path is not None:
+                fast, python = self.step_path.calls
+                failure = self.step_path.failure
+                self._log(f"{self.modelName} '{self.instance_name}': compiled step path: "
+                          f"{fast} calls served by the binary, {python} by Python"
+                          + (f"; it stopped: {failure}" if failure else ""),
+                          Fmi2Status.warning if failure else OK)
 
     def get_real(self, vrs):
         if self._phase == INSTANTIATED:  # the only phase that refuses fmi2GetReal

@@ -137,7 +137,14 @@ def load():
                 return numba.njit(**options)
             return numba.njit(signature, **options)
 
-        module.KERNEL_JIT = jit
+        def cfunc(kind):
+            # the compiled step path's C callbacks (kernel_code's *_step, *_outputs)
+            ws = numba.types.CPointer(numba.types.float64)
+            signature = (numba.types.int32(numba.types.float64, numba.types.float64, ws)
+                         if kind == "step" else numba.types.int32(ws))
+            return numba.cfunc(signature, cache=bool(folder), error_model="numpy")
+
+        module.KERNEL_JIT, module.KERNEL_CFUNC, module.KERNEL_CARRAY = jit, cfunc, numba.carray
         sys.modules[name] = module  # the locator looks the module up by name
         spec.loader.exec_module(module)
     except Exception as exc:  # a numba that cannot compile them: the reference runs
@@ -232,6 +239,13 @@ def atanc_series() -> np.ndarray:
     return np.ascontiguousarray(smooth._ATANC_SERIES)
 
 
+def tip_series(L0: float, r: float) -> np.ndarray:
+    """(L0, r, the series limit, k, sinc1's k coefficients, cosc2's) of
+    ``smooth.sinc1_cosc2``: kernel_code.plant_outputs' tip_position."""
+    return np.array([L0, r, smooth._SCALAR_SERIES_LIMIT, len(smooth._SCALAR_SINC1),
+                     *smooth._SCALAR_SINC1, *smooth._SCALAR_COSC2], dtype=float)
+
+
 def arm_geometry(L0: float, r: float) -> np.ndarray:
     """(L0, r, the actuator directions' six components) for ``tip_reference``."""
     return np.array([L0, r, *ACTUATOR_DIRECTIONS.ravel().tolist()], dtype=float)
@@ -274,5 +288,5 @@ def plant_rhs_and_ros2_step():
 
 
 __all__ = ["load", "fill_cache", "cache_info", "clear_cache", "cache_root", "source_hash",
-           "constants", "tableau", "series", "atanc_series", "arm_geometry", "DISABLE_ENV",
-           "K_OFFSET", "model_constants", "plant_rhs_and_ros2_step"]
+           "constants", "tableau", "series", "atanc_series", "arm_geometry", "tip_series",
+           "DISABLE_ENV", "K_OFFSET", "model_constants", "plant_rhs_and_ros2_step"]

@@ -41,6 +41,22 @@ class NoisySensor:
         self.noise = self._draw()
         self._rng_state = None
 
+    def draws_ahead(self, samples: int) -> np.ndarray:
+        """The next ``samples`` noise vectors (m), as ``advance`` would draw them, from a copy
+        of the generator: this one does not move."""
+        rng = np.random.Generator(np.random.PCG64())
+        rng.bit_generator.state = self._rng.bit_generator.state
+        return self.std * rng.standard_normal((samples, 3))
+
+    def skip(self, samples: int, noise) -> None:
+        """Move the generator past ``samples`` draws of ``advance`` (numpy fills arrays in
+        order: one draw of 3 k values leaves it where k draws of 3 do), the last of which
+        gave ``noise`` (m)."""
+        if samples > 0:
+            self._rng.standard_normal(3 * samples)
+            self._rng_state = None
+        self.noise = np.array(noise, float)
+
     def state(self) -> dict:
         """The generator's state and the current noise (m). The FMU asks for it before and
         after every step (to restore it on failure, to check it): numpy builds the

@@ -266,9 +266,12 @@ def under_valgrind(cmd: Sequence[str], env: dict[str, str], work: Path,
 
 def valgrind_host(fmus: Sequence[Path], work: Path, proxy: bool = True) -> tuple[Launch,
                                                                                  list[str]]:
-    """The Python host (:func:`run_host`) on ``fmus`` under :func:`under_valgrind`."""
-    return under_valgrind(host_command(fmus, work / "extracted", proxy), child_environment(),
-                          work)
+    """The Python host (:func:`run_host`) on ``fmus`` under :func:`under_valgrind`, with
+    the FMUs' kernels off (``SOFTARM_NO_NUMBA=1``): under valgrind, loading numba's LLVM
+    takes many minutes, and what happens at exit is the shim's and pythonfmu's doing (the
+    compiled step path, which needs the kernels, then stays off too)."""
+    return under_valgrind(host_command(fmus, work / "extracted", proxy),
+                          {**child_environment(), "SOFTARM_NO_NUMBA": "1"}, work)
 
 
 def valgrind_ecos(ssp: Path, work: Path) -> tuple[Launch, list[str]]:

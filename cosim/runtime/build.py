@@ -45,6 +45,7 @@ import html
 import importlib
 import importlib.util
 import json
+import marshal
 import os
 import re
 import shutil
@@ -331,7 +332,24 @@ def _install_shim(fmu: Path, name: str, shims: dict[str, Path],
                 data = _with_description(
                     data, lambda d: describe_host(d, requirements, shims))
             dst.writestr(item, data)
+            if item.filename.startswith("resources/") and item.filename.endswith(".py"):
+                dst.writestr(*_bytecode(item.filename, data))
     tmp.replace(fmu)
+
+
+def _bytecode(name: str, source: bytes) -> tuple[str, bytes]:
+    """(zip entry, bytes) of the compiled ``name``: a hash-checked .pyc (PEP 552) beside it.
+    An FMU is extracted to a fresh folder at every load, so without it each of the package's
+    modules is compiled from source at every instantiation (about 25 ms per FMU); the hash,
+    not the extracted files' new modification times, tells Python it is current, and a
+    source that differs is compiled as before."""
+    folder, _, file = name.rpartition("/")
+    cached = f"__pycache__/{file[:-3]}.{sys.implementation.cache_tag}.pyc"
+    code = compile(source, file, "exec", dont_inherit=True)
+    flags = 0b11  # hash-based, checked
+    header = importlib.util.MAGIC_NUMBER + flags.to_bytes(4, "little") + \
+        importlib.util.source_hash(source)
+    return f"{folder}/{cached}", header + marshal.dumps(code)
 
 
 def _forget_modules(*names: str) -> None:

@@ -251,6 +251,148 @@ static FILE *open_text(const char *path) { return fopen(path, "r"); }
 #define LIBPYTHON_NAME "libpython%d.%d.so.1.0"
 #endif
 
+/* ================================================================ the compiled step path */
+
+/* An FMU whose Python slave has compiled kernels attaches a softarm_fast context to its
+ * instance (softarm_fast_attach, through ctypes, during an FMI call). While the slave keeps
+ * it armed, the shim serves the calls of the stepping loop itself, without Python:
+ *   fmi2SetReal  inputs only, all finite: the values go into the workspace ws;
+ *   fmi2GetReal  outputs only: when stale, outputs(ws) computes them first;
+ *   fmi2DoStep   t at the end of the previous step, 0 < h <= max_h: step(t, h, ws).
+ * outputs and step are numba cfuncs over the same kernels the Python slave runs, so a call
+ * gives the same floats either way. Anything else, and any call these decline (a status
+ * other than 0, or a non-finite value anywhere in ws[0:n_mutable] afterwards, which is then
+ * put back as it was), goes to pythonfmu as before: pull() first brings the slave up to date
+ * from ws, and push() afterwards writes the slave's state back into ws and sets armed. So
+ * every error is reported by the Python slave with its own message and status, and the
+ * results do not depend on which path served a call (tests/test_fast_path.py).
+ * ws layout (softarm/fastpath.py): ws[0] the time of the next step, ws[1] 1 while the outputs
+ * are stale, then the block's fields. */
+#define SOFTARM_FAST_VERSION 1
+
+typedef struct {
+    int version;  /* SOFTARM_FAST_VERSION */
+    int armed;    /* set by push(): the shim may serve calls */
+    int c_ahead;  /* set by the shim: ws changed since the last pull() */
+    int n_vr;     /* entries of set_slot and get_slot */
+    int n_mutable;
+    int reserved;
+    double *ws;
+    double *snapshot;        /* n_mutable doubles */
+    const int *set_slot;     /* per value reference: its ws index if fast-settable, else -1 */
+    const int *get_slot;     /* per value reference: its ws index if fast-gettable, else -1 */
+    int (*step)(double t, double h, double *ws);
+    int (*outputs)(double *ws); /* NULL: no outputs to compute */
+    void (*pull)(void);
+    void (*push)(void);
+    double max_h;            /* longer steps take the slave's path (its substep limit) */
+    double time_tolerance;   /* relative, as BlockSlave.TIME_TOLERANCE */
+    double calls_fast, calls_python; /* diagnostics */
+} softarm_fast;
+
+/* Per instance: the host's callbacks and the ones pythonfmu gets (logger = escape_logger,
+ * componentEnvironment = this record). The record is the fmi2Component the host holds;
+ * pythonfmu's own is `component`. Kept in a list to be freed with the instance. */
+typedef struct Wrapper {
+    fmi2CallbackFunctions host;
+    fmi2CallbackFunctions own;
+    fmi2Component component;
+    softarm_fast *fast;
+    struct Wrapper *next;
+} Wrapper;
+
+static __thread Wrapper *calling = NULL; /* the instance whose call pythonfmu is running */
+
+/* The Python slave of the instance being called attaches its context; 0 when there is none
+ * (called outside an FMI call) or the version differs. */
+EXPORT int softarm_fast_attach(softarm_fast *f)
+{
+    if (!calling || (f && f->version != SOFTARM_FAST_VERSION)) return 0;
+    calling->fast = f;
+    return 1;
+}
+
+static void before_python(Wrapper *w)
+{
+    calling = w;
+    softarm_fast *f = w->fast;
+    if (f) {
+        f->armed = 0;
+        f->calls_python += 1;
+        if (f->c_ahead) {
+            f->c_ahead = 0;
+            f->pull();
+        }
+    }
+}
+
+static void after_python(Wrapper *w)
+{
+    if (w->fast) w->fast->push();
+    calling = NULL;
+}
+
+static int all_finite(const double *x, int n)
+{
+    double sum = 0.0;
+    for (int i = 0; i < n; i++) sum += x[i] * 0.0; /* nan for inf or nan, else 0 */
+    return sum == 0.0;
+}
+
+/* Run kernel output or step with ws[0:n_mutable] put back if it declines. */
+static int guarded(softarm_fast *f, int status_of_call)
+{
+    if (status_of_call == 0 && all_finite(f->ws, f->n_mutable)) return 1;
+    memcpy(f->ws, f->snapshot, sizeof(double) * (size_t)f->n_mutable);
+    return 0;
+}
+
+static int fast_set(softarm_fast *f, const fmi2ValueReference r[], size_t n, const fmi2Real v[])
+{
+    if (!f->armed || (n && (!r || !v))) return 0;
+    for (size_t i = 0; i < n; i++)
+        if (r[i] >= (fmi2ValueReference)f->n_vr || f->set_slot[r[i]] < 0 || !isfinite(v[i]))
+            return 0;
+    for (size_t i = 0; i < n; i++) f->ws[f->set_slot[r[i]]] = v[i];
+    f->ws[1] = 1.0;
+    f->c_ahead = 1;
+    f->calls_fast += 1;
+    return 1;
+}
+
+static int fast_get(softarm_fast *f, const fmi2ValueReference r[], size_t n, fmi2Real v[])
+{
+    if (!f->armed || (n && (!r || !v))) return 0;
+    for (size_t i = 0; i < n; i++)
+        if (r[i] >= (fmi2ValueReference)f->n_vr || f->get_slot[r[i]] < 0) return 0;
+    double *ws = f->ws;
+    if (ws[1] != 0.0) {
+        if (f->outputs) {
+            memcpy(f->snapshot, ws, sizeof(double) * (size_t)f->n_mutable);
+            if (!guarded(f, f->outputs(ws))) return 0;
+        }
+        ws[1] = 0.0;
+        f->c_ahead = 1;
+    }
+    for (size_t i = 0; i < n; i++) v[i] = ws[f->get_slot[r[i]]];
+    f->calls_fast += 1;
+    return 1;
+}
+
+static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
+{
+    double *ws = f->ws;
+    if (!f->armed || !(h > 0.0 && h <= f->max_h && isfinite(h)) || !isfinite(t)) return 0;
+    if (t != ws[0] && fabs(t - ws[0]) > f->time_tolerance * fmax(1.0, fabs(t))) return 0;
+    memcpy(f->snapshot, ws, sizeof(double) * (size_t)f->n_mutable);
+    if (!guarded(f, f->step(t, h, ws))) return 0;
+    ws[0] = t + h;
+    ws[1] = 1.0;
+    f->c_ahead = 1;
+    f->calls_fast += 1;
+    return 1;
+}
+
 /* ================================================================ forwarding */
 
 /* X(name, parameter list, argument list) for every FMI function returning fmi2Status. */
@@ -307,17 +449,54 @@ static fmi2Component (*p_fmi2Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2
 static void (*p_fmi2FreeInstance)(fmi2Component);
 static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]);
 
+/* The host's fmi2Component is the shim's Wrapper; pythonfmu gets its own component. */
 #define FORWARD(name, params, args)                                                              \
     EXPORT fmi2Status name params                                                                \
     {                                                                                            \
-        if (!p_##name || !c) return fmi2Error; /* c: NULL after a failed fmi2Instantiate */   \
+        Wrapper *w_ = (Wrapper *)c;                                                              \
+        if (!p_##name || !w_) return fmi2Error; /* c: NULL after a failed fmi2Instantiate */   \
+        c = w_->component;                                                                       \
+        FAST_##name                                                                              \
+        before_python(w_);                                                                       \
         reported = fmi2OK;                                                                       \
         fmi2Status shim_status_ = p_##name args;                                                 \
         int shim_reported_ = reported;                                                           \
         reported = fmi2OK;                                                                       \
+        after_python(w_);                                                                        \
         if (shim_reported_ > shim_status_ && shim_status_ < fmi2Fatal) return shim_reported_;    \
         return shim_status_;                                                                     \
     }
+/* The calls the compiled step path may serve (see softarm_fast); the others have none. */
+#define FAST_fmi2SetReal if (w_->fast && fast_set(w_->fast, r, n, v)) return fmi2OK;
+#define FAST_fmi2DoStep if (w_->fast && fast_step(w_->fast, t, h)) return fmi2OK;
+#define FAST_fmi2SetDebugLogging
+#define FAST_fmi2SetupExperiment
+#define FAST_fmi2EnterInitializationMode
+#define FAST_fmi2ExitInitializationMode
+#define FAST_fmi2Terminate
+/* pythonfmu's fmi2Reset makes a new slave: the old one's context is not to be used again */
+#define FAST_fmi2Reset w_->fast = NULL;
+#define FAST_fmi2GetInteger
+#define FAST_fmi2GetBoolean
+#define FAST_fmi2GetString
+#define FAST_fmi2SetInteger
+#define FAST_fmi2SetBoolean
+#define FAST_fmi2SetString
+#define FAST_fmi2GetFMUstate
+#define FAST_fmi2SetFMUstate
+#define FAST_fmi2FreeFMUstate
+#define FAST_fmi2SerializedFMUstateSize
+#define FAST_fmi2SerializeFMUstate
+#define FAST_fmi2DeSerializeFMUstate
+#define FAST_fmi2GetDirectionalDerivative
+#define FAST_fmi2SetRealInputDerivatives
+#define FAST_fmi2GetRealOutputDerivatives
+#define FAST_fmi2CancelStep
+#define FAST_fmi2GetStatus
+#define FAST_fmi2GetRealStatus
+#define FAST_fmi2GetIntegerStatus
+#define FAST_fmi2GetBooleanStatus
+#define FAST_fmi2GetStringStatus
 STATUS_FUNCTIONS(FORWARD)
 
 /* As the others, and NaN for every value asked of no instance: hosts such as the ecos CLI go
@@ -325,14 +504,18 @@ STATUS_FUNCTIONS(FORWARD)
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference r[], size_t n,
                               fmi2Real v[])
 {
-    if (!p_fmi2GetReal || !c) {
+    Wrapper *w = (Wrapper *)c;
+    if (!p_fmi2GetReal || !w) {
         for (size_t i = 0; v && i < n; i++) v[i] = NAN;
         return fmi2Error;
     }
+    if (w->fast && fast_get(w->fast, r, n, v)) return fmi2OK;
+    before_python(w);
     reported = fmi2OK;
-    fmi2Status status = p_fmi2GetReal(c, r, n, v);
+    fmi2Status status = p_fmi2GetReal(w->component, r, n, v);
     int shim_reported = reported;
     reported = fmi2OK;
+    after_python(w);
     return shim_reported > status && status < fmi2Fatal ? shim_reported : status;
 }
 
@@ -872,15 +1055,6 @@ static int imports_work(const char *folder, char *why, size_t n)
 
 /* ================================================================ logging without formats */
 
-/* Per instance: the host's callbacks and the ones pythonfmu gets (logger = escape_logger,
- * componentEnvironment = this record). Kept in a list to be freed with the instance. */
-typedef struct Wrapper {
-    fmi2CallbackFunctions host;
-    fmi2CallbackFunctions own;
-    fmi2Component component;
-    struct Wrapper *next;
-} Wrapper;
-
 static Wrapper *wrappers = NULL;
 static lock_type wrappers_lock = LOCK_INITIALIZER;
 
@@ -1077,22 +1251,22 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     w->next = wrappers;
     wrappers = w;
     unlock(&wrappers_lock);
-    return c;
+    return (fmi2Component)w;
 }
 
 EXPORT void fmi2FreeInstance(fmi2Component c)
 {
-    if (!c) return;
-    Wrapper *w = NULL;
+    Wrapper *w = (Wrapper *)c;
+    if (!w) return;
     lock(&wrappers_lock);
     for (Wrapper **p = &wrappers; *p; p = &(*p)->next) {
-        if ((*p)->component == c) {
-            w = *p;
+        if (*p == w) {
             *p = w->next;
             break;
         }
     }
     unlock(&wrappers_lock);
-    if (p_fmi2FreeInstance) p_fmi2FreeInstance(c);
+    w->fast = NULL; /* the slave that owns it is freed now: no more pull() or push() */
+    if (p_fmi2FreeInstance) p_fmi2FreeInstance(w->component);
     free(w); /* after pythonfmu, which may still log while freeing */
 }
