@@ -67,12 +67,30 @@ def load_description(fmu_path: str | Path):
             raise scratch.ArchiveError(f"{key}: not a valid FMU ({exc})") from None
         folder = scratch.make_dir("softarm_fmu_")
         try:
-            scratch.extract(key, folder)
+            scratch.extract(key, folder, _members_for_this_platform(key))
         except scratch.ArchiveError:
             scratch.remove(folder)
             raise
         _UNZIPPED[key] = (md, str(folder))
     return _UNZIPPED[key]
+
+
+def _members_for_this_platform(fmu: str) -> list[str] | None:
+    """The members of ``fmu`` this process loads: all but the binaries of other platforms
+    (an FMU carries win64 and linux64 ones; extracting both costs a third more), or None
+    (all) when the archive cannot be listed (extract then reports why)."""
+    import zipfile
+
+    from fmpy import platform
+
+    try:
+        with zipfile.ZipFile(fmu) as archive:
+            names = archive.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return None
+    own = f"binaries/{platform}/"
+    return [n for n in names if not n.startswith("binaries/") or n.startswith(own)
+            or n.count("/") < 2]
 
 
 class FmuInstance:

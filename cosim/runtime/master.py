@@ -153,6 +153,18 @@ class Result:
 _WARNING = 1  # fmi2Warning: the worst status a step may return and go on
 
 
+_double = ctypes.c_double
+_TRUE = ctypes.c_int(fmi2True)  # fmi2Boolean
+
+
+def _raw_function(library: ctypes.CDLL, name: str):
+    """``library``'s function ``name`` as a new ctypes object (fmpy's own has argtypes)
+    returning an int (fmi2Status); a missing function raises AttributeError."""
+    function = library[name]  # a new object each time, unlike attribute access
+    function.restype = ctypes.c_int
+    return function
+
+
 def _pointer(values: np.ndarray):
     """A ``fmi2Real *`` into a float64 array (which must outlive the pointer)."""
     return values.ctypes.data_as(ctypes.POINTER(fmi2Real))
@@ -181,12 +193,13 @@ class _Block:
                  bus: np.ndarray, offset: int, linked: set[str]) -> None:
         self.instance = instance
         self.fmu = instance.fmu
-        # fmpy keeps the loaded ctypes functions (argtypes and restype set) in _functions;
-        # AttributeError here means an fmpy that no longer does (pyproject: fmpy >= 0.3.32)
-        functions, self.component = self.fmu._functions, self.fmu.component
-        self._get_real = functions["fmi2GetReal"]
-        self._set_real = functions["fmi2SetReal"]
-        self._do_step = functions["fmi2DoStep"]
+        # the three functions of the stepping loop as fresh ctypes objects of fmpy's library
+        # without argtypes, called with arguments that are already ctypes objects: ctypes
+        # then converts nothing, which halves the cost of a call (0.39 against 0.77 us)
+        library = self.fmu.dll
+        self._get_real, self._set_real, self._do_step = (
+            _raw_function(library, name) for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
+        self.component = ctypes.c_void_p(self.fmu.component)
         self.out_refs = (fmi2ValueReference * len(outputs))(*instance.refs(outputs))
         self.out_ptr = _pointer(bus[offset:offset + len(outputs)])  # this block's slice
         # the outputs that feed a connection: all that is read between recorded samples
@@ -202,6 +215,8 @@ class _Block:
         self.sources = np.zeros(len(inputs), dtype=np.intp)  # per input: its bus position
         self._gather = bus.take  # bound once: np.take's Python wrapper costs a microsecond
         self.n_out, self.n_in, self.n_link = len(outputs), len(inputs), len(link)
+        self._n_out, self._n_in, self._n_link = (ctypes.c_size_t(n) for n in (
+            self.n_out, self.n_in, self.n_link))
         self.feedthrough = True  # some output depends on an input (set by Master._wire)
 
     def read(self, bus: np.ndarray, linked_only: bool = False) -> None:
@@ -210,13 +225,13 @@ class _Block:
             return
         if linked_only and not self.all_linked:
             if self.n_link:
-                status = self._get_real(self.component, self.link_refs, self.n_link,
+                status = self._get_real(self.component, self.link_refs, self._n_link,
                                         self.link_ptr)
                 if status > _WARNING:
                     raise _CallFailed(status, "fmi2GetReal", self.instance)
                 bus[self.link_positions] = self.link_values
             return
-        status = self._get_real(self.component, self.out_refs, self.n_out, self.out_ptr)
+        status = self._get_real(self.component, self.out_refs, self._n_out, self.out_ptr)
         if status > _WARNING:
             raise _CallFailed(status, "fmi2GetReal", self.instance)
 
@@ -224,12 +239,12 @@ class _Block:
         """Set the inputs from their sources on the bus."""
         if self.n_in:
             self._gather(self.sources, out=self.in_values)
-            status = self._set_real(self.component, self.in_refs, self.n_in, self.in_ptr)
+            status = self._set_real(self.component, self.in_refs, self._n_in, self.in_ptr)
             if status > _WARNING:
                 raise _CallFailed(status, "fmi2SetReal", self.instance)
 
     def step(self, t: float, h: float) -> None:
-        status = self._do_step(self.component, t, h, fmi2True)
+        status = self._do_step(self.component, _double(t), _double(h), _TRUE)
         if status > _WARNING:
             raise _CallFailed(status, "fmi2DoStep", self.instance)
 
