@@ -5,6 +5,7 @@ import numpy as np
 from softarm.blocks import (
     declare_integration_parameters,
     declare_model_parameters,
+    integrator_constants,
     model_parameters,
 )
 from softarm.bounds import BOUNDS
@@ -98,10 +99,7 @@ class HighGainObserver(BlockSlave):
                 "counts": [o.steps_accepted, o.steps_rejected], "stats": np.zeros(3)}
 
     def _fast_constants(self):
-        o = self.observer
-        max_step, method, c, series, tab = o._args
-        return {"settings": [o.rtol, o.atol, max_step, method], "c": c, "series": series,
-                "tab": tab}
+        return integrator_constants(self.observer)
 
     def _fast_unpack(self, views):
         o = self.observer

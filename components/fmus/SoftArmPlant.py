@@ -3,7 +3,7 @@ Rosenbrock-W method (ROS34PW2 under error control by default)."""
 
 import numpy as np
 
-from softarm.blocks import declare_integration_parameters
+from softarm.blocks import declare_integration_parameters, integrator_constants
 from softarm.bounds import BOUNDS
 from softarm.fastpath import Plan
 from softarm.fmi import BlockSlave, StepRejected
@@ -119,10 +119,7 @@ class SoftArmPlant(BlockSlave):
                 "stats": np.zeros(3)}
 
     def _fast_constants(self):
-        m = self.model
-        max_step, method, c, series, tab = m._args
-        return {"settings": [m.rtol, m.atol, max_step, method], "c": c, "series": series,
-                "tab": tab, "tip_series": tip_series(self.L0, self.r)}
+        return {**integrator_constants(self.model), "tip_series": tip_series(self.L0, self.r)}
 
     def _fast_unpack(self, views):
         self._h_next = float(views["h_next"][0])

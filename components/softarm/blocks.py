@@ -51,6 +51,15 @@ def declare_integration_parameters(block: BlockSlave, max_step: float, state_uni
     block.default_experiment.tolerance = DEFAULT_RTOL  # the hosts' default: the FMU's own
 
 
+def integrator_constants(model) -> dict:
+    """The step path's constant fields of a block that integrates with the kernels (the
+    plant's SoftArmModel, the observer): settings = (rtol, atol, max_step, method) and the
+    kernels' c, series and tab (kernel_code's PLANT_FIELDS, OBSERVER_FIELDS)."""
+    max_step, method, c, series, tab = model._args
+    return {"settings": [model.rtol, model.atol, max_step, method], "c": c, "series": series,
+            "tab": tab}
+
+
 def model_parameters(block: BlockSlave, stiffness_name="K", damping_name="D",
                      hysteresis: bool = False) -> ArmParameters:
     """ArmParameters from a block's declared model parameters (ValueError names bad ones)."""
@@ -197,4 +206,5 @@ class ControllerBlock(BlockSlave):
         return None if all_finite(state.tolist()) else super().step_non_finite()
 
 
-__all__ = ["ControllerBlock", "declare_model_parameters", "model_parameters", "DEFAULTS"]
+__all__ = ["ControllerBlock", "declare_model_parameters", "model_parameters", "DEFAULTS",
+           "integrator_constants"]

@@ -26,7 +26,7 @@ import ctypes
 import math
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -70,8 +70,7 @@ class Plan:
     state: Callable[[], dict]
     constants: Callable[[], dict]
     unpack: Callable[[dict], None]
-    max_h: float = math.inf
-    sizes: dict = field(default_factory=dict)
+    max_h: float = math.inf  # set by BlockSlave from max_step and max_substeps
 
 
 class StepPath:
@@ -154,7 +153,6 @@ class StepPath:
                 for name, value in constants.items():
                     if name in views:
                         views[name][:] = np.ravel(value)
-                # plan.state() may also have moved things the next step needs (sensor)
             self.context.armed = int(armed)
         except Exception as exc:  # noqa: BLE001 - a C callback must not raise
             self.context.armed = 0

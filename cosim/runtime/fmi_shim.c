@@ -43,6 +43,9 @@
  * FMU log lines only at debug level and goes on with a NULL instance, ignoring all statuses,
  * so it would otherwise write a CSV of zeros and exit 0.
  *
+ * With compiled kernels, the shim also serves the stepping calls itself, without Python: see
+ * "the compiled step path" below (softarm_fast, softarm_fast_attach).
+ *
  * Two more repairs of pythonfmu's layer, for every host:
  *  - Logging. pythonfmu hands every message (the slave's log lines, exception texts) to the
  *    host's fmi2CallbackLogger as the printf *format*, so a '%' in an instance name, a path or
@@ -257,7 +260,7 @@ static FILE *open_text(const char *path) { return fopen(path, "r"); }
  * instance (softarm_fast_attach, through ctypes, during an FMI call). While the slave keeps
  * it armed, the shim serves the calls of the stepping loop itself, without Python:
  *   fmi2SetReal  inputs only, all finite: the values go into the workspace ws;
- *   fmi2GetReal  outputs only: when stale, outputs(ws) computes them first;
+ *   fmi2GetReal  inputs and outputs only: stale outputs are computed first, by outputs(ws);
  *   fmi2DoStep   t at the end of the previous step, 0 < h <= max_h: step(t, h, ws).
  * outputs and step are numba cfuncs over the same kernels the Python slave runs, so a call
  * gives the same floats either way. Anything else, and any call these decline (a status
@@ -339,7 +342,8 @@ static int all_finite(const double *x, int n)
     return sum == 0.0;
 }
 
-/* Run kernel output or step with ws[0:n_mutable] put back if it declines. */
+/* 1 when the callback that returned status_of_call succeeded and left ws[0:n_mutable]
+ * finite; else 0, with ws[0:n_mutable] put back from the snapshot taken before it. */
 static int guarded(softarm_fast *f, int status_of_call)
 {
     if (status_of_call == 0 && all_finite(f->ws, f->n_mutable)) return 1;
