@@ -28,6 +28,7 @@ class NoisySensor:
         self._rng = np.random.Generator(np.random.PCG64(self.seed))
         self.noise = self._draw()
         self._rng_state = None  # the generator's state dict while it is unchanged
+        self._ahead: np.ndarray | None = None  # draws_ahead's block while it is unchanged
 
     def _draw(self) -> np.ndarray:
         return self.std * self._rng.standard_normal(3)
@@ -39,14 +40,17 @@ class NoisySensor:
     def advance(self) -> None:
         """Move to the next sample (draws the next noise vector)."""
         self.noise = self._draw()
-        self._rng_state = None
+        self._rng_state = self._ahead = None
 
     def draws_ahead(self, samples: int) -> np.ndarray:
         """The next ``samples`` noise vectors (m), as ``advance`` would draw them, from a copy
-        of the generator: this one does not move."""
-        rng = np.random.Generator(np.random.PCG64())
-        rng.bit_generator.state = self._rng.bit_generator.state
-        return self.std * rng.standard_normal((samples, 3))
+        of the generator: this one does not move. Kept until the generator moves (the FMU
+        asks at every call its Python serves); callers must not change it."""
+        if self._ahead is None or len(self._ahead) != samples:
+            rng = np.random.Generator(np.random.PCG64())
+            rng.bit_generator.state = self._rng.bit_generator.state
+            self._ahead = self.std * rng.standard_normal((samples, 3))
+        return self._ahead
 
     def skip(self, samples: int, noise) -> None:
         """Move the generator past ``samples`` draws of ``advance`` (numpy fills arrays in
@@ -54,7 +58,7 @@ class NoisySensor:
         gave ``noise`` (m)."""
         if samples > 0:
             self._rng.standard_normal(3 * samples)
-            self._rng_state = None
+            self._rng_state = self._ahead = None
         self.noise = np.array(noise, float)
 
     def state(self) -> dict:
@@ -68,5 +72,5 @@ class NoisySensor:
 
     def set_state(self, state: dict) -> None:
         self._rng.bit_generator.state = state["rng"]
-        self._rng_state = None
+        self._rng_state = self._ahead = None
         self.noise = np.array(state["noise"], float)
