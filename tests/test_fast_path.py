@@ -16,10 +16,20 @@ from cosim.runtime.fmu import FmuInstance
 from cosim.runtime.master import FEEDTHROUGH, Master
 from cosim.studies import scenarios
 from softarm import kernels
-from softarm.fastpath import DISABLE_ENV
+from softarm.fastpath import DISABLE_ENV, layout
 
 pytestmark = pytest.mark.skipif(kernels.load()[0] is None,
                                 reason="no compiled kernels (numba), so no step path")
+
+def test_the_workspace_holds_the_header_then_the_state_then_the_constants():
+    # kernels' order a, c, b; x is a variable no callback reads; c is a constant
+    ws, offsets, n_mutable = layout(("a", "c", "b"), {"a": 2, "c": 3, "b": 1, "x": 2}, {"c"})
+    start = 4 + 2 * 3  # time, stale flag, length, field count; offset and length per field
+    assert offsets == {"a": start, "b": start + 2, "x": start + 3, "c": start + 5}
+    assert n_mutable == start + 5 and len(ws) == start + 8
+    assert ws[:4].tolist() == [0.0, 0.0, len(ws), 3]
+    assert ws[4:start].tolist() == [start, 2, start + 5, 3, start + 2, 1]
+
 
 SERVED = re.compile(r"compiled step path: (\d+) calls served by the binary, (\d+) by Python")
 

@@ -73,12 +73,32 @@ class Plan:
     max_h: float = math.inf  # set by BlockSlave from max_step and max_substeps
 
 
+def layout(order: tuple[str, ...], sizes: dict[str, int], constants: set[str]
+           ) -> tuple[np.ndarray, dict[str, int], int]:
+    """The workspace of fields ``sizes`` (name -> length; ``order`` first, in the kernels'
+    order, then the others): (ws with its header filled and zero fields, offsets by name,
+    n_mutable = the length of the header and the fields not in ``constants``, which come
+    last)."""
+    names = list(order) + [n for n in sizes if n not in order]
+    mutable = [n for n in names if n not in constants]
+    offset = HEADER + 2 * len(order)
+    offsets: dict[str, int] = {}
+    for name in mutable + [n for n in names if n in constants]:
+        offsets[name] = offset
+        offset += sizes[name]
+    ws = np.zeros(offset)
+    ws[2], ws[3] = offset, len(order)
+    for k, name in enumerate(order):
+        ws[HEADER + 2 * k], ws[HEADER + 2 * k + 1] = offsets[name], sizes[name]
+    return ws, offsets, HEADER + 2 * len(order) + sum(sizes[n] for n in mutable)
+
+
 class StepPath:
     """One instance's workspace and shim context (see the module doc).
 
     slave: the BlockSlave; plan: its :class:`Plan`; variables: ``{attr: size or None}`` of
-    its Real inputs and outputs; slots: ``(set_vrs, get_vrs)``, ``{vr: (attr, index)}`` of
-    the values the shim may set and get; n_vr: the number of value references;
+    its Real inputs and outputs; settable, gettable: ``{vr: (attr, index)}`` of the values
+    the shim may set and get (index -1: a scalar); n_vr: the number of value references;
     time_tolerance: as the slave's doStep.
     """
 
@@ -86,44 +106,31 @@ class StepPath:
                  n_vr: int, time_tolerance: float) -> None:
         self.slave, self.plan, self.variables = slave, plan, variables
         state, constants = plan.state(), plan.constants()
+        clash = set(variables) & (set(state) | set(constants))
+        if clash:
+            raise ValueError(f"step path fields {sorted(clash)} are variables of the block and "
+                             "also in its state or constants")
         sizes = {}
         for name in plan.order:
-            if name in variables:
-                sizes[name] = 1 if variables[name] is None else variables[name]
-            elif name in state:
-                sizes[name] = np.size(state[name])
-            elif name in constants:
-                sizes[name] = np.size(constants[name])
-            else:
+            if name not in variables and name not in state and name not in constants:
                 raise ValueError(f"step path field {name!r} is neither a variable nor in the "
                                  "block's state or constants")
-        # the inputs and outputs the callbacks do not read get fields too (after theirs),
-        # so that the shim sets and gets every one of them
-        unread = [n for n in variables if n not in sizes]
-        for name in unread:
-            sizes[name] = 1 if variables[name] is None else variables[name]
-        mutable = [n for n in plan.order if n not in constants] + unread
-        offset = HEADER + 2 * len(plan.order)
-        self.offsets: dict[str, int] = {}
-        for name in mutable + [n for n in plan.order if n in constants]:
-            self.offsets[name] = offset
-            offset += sizes[name]
-        self.n_mutable = HEADER + 2 * len(plan.order) + sum(sizes[n] for n in mutable)
-        self.ws = np.zeros(offset)
-        self.ws[2], self.ws[3] = offset, len(plan.order)
-        for k, name in enumerate(plan.order):
-            self.ws[HEADER + 2 * k], self.ws[HEADER + 2 * k + 1] = self.offsets[name], sizes[name]
-        self.sizes = sizes
+            sizes[name] = (np.size(state[name]) if name in state else
+                           np.size(constants[name]) if name in constants else 0)
+        # every Real input and output gets a field (those the callbacks do not read after
+        # theirs), so that the shim sets and gets every one of them
+        for name, size in variables.items():
+            sizes[name] = 1 if size is None else size
+        self.ws, self.offsets, self.n_mutable = layout(plan.order, sizes, set(constants))
         self.views = {n: self.ws[self.offsets[n]:self.offsets[n] + sizes[n]] for n in sizes}
-        self._var_fields = [n for n in sizes if n in variables]
+        self._var_fields = list(variables)
         self._state_fields = [n for n in plan.order if n not in variables and n not in constants]
         self._snapshot = np.zeros(self.n_mutable)
         self._set_slot = np.full(n_vr, -1, dtype=np.intc)
         self._get_slot = np.full(n_vr, -1, dtype=np.intc)
         for table, slots in ((settable, self._set_slot), (gettable, self._get_slot)):
             for vr, (attr, index) in table.items():
-                if attr in self.offsets:
-                    slots[vr] = self.offsets[attr] + max(index, 0)
+                slots[vr] = self.offsets[attr] + max(index, 0)
         self._pull_cb, self._push_cb = _CALLBACK(self.pull), _CALLBACK(self.push)
         c = self.context = _Context()
         c.version, c.n_vr, c.n_mutable = VERSION, n_vr, self.n_mutable
@@ -183,4 +190,4 @@ def disabled() -> bool:
     return os.environ.get(DISABLE_ENV, "") not in ("", "0")
 
 
-__all__ = ["Plan", "StepPath", "disabled", "DISABLE_ENV"]
+__all__ = ["Plan", "StepPath", "layout", "disabled", "DISABLE_ENV"]
