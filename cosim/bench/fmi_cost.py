@@ -26,8 +26,9 @@
     startup_warm_s           a new process that imports the master, instantiates and
                              initialises study 4's five FMUs and makes one step: wall time
                              from the imports to the end of that step, with the caches warm
-                             (the second launch); startup_process_s the same process from
-                             exec to exit (interpreter start and teardown included)
+                             (the median of three launches after one that fills them);
+                             startup_process_s the same process from exec to exit
+                             (interpreter start and teardown included)
     load_average_before/after  the machine's 1-min load average around these runs
     fmi_floor_us_per_step    the same system made of trivial FMUs on the project's base
                              class (same variables; each output vector depends on whole
@@ -468,19 +469,22 @@ print(time.perf_counter() - start)
 """
 
 
-def startup_s(fmu_dir: Path, launches: int = 2) -> tuple[float, float]:
-    """(in the process, the whole process), wall s, of the last of ``launches`` new
-    processes that each import the master, instantiate and initialise study 4's five FMUs
-    and make one step (the first launch fills the caches, e.g. numba's). The first figure
-    runs from the imports to the end of that step; the second from exec to exit."""
+def startup_s(fmu_dir: Path, launches: int = 3) -> tuple[float, float]:
+    """(in the process, the whole process), wall s, medians of ``launches`` new processes
+    that each import the master, instantiate and initialise study 4's five FMUs and make one
+    step, after one more launch that fills the caches (e.g. numba's). The first figure runs
+    from the imports to the end of that step; the second from exec to exit."""
     code = _STARTUP.format(study=HEAVIEST[0], controller=HEAVIEST[1],
                            fmu_dir=str(Path(fmu_dir).resolve()))
-    for _ in range(launches):
+    inside, whole = [], []
+    for launch in range(launches + 1):
         start = time.perf_counter()
         done = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                               text=True)
-        elapsed = time.perf_counter() - start
-    return float(done.stdout.strip().splitlines()[-1]), elapsed
+        if launch:
+            whole.append(time.perf_counter() - start)
+            inside.append(float(done.stdout.strip().splitlines()[-1]))
+    return float(np.median(inside)), float(np.median(whole))
 
 
 def yardstick_us_per_step(stop: float, fmu_dir: Path) -> float | None:
