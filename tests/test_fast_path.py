@@ -16,7 +16,7 @@ from cosim.runtime.fmu import FmuInstance
 from cosim.runtime.master import FEEDTHROUGH, Master
 from cosim.studies import scenarios
 from softarm import kernels
-from softarm.fastpath import DISABLE_ENV, layout
+from softarm.fastpath import DISABLE_ENV, Plan, StepPath, layout
 
 pytestmark = pytest.mark.skipif(kernels.load()[0] is None,
                                 reason="no compiled kernels (numba), so no step path")
@@ -29,6 +29,40 @@ def test_the_workspace_holds_the_header_then_the_state_then_the_constants():
     assert n_mutable == start + 5 and len(ws) == start + 8
     assert ws[:4].tolist() == [0.0, 0.0, len(ws), 3]
     assert ws[4:start].tolist() == [start, 2, start + 5, 3, start + 2, 1]
+
+
+class _Slave:
+    """The attributes of a BlockSlave that a StepPath reads and writes."""
+
+    def __init__(self):
+        self._time, self._dirty, self.u, self.y = 0.25, True, np.array([1.0, 2.0]), 3.0
+
+    def _step_path_allowed(self):
+        return True
+
+
+def test_a_failed_pull_turns_the_path_off_for_good():
+    # the shim's callbacks never raise: a failure is kept, and the path stays off, since the
+    # slave may have missed state that only the workspace had
+    slave, broken = _Slave(), []
+
+    def unpack(views):
+        if broken:
+            raise RuntimeError("lost")
+
+    callback = type("Callback", (), {"address": 0})()
+    path = StepPath(slave, Plan(callback, None, ("u", "s"), lambda: {"s": [7.0]}, dict, unpack),
+                    {"u": 2, "y": None}, {0: ("u", 0), 1: ("u", 1)}, {2: ("y", -1)}, 3, 1e-12)
+    path.push()
+    assert path.context.armed == 1 and path.views["s"].tolist() == [7.0]
+    path.ws[0], path.views["u"][:], path.views["y"][0] = 0.5, [4.0, 5.0], 6.0
+    path.pull()
+    assert (slave._time, slave.u.tolist(), slave.y) == (0.5, [4.0, 5.0], 6.0)
+    broken.append(True)
+    path.pull()
+    assert path.context.armed == 0 and path.failure == "pull: RuntimeError: lost"
+    path.push()
+    assert path.context.armed == 0
 
 
 SERVED = re.compile(r"compiled step path: (\d+) calls served by the binary, (\d+) by Python")

@@ -140,14 +140,15 @@ class StepPath:
         c.outputs = plan.outputs.address if plan.outputs is not None else None
         c.pull, c.push = self._pull_cb, self._push_cb
         c.max_h, c.time_tolerance = plan.max_h, time_tolerance
-        self.failure: str | None = None  # why the last push or pull failed (then disarmed)
+        self.failure: str | None = None  # why a push or pull failed (then off for good)
 
     # ------------------------------------------------------------------ shim callbacks
     def push(self) -> None:
         """The slave's state into ws; armed when the slave may be stepped (callback: never
         raises, a failure disarms the path and is kept in ``failure``)."""
         try:
-            armed = self.slave._step_path_allowed()
+            # after a failed pull the slave may have missed state: the path stays off
+            armed = self.failure is None and self.slave._step_path_allowed()
             ws, slave, views = self.ws, self.slave, self.views
             ws[0] = slave._time
             ws[1] = 1.0 if slave._dirty else 0.0
@@ -178,6 +179,7 @@ class StepPath:
                     getattr(slave, name)[:] = views[name]
             self.plan.unpack({n: views[n] for n in self._state_fields})
         except Exception as exc:  # noqa: BLE001
+            self.context.armed = 0
             self.failure = f"pull: {type(exc).__name__}: {exc}"
 
     @property
@@ -187,6 +189,7 @@ class StepPath:
 
 
 def disabled() -> bool:
+    """True when ``SOFTARM_NO_STEP_PATH`` asks for every call through Python."""
     return os.environ.get(DISABLE_ENV, "") not in ("", "0")
 
 
