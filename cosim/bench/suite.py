@@ -182,7 +182,7 @@ def run(args) -> int:
     if args.jit:
         figures |= bench_jit(calls=args.calls, repeats=args.repeats)
     stop = 2.0 if args.quick else 10.0
-    figures |= bench_cosim(fmu_dir, stop=stop, repeats=1 if args.quick else 3,
+    figures |= bench_cosim(fmu_dir, stop=stop, repeats=1 if args.quick else 5,
                            peer_horizon=0.2 if args.quick else 1.0)
     extra = {}
     if args.scaling:
