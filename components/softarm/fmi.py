@@ -146,7 +146,7 @@ __all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment", "all
 
 OK, DISCARD, ERROR = Fmi2Status.ok, Fmi2Status.discard, Fmi2Status.error
 _NO_REPORTER = object()
-_REPORTERS: dict[tuple, Any] = {}  # (binary path, name) -> a shim's ctypes function or None
+_SHIM_FUNCTIONS: dict[tuple, Any] = {}  # (binary path, name) -> a shim's ctypes function or None
 _LIBRARIES: list[ctypes.CDLL] = []  # never unloaded, so the functions above stay valid
 
 
@@ -275,7 +275,7 @@ def _shim_function(resources: str | None, model_identifier: str, name: str, argt
     if not resources:
         return None
     path = _binary_path(resources, model_identifier)
-    fn = _REPORTERS.get((path, name), _NO_REPORTER)
+    fn = _SHIM_FUNCTIONS.get((path, name), _NO_REPORTER)
     if fn is _NO_REPORTER:
         try:
             lib = ctypes.CDLL(path)  # same handle as the host's; our reference keeps it loaded
@@ -284,7 +284,7 @@ def _shim_function(resources: str | None, model_identifier: str, name: str, argt
             _LIBRARIES.append(lib)
         except (OSError, AttributeError):
             fn = None
-        _REPORTERS[(path, name)] = fn
+        _SHIM_FUNCTIONS[(path, name)] = fn
     return fn
 
 
