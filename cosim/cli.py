@@ -1,7 +1,7 @@
 """Command line ``softarm`` (``softarm -h`` lists the subcommands).
 
     softarm --version
-    softarm build [NAME ...] [--out DIR] [--quiet] [--no-cache-fill]
+    softarm build [NAME ...] [--out DIR] [--sections N] [--quiet] [--no-cache-fill]
     softarm cache info|clear
     softarm run SYSTEM.ssp [--ordering feedthrough|jacobi] [--step H] [--stop T] [--out DIR]
     softarm study N|all [--out DIR] [--step H] [--controllers a,b] [--quiet]

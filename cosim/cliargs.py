@@ -62,6 +62,14 @@ seed = number(int, minimum=0)
 
 
 
+def add_sections(parser: argparse.ArgumentParser) -> None:
+    """``--sections N``: the arm's number of sections (default 1, the paper's arm), whose
+    FMU family (``SoftArmPlant_<N>s``, ...) the command builds or uses."""
+    parser.add_argument("--sections", type=count, default=1, metavar="N",
+                        help="sections of the arm (default 1: the paper's one-section arm; "
+                             "N > 1 uses the FMU family <Name>_<N>s, signals 3N wide)")
+
+
 def add_fmus(parser: argparse.ArgumentParser, needed: str = "the FMUs it runs") -> None:
     """``--fmus DIR`` (resolved by :func:`cosim.runtime.fmudir.fmu_folder`) and ``--quiet``
     (no progress bars on stderr) for a command that uses FMUs."""

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from softarm.blocks import DEFAULTS, ControllerBlock
+from softarm.blocks import DEFAULTS, ControllerBlock, per_actuator
 from softarm.controllers import SIGMA_TO_INITIAL, SIGMA_TO_ZERO
 from softarm.controllers import AdaptivePassivityController as Law
 from softarm.registry import controller
@@ -25,9 +25,11 @@ class AdaptivePassivityController(ControllerBlock):
         self.gain("sigma", [0.0] * 3, "1/s", "sigma-modification constant (0: off)")
         self.boolean_parameter("sigma_toward_initial", False,
                                "leak toward the initial estimates instead of toward 0 (paper)")
-        self.output("theta_hat", np.concatenate([DEFAULTS.K, DEFAULTS.D]), "1",
-                    "estimates K_hat[1..3] (N/m), D_hat[1..3] (N.s/m); start at K_hat, D_hat",
-                    depends_on=["K_hat", "D_hat"])
+        N = self.actuators
+        self.output("theta_hat", np.concatenate([per_actuator(self, DEFAULTS.K),
+                                                 per_actuator(self, DEFAULTS.D)]), "1",
+                    f"estimates K_hat[1..{N}] (N/m), D_hat[1..{N}] (N.s/m); start at K_hat, "
+                    "D_hat", 2 * N, depends_on=["K_hat", "D_hat"])
 
     def gain_names(self):
         return ["Lambda", "K_G"]

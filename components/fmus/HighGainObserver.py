@@ -13,10 +13,11 @@ from softarm.fastpath import Plan
 from softarm.fmi import BlockSlave, StepRejected, all_finite
 from softarm.integrator import IntegrationError
 from softarm.kinematics import inverse_kinematics
-from softarm.observer import DEFAULT_EPS, gains_from_eps
+from softarm.observer import DEFAULT_EPS, SectionedObserver, gains_from_eps
 from softarm.observer import HighGainObserver as Law
 from softarm.parameters import INITIAL_TIP, ArmParameters
 from softarm.plant import PlantStateError
+from softarm.sections import SectionedArm
 
 _P = ArmParameters()
 _Q0 = inverse_kinematics(INITIAL_TIP, _P.L0, _P.r)
@@ -28,9 +29,11 @@ class HighGainObserver(BlockSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.input("y", _Q0, "m", "measured actuator lengths")
-        self.input("tau", np.zeros(3), "N", "actuator force applied to the plant")
-        self.input("h", np.zeros(3), "N", "hysteresis force (used when use_hysteresis)")
+        q0 = _Q0 if self.sections == 1 else SectionedArm.uniform(self.sections).initial_q()
+        zero = np.zeros(self.actuators)
+        self.input("y", q0, "m", "measured actuator lengths")
+        self.input("tau", zero, "N", "actuator force applied to the plant")
+        self.input("h", zero, "N", "hysteresis force (used when use_hysteresis)")
         declare_model_parameters(self, whose="the observer's nominal model")
         self.parameter("g1", _G1, "1/s", "gain on y - q_hat in q_hat' (default 2/eps, eps 2 ms)",
                        bound=BOUNDS["g1"])
@@ -39,15 +42,16 @@ class HighGainObserver(BlockSlave):
         self.boolean_parameter("use_hysteresis", False,
                                "the nominal model subtracts the input h (study 4's ideal case)")
         declare_integration_parameters(self, 1e-3, "m and m/s")
-        self.parameter("q_hat0", _Q0, "m", "initial estimate of q")
-        self.parameter("qd_hat0", np.zeros(3), "m/s", "initial estimate of qd")
-        self.output("q_hat", _Q0, "m", "estimated actuator lengths", depends_on=["q_hat0[i]"])
-        self.output("qd_hat", np.zeros(3), "m/s", "estimated actuator rates",
+        self.parameter("q_hat0", q0, "m", "initial estimate of q")
+        self.parameter("qd_hat0", zero, "m/s", "initial estimate of qd")
+        self.output("q_hat", q0, "m", "estimated actuator lengths", depends_on=["q_hat0[i]"])
+        self.output("qd_hat", zero, "m/s", "estimated actuator rates",
                     depends_on=["qd_hat0[i]"])
         self.observer = None
 
     def make_observer(self) -> Law:
-        return Law(model_params=model_parameters(self), g1=self.g1, g2=self.g2,
+        law = Law if self.sections == 1 else SectionedObserver
+        return law(model_params=model_parameters(self), g1=self.g1, g2=self.g2,
                    use_hysteresis=self.use_hysteresis, max_step=self.max_step,
                    q0=self.q_hat0.copy(), qd0=self.qd_hat0.copy(), method=self.method,
                    rtol=self.rtol, atol=self.atol, kernels=self.compiled_kernels())
@@ -59,8 +63,9 @@ class HighGainObserver(BlockSlave):
         self.observer = self.make_observer()
 
     def compute_outputs(self):
-        self.q_hat[:] = self.observer.x_hat[:3]
-        self.qd_hat[:] = self.observer.x_hat[3:]
+        N = self.actuators
+        self.q_hat[:] = self.observer.x_hat[:N]
+        self.qd_hat[:] = self.observer.x_hat[N:]
 
     def step(self, t, h):
         try:

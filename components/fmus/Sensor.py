@@ -13,20 +13,20 @@ class Sensor(BlockSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.input("q", np.zeros(3), "m", "true actuator lengths")
+        self.input("q", np.zeros(self.actuators), "m", "true actuator lengths")
         self.parameter("noise_std", 1e-4, "m", "standard deviation per actuator per sample",
                        bound=BOUNDS["noise_std"])
         self.integer_parameter("seed", DEFAULT_SEED, "seed of the PCG64 noise generator",
                                bound=BOUNDS["seed"])
-        self.output("y", np.zeros(3), "m", "measured actuator lengths",
+        self.output("y", np.zeros(self.actuators), "m", "measured actuator lengths",
                     depends_on=["q[i]", "noise_std", "seed"])
-        self.sensor = NoisySensor(0.0, DEFAULT_SEED)
+        self.sensor = NoisySensor(0.0, DEFAULT_SEED, self.actuators)
 
     def validate_parameters(self):
-        NoisySensor(self.noise_std, self.seed)
+        NoisySensor(self.noise_std, self.seed, self.actuators)
 
     def initialize(self):
-        self.sensor = NoisySensor(self.noise_std, self.seed)
+        self.sensor = NoisySensor(self.noise_std, self.seed, self.actuators)
 
     def compute_outputs(self):
         self.y[:] = self.sensor.measure(self.q)

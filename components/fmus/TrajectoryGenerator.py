@@ -1,16 +1,26 @@
-"""FMU of the desired path: the paper's circle (Eq. 18) or a held tip, in actuator space."""
+"""FMU of the desired path: the paper's circle (Eq. 18) or a held tip, in actuator space; for
+n sections the paper's path scaled to the arm's length, its redundancy resolved by a rule
+(MODEL.md, "Arms of several sections")."""
 
 import math
 
 import numpy as np
 
-from softarm.blocks import DEFAULTS
+from softarm.blocks import DEFAULTS, per_section
 from softarm.bounds import BOUNDS
 from softarm.fastpath import Plan
 from softarm.fmi import BlockSlave
-from softarm.trajectory import CIRCLE, HOLD, PathEvaluator, TipPath
+from softarm.sections import PAPER_LENGTH
+from softarm.trajectory import CIRCLE, HOLD, RULES, UNIFORM_CURVATURE, PathEvaluator, TipPath
 
 _PATH = TipPath()
+
+
+def scaled_path(scale: float) -> TipPath:
+    """The paper's path with every length times ``scale`` (the arm's length / 0.15 m)."""
+    return TipPath(radius=scale * _PATH.radius, rate=_PATH.rate,
+                   centre=tuple(scale * c for c in _PATH.centre),
+                   hold_tip=tuple(scale * c for c in _PATH.hold_tip))
 
 
 class TrajectoryGenerator(BlockSlave):
@@ -18,27 +28,54 @@ class TrajectoryGenerator(BlockSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        n = self.sections
+        size = None if n == 1 else n
+        scale = n * DEFAULTS.L0 / PAPER_LENGTH
+        path = _PATH if n == 1 else scaled_path(scale)
+        scaled = "" if n == 1 else f" (the paper's times {scale:g}, the arm's length / 0.15 m)"
         self.boolean_parameter("hold", False, "hold tip_hold instead of following the circle")
-        self.parameter("radius", _PATH.radius, "m", "circle radius")
-        self.parameter("rate", _PATH.rate, "rad/s", "angular rate on the circle")
-        self.parameter("centre", np.array(_PATH.centre), "m",
-                       "circle centre: tip_d = centre + (R sin wt, R cos wt, 0)")
-        self.parameter("tip_hold", np.array(_PATH.hold_tip), "m", "held tip in hold mode")
-        self.parameter("L0", DEFAULTS.L0, "m", "nominal length of the arm (inverse kinematics)",
+        self.parameter("radius", path.radius, "m", f"circle radius{scaled}")
+        self.parameter("rate", path.rate, "rad/s", "angular rate on the circle")
+        self.parameter("centre", np.array(path.centre), "m",
+                       f"circle centre: tip_d = centre + (R sin wt, R cos wt, 0){scaled}")
+        self.parameter("tip_hold", np.array(path.hold_tip), "m", "held tip in hold mode")
+        each = "the arm" if n == 1 else "each section"
+        self.parameter("L0", per_section(self, DEFAULTS.L0), "m",
+                       f"nominal length of {each} (inverse kinematics)", size,
                        bound=BOUNDS["L0"])
-        self.parameter("r", DEFAULTS.r, "m", "actuator radius of the arm (inverse kinematics)",
+        self.parameter("r", per_section(self, DEFAULTS.r), "m",
+                       f"actuator radius of {each} (inverse kinematics)", size,
                        bound=BOUNDS["r"])
         spec = ["hold", "radius", "rate", "centre", "tip_hold", "L0", "r"]
-        ref = _PATH.reference(0.0, DEFAULTS.L0, DEFAULTS.r)
-        self.output("q_d", ref.q_d, "m", "desired actuator lengths", depends_on=spec)
-        self.output("qd_d", ref.qd_d, "m/s", "desired actuator rates", depends_on=spec)
-        self.output("qdd_d", ref.qdd_d, "m/s2", "desired actuator accelerations",
-                    depends_on=spec)
-        self.output("tip_d", _PATH.tip(0.0)[0], "m", "desired tip position x, y, z",
-                    depends_on=spec)
+        if n > 1:
+            self.integer_parameter("redundancy", UNIFORM_CURVATURE, "how the 3n actuators "
+                                   "follow the 3 tip coordinates: " + "; ".join(
+                                       f"{k} = {v}" for k, v in RULES.items()),
+                                   bound=BOUNDS["redundancy"])
+            spec.append("redundancy")
         self.time = 0.0
-        self.path = _PATH
-        self.evaluator = PathEvaluator(_PATH, DEFAULTS.L0, DEFAULTS.r)
+        self.path = path
+        self.evaluator = PathEvaluator(path, self.L0, self.r)
+        out = self.evaluator.evaluate(0.0)
+        N = self.actuators
+        self.output("q_d", out[0:N], "m", "desired actuator lengths", depends_on=spec)
+        self.output("qd_d", out[N:2 * N], "m/s", "desired actuator rates", depends_on=spec)
+        self.output("qdd_d", out[2 * N:3 * N], "m/s2", "desired actuator accelerations",
+                    depends_on=spec)
+        self.output("tip_d", out[3 * N:], "m", "desired tip position x, y, z",
+                    depends_on=spec)
+
+    def _rule(self) -> int:
+        return self.redundancy if self.sections > 1 else UNIFORM_CURVATURE
+
+    def _evaluator(self, kernels) -> PathEvaluator:
+        return PathEvaluator(self.path, self.L0, self.r, kernels, self._rule())
+
+    def _current(self, e: PathEvaluator) -> bool:
+        """Whether ``e`` evaluates this block's path, arm and rule."""
+        return (e.path is self.path and e.rule == self._rule()
+                and np.array_equal(e.L0, np.atleast_1d(self.L0))
+                and np.array_equal(e.r, np.atleast_1d(self.r)))
 
     def make_path(self) -> TipPath:
         return TipPath(mode=HOLD if self.hold else CIRCLE, radius=self.radius, rate=self.rate,
@@ -48,9 +85,11 @@ class TrajectoryGenerator(BlockSlave):
         path = self.make_path()  # L0 and r > 0: their declared bounds (checked before this)
         # the path must start above the base, with a finite reference (rate = 1e200 gives
         # qdd_d = inf): checked at the start time
-        ref, tip = path.reference_and_tip(self.start_time, self.L0, self.r)
-        for name, values in (("tip_d", tip), ("q_d", ref.q_d), ("qd_d", ref.qd_d),
-                             ("qdd_d", ref.qdd_d)):
+        out = PathEvaluator(path, self.L0, self.r, None, self._rule()).evaluate(
+            self.start_time)
+        N = self.actuators
+        for name, values in (("tip_d", out[3 * N:]), ("q_d", out[0:N]),
+                             ("qd_d", out[N:2 * N]), ("qdd_d", out[2 * N:3 * N])):
             for i, v in enumerate(np.asarray(values, float).tolist()):
                 if not math.isfinite(v):
                     raise ValueError(
@@ -61,15 +100,16 @@ class TrajectoryGenerator(BlockSlave):
     def initialize(self):
         self.path = self.make_path()
         self.time = self.start_time
-        self.evaluator = PathEvaluator(self.path, self.L0, self.r, self.compiled_kernels())
+        self.evaluator = self._evaluator(self.compiled_kernels())
 
     def compute_outputs(self):
         e = self.evaluator
-        if e.path is not self.path or e.L0 != self.L0 or e.r != self.r:  # not initialized
-            e = self.evaluator = PathEvaluator(self.path, self.L0, self.r, e.kernels)
+        if not self._current(e):  # not initialized
+            e = self.evaluator = self._evaluator(e.kernels)
         out = e.evaluate(self.time)
-        self.q_d[:], self.qd_d[:], self.qdd_d[:], self.tip_d[:] = (out[0:3], out[3:6],
-                                                                   out[6:9], out[9:12])
+        N = self.actuators
+        self.q_d[:], self.qd_d[:], self.qdd_d[:], self.tip_d[:] = (
+            out[0:N], out[N:2 * N], out[2 * N:3 * N], out[3 * N:])
 
     def step(self, t, h):
         self.time = t + h
@@ -94,7 +134,7 @@ class TrajectoryGenerator(BlockSlave):
     # the compiled step path (softarm/fastpath.py): kernel_code.trajectory_step and _outputs
     def fast_plan(self, kernels):
         e = self.evaluator
-        if e.kernels is None or e.path is not self.path or e.L0 != self.L0 or e.r != self.r:
+        if e.kernels is None or not self._current(e):
             return None
         return Plan(kernels.trajectory_step, kernels.trajectory_outputs,
                     kernels.TRAJECTORY_FIELDS, lambda: {"time": [self.time]},

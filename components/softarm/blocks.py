@@ -16,20 +16,43 @@ from .fastpath import Plan
 from .fmi import BlockSlave, all_finite
 from .integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS34PW2, METHODS
 from .parameters import ArmParameters
+from .sections import SectionedArm
 
 DEFAULTS = ArmParameters()
 
 
+def per_section(block: BlockSlave, value: float):
+    """A per-section default: the number for one section, one per section (``L0[k]``)
+    for n > 1."""
+    return value if block.sections == 1 else np.full(block.sections, float(value))
+
+
+def per_actuator(block: BlockSlave, values) -> np.ndarray:
+    """A per-actuator default given for one section's three actuators, repeated for every
+    section (3n values)."""
+    return np.tile(np.asarray(values, float), block.sections)
+
+
 def declare_model_parameters(block: BlockSlave, prefix: str = "", stiffness_name="K",
                              damping_name="D", whose="the controller's model") -> None:
-    """The arm parameters of a block's own model (defaults: the plant's, i.e. the paper's)."""
+    """The arm parameters of a block's own model (defaults: the plant's, i.e. the paper's):
+    per actuator (K, D: 3n values), per section (m, L0, r, Ixx: a number for one section,
+    ``m[1..n]`` for n) and the arm's gravity."""
     p, b = DEFAULTS, BOUNDS
-    block.parameter(stiffness_name, p.K, "N/m", f"stiffness of {whose}", bound=b["K"])
-    block.parameter(damping_name, p.D, "N.s/m", f"damping of {whose}", bound=b["D"])
-    block.parameter("m", p.m, "kg", f"mass of {whose}", bound=b["m"])
-    block.parameter("L0", p.L0, "m", f"nominal length of {whose}", bound=b["L0"])
-    block.parameter("r", p.r, "m", f"actuator radius of {whose}", bound=b["r"])
-    block.parameter("Ixx", p.Ixx, "kg.m2", f"slice inertia of {whose}", bound=b["Ixx"])
+    each = "" if block.sections == 1 else "each section of "
+    n = None if block.sections == 1 else block.sections  # per-section vectors give their size
+    block.parameter(stiffness_name, per_actuator(block, p.K), "N/m", f"stiffness of {whose}",
+                    bound=b["K"])
+    block.parameter(damping_name, per_actuator(block, p.D), "N.s/m", f"damping of {whose}",
+                    bound=b["D"])
+    block.parameter("m", per_section(block, p.m), "kg", f"mass of {each}{whose}", n,
+                    bound=b["m"])
+    block.parameter("L0", per_section(block, p.L0), "m", f"nominal length of {each}{whose}",
+                    n, bound=b["L0"])
+    block.parameter("r", per_section(block, p.r), "m", f"actuator radius of {each}{whose}",
+                    n, bound=b["r"])
+    block.parameter("Ixx", per_section(block, p.Ixx), "kg.m2",
+                    f"slice inertia of {each}{whose}", n, bound=b["Ixx"])
     block.parameter("g", p.g, "m/s2", f"z component of gravity in {whose}")
 
 
@@ -61,12 +84,22 @@ def integrator_constants(model) -> dict:
 
 
 def model_parameters(block: BlockSlave, stiffness_name="K", damping_name="D",
-                     hysteresis: bool = False) -> ArmParameters:
-    """ArmParameters from a block's declared model parameters (ValueError names bad ones)."""
-    return ArmParameters(
-        m=block.m, L0=block.L0, r=block.r, Ixx=block.Ixx, g=block.g,
-        K=getattr(block, stiffness_name).copy(), D=getattr(block, damping_name).copy(),
-        hysteresis=hysteresis)
+                     hysteresis: bool = False, **bouc_wen) -> ArmParameters | SectionedArm:
+    """The arm of a block's declared model parameters (ValueError names bad ones):
+    ArmParameters for one section, a SectionedArm for n; ``bouc_wen``: alpha_h, beta_h,
+    gamma_h (per actuator) when the model has hysteresis."""
+    K, D = getattr(block, stiffness_name), getattr(block, damping_name)
+    n = block.sections
+    if n == 1:
+        return ArmParameters(m=block.m, L0=block.L0, r=block.r, Ixx=block.Ixx, g=block.g,
+                             K=K.copy(), D=D.copy(), hysteresis=hysteresis, **bouc_wen)
+    return SectionedArm(tuple(
+        ArmParameters(m=float(block.m[k]), L0=float(block.L0[k]), r=float(block.r[k]),
+                      Ixx=float(block.Ixx[k]), g=block.g, K=K[3 * k:3 * k + 3].copy(),
+                      D=D[3 * k:3 * k + 3].copy(), hysteresis=hysteresis,
+                      **{name: np.broadcast_to(value, (3 * n,))[3 * k:3 * k + 3]
+                         for name, value in bouc_wen.items()})
+        for k in range(n)))
 
 
 class ControllerBlock(BlockSlave):
@@ -85,7 +118,7 @@ class ControllerBlock(BlockSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        q0 = np.zeros(3)
+        q0 = np.zeros(self.actuators)
         self.input("q_d", q0, "m", "desired actuator lengths")
         self.input("qd_d", q0, "m/s", "desired actuator rates")
         self.input("qdd_d", q0, "m/s2", "desired actuator accelerations")
@@ -94,12 +127,12 @@ class ControllerBlock(BlockSlave):
         if self.uses_hysteresis_input:
             self.input("h", q0, "N", "hysteresis force (for hysteresis compensation)")
         declare_model_parameters(self, stiffness_name="K_hat", damping_name="D_hat")
-        sat = Saturation()
+        sat = Saturation(actuators=self.actuators)
         self.parameter("tau_min", sat.tau_min, "N",
                        "lower force bound (actuators push only); tunable", tunable=True)
         self.parameter("tau_max", sat.tau_max, "N", "upper force bound; tunable", tunable=True)
         self.declare_gains()
-        self.output("tau", np.zeros(3), "N", "actuator force command",
+        self.output("tau", np.zeros(self.actuators), "N", "actuator force command",
                     depends_on=[*self.tau_depends_on, "K_hat", "D_hat", "m", "L0", "r", "Ixx",
                                 "g", "tau_min[i]", "tau_max[i]", *self.gain_names()])
         self.controller: Controller | None = None
@@ -111,9 +144,30 @@ class ControllerBlock(BlockSlave):
         raise NotImplementedError
 
     def gain(self, name: str, value, unit: str, description: str) -> None:
-        """A tunable 3-vector gain with its range from ``softarm.bounds``."""
+        """A tunable gain per actuator with its range from ``softarm.bounds``."""
         self.parameter(name, value, unit, description + "; tunable", tunable=True,
                        bound=BOUNDS[name])
+
+    # A controller is written for one section's three actuators: in a family for n
+    # sections, each of its Real variables declared with three values and no size (gains,
+    # limits, an extra per-actuator signal) has them per actuator, repeated for every
+    # section. A declaration that gives its size keeps it (the per-section m[1..n]).
+    def parameter(self, name, value, unit="", description="", size=None, *, tunable=False,
+                  bound=None):
+        super().parameter(name, self._per_actuator(value, size), unit, description, size,
+                          tunable=tunable, bound=bound)
+
+    def input(self, name, value, unit="", description="", size=None):
+        super().input(name, self._per_actuator(value, size), unit, description, size)
+
+    def output(self, name, value, unit="", description="", size=None, depends_on=None):
+        super().output(name, self._per_actuator(value, size), unit, description, size,
+                       depends_on)
+
+    def _per_actuator(self, value, size):
+        if self.sections > 1 and size is None and np.ndim(value) == 1 and len(value) == 3:
+            return per_actuator(self, value)
+        return value
 
     def gain_names(self) -> list[str]:
         raise NotImplementedError
@@ -122,11 +176,12 @@ class ControllerBlock(BlockSlave):
         raise NotImplementedError
 
     # -- shared plumbing ---------------------------------------------------------------
-    def model_params(self) -> ArmParameters:
+    def model_params(self) -> ArmParameters | SectionedArm:
         return model_parameters(self, "K_hat", "D_hat")
 
     def saturation(self) -> Saturation:
-        return Saturation(tau_min=self.tau_min.copy(), tau_max=self.tau_max.copy())
+        return Saturation(tau_min=self.tau_min.copy(), tau_max=self.tau_max.copy(),
+                          actuators=self.actuators)
 
     def validate_parameters(self):
         self.make_controller()  # raises ValueError naming the first bad value
@@ -192,7 +247,7 @@ class ControllerBlock(BlockSlave):
     def _fast_constants(self):
         constants = self.controller.kernel_constants()
         if "h" not in self._attrs:
-            constants["h"] = np.zeros(3)
+            constants["h"] = np.zeros(self.actuators)
         if "theta_hat" not in self._attrs:
             constants["theta_hat"] = np.zeros(0)
         return constants
@@ -207,4 +262,4 @@ class ControllerBlock(BlockSlave):
 
 
 __all__ = ["ControllerBlock", "declare_model_parameters", "model_parameters", "DEFAULTS",
-           "integrator_constants"]
+           "integrator_constants", "per_section", "per_actuator"]

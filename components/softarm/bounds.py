@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .integrator import METHODS
+from .kinematics import REDUNDANCY_RULES
 
 #: the smallest positive double (a subnormal): ``x >= SMALLEST_POSITIVE`` iff ``x > 0``
 SMALLEST_POSITIVE = math.ulp(0.0)
@@ -65,6 +66,9 @@ FINITE_NON_NEGATIVE = Bound(min=0.0, text="must be a finite number >= 0")
 METHOD = Bound(min=min(METHODS), max=max(METHODS), text="is not one of " + ", ".join(
     f"{k} ({v})" for k, v in METHODS.items()))
 assert set(METHODS) == set(range(min(METHODS), max(METHODS) + 1))  # a range is the set
+REDUNDANCY = Bound(min=min(REDUNDANCY_RULES), max=max(REDUNDANCY_RULES),
+                   text="is not one of " + ", ".join(
+                       f"{k} ({v.split(':')[0]})" for k, v in REDUNDANCY_RULES.items()))
 
 #: the bound of each parameter, by the name the laws and the FMUs give it
 BOUNDS: dict[str, Bound] = {
@@ -82,6 +86,8 @@ BOUNDS: dict[str, Bound] = {
     "max_step": FINITE_POSITIVE,
     # sensor (PCG64 takes seeds >= 0)
     "noise_std": FINITE_NON_NEGATIVE, "seed": Bound(min=0, text="must be an integer >= 0"),
+    # trajectory of n sections
+    "redundancy": REDUNDANCY,
 }
 
 __all__ = ["Bound", "BOUNDS", "SMALLEST_POSITIVE"]

@@ -1,6 +1,7 @@
 """The paper's controllers (Sec. III), in actuator space, sharing one base and one model.
 
-Symbols (all 3-vectors or diagonal 3 x 3 gains, SI units):
+Symbols (all 3-vectors or diagonal 3 x 3 gains for one section, 3n and 3n x 3n for n
+sections; SI units):
     q_d, qd_d, qdd_d   desired actuator lengths (m) and their rates (m/s, m/s^2)
     q, qd              measured or estimated lengths and rates
     q_tilde = q - q_d  tracking error (m)
@@ -29,14 +30,16 @@ Reference: M. W. Spong, S. Hutchinson, M. Vidyasagar, Robot Modeling and Control
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .bounds import BOUNDS
 from .dynamics import ArmDynamics
 from .kernels import constants, series
+from .kernels import plain as plain_kernels
 from .parameters import ArmParameters
+from .sections import ChainDynamics, SectionedArm
 
 #: Sigma-modification variants (MODEL.md): leak toward 0 (paper) or toward theta_0.
 SIGMA_TO_ZERO = "zero"
@@ -54,14 +57,17 @@ class Reference:
 
 @dataclass(frozen=True)
 class Saturation:
-    """Elementwise bounds of the actuator force, N."""
+    """Elementwise bounds of the actuator force, N: ``actuators`` of them (3n), a scalar
+    bound applying to all."""
 
-    tau_min: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    tau_max: np.ndarray = field(default_factory=lambda: np.full(3, 500.0))
+    tau_min: np.ndarray | float = 0.0
+    tau_max: np.ndarray | float = 500.0
+    actuators: int = 3
 
     def __post_init__(self) -> None:
         for name in ("tau_min", "tau_max"):
-            value = np.array(np.broadcast_to(np.asarray(getattr(self, name), float), (3,)))
+            value = np.array(np.broadcast_to(np.asarray(getattr(self, name), float),
+                                             (self.actuators,)))
             object.__setattr__(self, name, value)
 
     def problems(self) -> list[str]:
@@ -84,21 +90,39 @@ class Controller:
     """Base: a static law ``raw_force`` plus saturation, and optional internal state.
 
     Subclasses implement ``raw_force(ref, q, qd, h)``; stateful ones also ``state``,
-    ``set_state`` and ``advance``. ``model`` is the controller's own dynamics.
+    ``set_state`` and ``advance``. ``model`` is the controller's own dynamics: of one
+    section (``ArmDynamics`` of ArmParameters) or of n (``ChainDynamics`` of a SectionedArm,
+    3n actuators; every law is written for any number of actuators, ``self.size``).
     With ``kernels`` (``softarm.kernels.load()``), laws that have a compiled form
     (``_compiled_force``) use it; a call the kernels decline runs the reference here.
     """
 
-    def __init__(self, model_params: ArmParameters | None = None,
+    def __init__(self, model_params: ArmParameters | SectionedArm | None = None,
                  saturation: Saturation | None = None, kernels=None) -> None:
-        self.model = ArmDynamics(model_params or ArmParameters())
-        self.saturation = saturation or Saturation()
+        model_params = model_params or ArmParameters()
+        if isinstance(model_params, SectionedArm):
+            self.model = ChainDynamics(model_params, kernels if kernels is not None else
+                                       plain_kernels())
+            self.size = 3 * model_params.n
+            chain = True
+        else:
+            self.model = ArmDynamics(model_params)
+            self.size = 3
+            chain = False
+        self.saturation = saturation or Saturation(actuators=self.size)
+        if self.saturation.actuators != self.size:
+            raise ValueError(f"the saturation bounds {self.saturation.actuators} actuators, "
+                             f"the model has {self.size}")
         problems = self.saturation.problems()
         if problems:
             raise ValueError(problems[0])
         self.kernels = kernels
         if kernels is not None:  # the kernels' arguments, built once
-            self._constants, self._series = constants(self.model.params, self.model), series()
+            if chain:
+                self._constants, self._series = self.model.constants, self.model.series
+            else:
+                self._constants = constants(self.model.params, self.model)
+                self._series = series()
             self._bounds = np.concatenate([self.saturation.tau_min, self.saturation.tau_max])
 
     def force(self, ref: Reference, q, qd, h=None) -> np.ndarray:
@@ -143,9 +167,10 @@ def _array(values) -> np.ndarray:
     return np.ascontiguousarray(values, dtype=float)
 
 
-def _gain(name: str, value) -> np.ndarray:
-    """A 3-vector gain, checked against its range in ``softarm.bounds``."""
-    value = np.array(np.broadcast_to(np.asarray(value, float), (3,)))
+def _gain(name: str, value, size: int = 3) -> np.ndarray:
+    """A gain per actuator (``size`` of them; a scalar applies to all), checked against
+    its range in ``softarm.bounds``."""
+    value = np.array(np.broadcast_to(np.asarray(value, float), (size,)))
     BOUNDS[name].check(name, value)
     return value
 
@@ -156,7 +181,7 @@ class KinematicController(Controller):
 
     def __init__(self, K_kin=1e5, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.K_kin = _gain("K_kin", K_kin)
+        self.K_kin = _gain("K_kin", K_kin, self.size)
 
     def raw_force(self, ref, q, qd, h):
         return self.K_kin * (ref.q_d - q)
@@ -176,7 +201,7 @@ class PDFLController(Controller):
     def __init__(self, Kp=1e4, Kd=200.0, hysteresis_compensation: bool = False,
                  **kwargs) -> None:
         super().__init__(**kwargs)
-        self.Kp, self.Kd = _gain("Kp", Kp), _gain("Kd", Kd)
+        self.Kp, self.Kd = _gain("Kp", Kp, self.size), _gain("Kd", Kd, self.size)
         self.hysteresis_compensation = bool(hysteresis_compensation)
         self._gains = np.concatenate([self.Kp, self.Kd, [float(self.hysteresis_compensation)]])
 
@@ -186,7 +211,8 @@ class PDFLController(Controller):
         a = ref.qdd_d - self.Kd * qd_tilde - self.Kp * q_tilde
         # M a + C qd + G: the forward dynamics' own terms, evaluated once
         tau = (np.array(self.model.inverse_dynamics(q.tolist(), qd.tolist(), None, a.tolist()))
-               + p.D * qd + p.K * q)
+               + p.D * qd + p.K * q) if self.size == 3 else (
+            self.model.inverse_dynamics(q, qd, None, a) + p.D * qd + p.K * q)
         if self.hysteresis_compensation:
             tau = tau + np.asarray(h, float)
         return tau
@@ -199,8 +225,8 @@ class PDFLController(Controller):
                 "series": self._series}
 
     def _compiled_force(self, ref, q, qd, h):
-        h = _array(h) if self.hysteresis_compensation else np.zeros(3)
-        out = np.empty(3)
+        h = _array(h) if self.hysteresis_compensation else np.zeros(self.size)
+        out = np.empty(self.size)
         status = self.kernels.pdfl_force(_array(ref.q_d), _array(ref.qd_d), _array(ref.qdd_d),
                                          q, qd, h, self._gains, self._bounds, self._constants,
                                          self._series, out)
@@ -222,16 +248,17 @@ class AdaptivePassivityController(Controller):
     def __init__(self, Lambda=100.0, K_G=10.0, gamma=1e5, sigma=0.0,
                  sigma_mode: str = SIGMA_TO_ZERO, theta_0=None, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.Lambda, self.K_G = _gain("Lambda", Lambda), _gain("K_G", K_G)
-        self.gamma = _gain("gamma", gamma)
-        self.sigma = _gain("sigma", sigma)
+        N = self.size
+        self.Lambda, self.K_G = _gain("Lambda", Lambda, N), _gain("K_G", K_G, N)
+        self.gamma = _gain("gamma", gamma, N)
+        self.sigma = _gain("sigma", sigma, N)
         if sigma_mode not in (SIGMA_TO_ZERO, SIGMA_TO_INITIAL):
             raise ValueError(f"sigma_mode = {sigma_mode!r} must be 'zero' or 'initial'")
         self.sigma_mode = sigma_mode
         p = self.model.params
         theta_0 = np.concatenate([p.K, p.D]) if theta_0 is None else np.asarray(theta_0, float)
-        if theta_0.shape != (6,) or not np.all(np.isfinite(theta_0)):
-            raise ValueError(f"theta_0 = {theta_0} must be 6 finite numbers")
+        if theta_0.shape != (2 * N,) or not np.all(np.isfinite(theta_0)):
+            raise ValueError(f"theta_0 = {theta_0} must be {2 * N} finite numbers")
         self.theta_0 = theta_0.copy()
         self.theta_hat = theta_0.copy()
         self._leak_cache: tuple = (None, None, None, None, None)
@@ -247,10 +274,14 @@ class AdaptivePassivityController(Controller):
 
     def raw_force(self, ref, q, qd, h):
         v, a, r = self.errors(ref, q, qd)
-        K_hat, D_hat = self.theta_hat[:3], self.theta_hat[3:]
-        return (np.array(self.model.inverse_dynamics(q.tolist(), qd.tolist(), v.tolist(),
-                                                     a.tolist()))
-                + K_hat * q + D_hat * v - self.K_G * r)
+        N = self.size
+        K_hat, D_hat = self.theta_hat[:N], self.theta_hat[N:]
+        if N == 3:
+            inverse = np.array(self.model.inverse_dynamics(q.tolist(), qd.tolist(), v.tolist(),
+                                                           a.tolist()))
+        else:
+            inverse = self.model.inverse_dynamics(q, qd, v, a)
+        return inverse + K_hat * q + D_hat * v - self.K_G * r
 
     def step_kernels(self, kernels):
         advance = type(self).advance
@@ -265,7 +296,7 @@ class AdaptivePassivityController(Controller):
         theta_leak), once ``_leak_factors`` computed them for the current sigma."""
         key, _, decay, gain, leak = self._leak_cache
         if key is None or key[1] != self.sigma.tobytes():
-            factors = np.zeros(19)
+            factors = np.zeros(1 + 6 * self.size)
             factors[0] = -1.0  # no step has this length: the first step runs in Python
         else:
             factors = np.concatenate([[key[0]], decay, gain, leak])
@@ -273,7 +304,7 @@ class AdaptivePassivityController(Controller):
                 "series": self._series, "adapt": self._adapt_gains, "leak": factors}
 
     def _compiled_force(self, ref, q, qd, h):
-        out = np.empty(3)
+        out = np.empty(self.size)
         status = self.kernels.passivity_force(
             _array(ref.q_d), _array(ref.qd_d), _array(ref.qdd_d), q, qd, self.theta_hat,
             self._force_gains, self._bounds, self._constants, self._series, out)

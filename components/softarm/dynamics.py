@@ -82,12 +82,14 @@ def _kernel_series(name: str, terms: int) -> np.ndarray:
     return c[:terms]
 
 
-def _shape_series(terms: int = _SERIES_TERMS) -> np.ndarray:
-    """Coefficients (7, terms + 2) of the shape integrals as polynomials in S."""
-    out = np.zeros((len(SHAPE_NAMES), terms + 2))
+def _shape_series(terms: int = _SERIES_TERMS, integrands=None) -> np.ndarray:
+    """Coefficients (rows, terms + 2) of shape integrals as polynomials in S: by default the
+    seven of ``SHAPE_INTEGRANDS``, else those of a table in its format."""
+    integrands = SHAPE_INTEGRANDS if integrands is None else integrands
+    out = np.zeros((len(integrands), terms + 2))
     n = np.arange(terms)
-    for row, name in enumerate(SHAPE_NAMES):
-        for coef, p, k, kernels in SHAPE_INTEGRANDS[name]:
+    for row, name in enumerate(integrands):
+        for coef, p, k, kernels in integrands[name]:
             product = np.ones(1)
             for kernel in kernels:
                 product = np.convolve(product, _kernel_series(kernel, terms))[:terms]

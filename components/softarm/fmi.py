@@ -116,6 +116,7 @@ FMU state (no pickle: see softarm/fmustate.py)
 from __future__ import annotations
 
 import ctypes
+import inspect
 import math
 import os
 import sys
@@ -363,8 +364,24 @@ class _Var:
         self.fmi = None  # the pythonfmu ScalarVariable
 
 
-class BlockSlave(Fmi2Slave):
+class _BlockType(type(Fmi2Slave)):
+    """Runs ``BlockSlave._finish_declarations`` after a block's own ``__init__``: the
+    constant ``sections`` is then the last variable, so it moves no value reference of the
+    block's own variables (a one-section FMU's are those of the FMUs before it existed)."""
+
+    def __call__(cls, *args, **kwargs):
+        block = super().__call__(*args, **kwargs)
+        block._finish_declarations()
+        return block
+
+
+class BlockSlave(Fmi2Slave, metaclass=_BlockType):
     """Base class of the project's FMUs; see the module docstring for the full contract.
+
+    ``sections`` (class attribute, default 1): the number of sections of the arm the block
+    serves; its per-actuator signals have ``actuators`` = 3 sections values. A family for
+    n sections subclasses each block with ``sections = n`` (cosim.runtime.build); every FMU
+    has the constant Integer ``sections``.
 
     Hooks for subclasses (all optional except ``step``):
       - ``validate_parameters()``: raise ``ValueError("m = -1 must be > 0")`` for bad values;
@@ -375,10 +392,21 @@ class BlockSlave(Fmi2Slave):
       - ``internal_state() -> dict`` / ``restore_internal_state(d)``: non-variable state.
     """
 
+    #: the number of sections of the arm (a family for n sections sets it: cosim.runtime.build)
+    sections: int = 1
+
+    @property
+    def actuators(self) -> int:
+        """The number of actuators, 3 per section: the length of every per-actuator signal."""
+        return 3 * self.sections
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        if self.description is None and type(self).__doc__:
-            self.description = type(self).__doc__.strip().splitlines()[0]
+        doc = inspect.getdoc(type(self))  # a family's subclass inherits its block's
+        if self.description is None and doc:
+            self.description = doc.strip().splitlines()[0]
+        if self.sections != 1 and self.description:
+            self.description = f"{self.description.rstrip('.')} ({self.sections} sections)"
         self._decl: list[_Var] = []  # index = value reference
         self._attrs: dict[str, int | None] = {}  # backing attribute -> size (None: scalar)
         self._get: dict[str, dict[int, tuple[str, int]]] = {
@@ -464,9 +492,17 @@ class BlockSlave(Fmi2Slave):
         self._declare("Real", name, value, unit, description, size, Fmi2Causality.output,
                       Fmi2Variability.continuous, initial, mode, depends_on)
 
+    def _finish_declarations(self) -> None:
+        """Declarations after the block's own (see _BlockType): the constant ``sections``."""
+        self._declare("Integer", "sections", self.sections, "",
+                      "number of sections of the arm, three actuators each (a constant of this "
+                      "FMU)", None, Fmi2Causality.local, Fmi2Variability.constant,
+                      Fmi2Initial.exact, None, class_attribute=True)
+
     def _declare(self, type_, name, value, unit, description, size, causality, variability,
-                 initial, mode, depends_on=None, bound=None):
-        if not name.isidentifier() or name in self._attrs or hasattr(self, name):
+                 initial, mode, depends_on=None, bound=None, class_attribute=False):
+        clash = hasattr(self, name) and not (class_attribute and name not in vars(self))
+        if not name.isidentifier() or name in self._attrs or clash:
             raise ValueError(f"variable name {name!r} is invalid, declared twice or clashes "
                              "with an attribute of the slave")
         if not description:

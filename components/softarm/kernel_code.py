@@ -1,4 +1,4 @@
-"""The model's hot paths in numba's subset: compiled by ``softarm.kernels``, never imported.
+"""The one-section model's hot paths in numba's subset: compiled by ``softarm.kernels``.
 
 Each function here is a transcription of the reference model, operation by operation and in
 the same order, so that the compiled code agrees with it to rounding (tests/test_kernels.py
@@ -8,17 +8,19 @@ holds whole trajectories of every FMU to 1e-12 relative):
                                          _mass_lists
     _plant_rhs, _plant_w                 SoftArmModel._derivative/_w_solver (hysteresis.lane_*)
     _observer_rhs, _observer_w           HighGainObserver._derivative/_w_solver
-    _ros34pw2, _ros2, plant/observer_advance   integrator.ros34pw2_step/ros2_step/advance_adaptive
-    inverse_dynamics, *_force, adaptive_advance   controllers (and ArmDynamics.inverse_dynamics)
-    tip_reference                        trajectory.TipPath.reference_and_tip (kinematics' IK jets)
-    *_step, *_outputs                    the FMUs' doStep and output refresh on the workspace of
-                                         the compiled step path (softarm/fastpath.py)
+    _inverse_dynamics                    ArmDynamics.inverse_dynamics (the control laws')
+    tip_reference                        trajectory.TipPath.reference_and_tip (kinematics' IK jets),
+                                         for n sections by the uniform-curvature rule
 
-This file is self-contained on purpose: ``softarm.kernels`` loads it by path under a name
-made of the hash of its text, so every FMU of a process that carries the same text shares
-one compiled copy, and the on-disk cache is keyed by that text alone. Every number the
-reference takes from elsewhere (parameters, the shape series, the integrators' tableaux,
-the actuator directions) therefore comes in as an argument array.
+It is the first of the kernel module's files (``softarm.kernels.SOURCES``), which run in one
+namespace: the n-section kinematics and dynamics (chain_*_code.py), the integrators over
+both (integrator_code.py), the control laws (control_code.py) and the step path's C callbacks
+(step_path_code.py) follow and use what it defines. The files are self-contained on purpose:
+``softarm.kernels`` loads them under a name made of the hash of their text, so every FMU of a
+process that carries the same text shares one compiled copy, and the on-disk cache is keyed
+by that text alone. Every number the reference takes from elsewhere (parameters, the shape
+series, the integrators' tableaux, the actuator directions) therefore comes in as an
+argument array.
 
 Errors are status codes, never exceptions: 0 is success; anything else means "redo this
 call in the reference model", which then raises the reference's own error with its own
@@ -54,6 +56,7 @@ M1_, E1_, G2_, TRIES_ = 13, 17, 21, 22
 # W-solver workspace: the mass matrix' upper triangle, W^-1's, then per-kind coefficients
 WM_, WW_, WGK_, WGN_, WGS_, WN_, WGH_, WC_, WGCG2_ = 0, 6, 12, 15, 18, 21, 24, 25, 26
 WORK = 32
+NC = 24  # the constants vector's length
 
 F64 = "float64"
 A1 = "float64[::1]"
@@ -93,11 +96,12 @@ def _shape(S, series, out):
 
 
 @_jit(inline=True)
-def _coriolis(L, u, w, Ld, ud, wd, sh, c):
-    m, ixx = c[M_], c[IXX_]
-    d0, av, cv = sh[1], sh[2], sh[3]
-    e0p, d0p, avp, cvp, awp, cwp = sh[7], sh[8], sh[9], sh[10], sh[11], sh[12]
-    cw = sh[5]
+def _coriolis(L, u, w, Ld, ud, wd, sh, so, m, ixx):
+    """n = C_s(s, sdot) sdot in arc coordinates (ArmDynamics._coriolis_arc), the shape
+    values at sh[so:so+14], mass m and slice inertia ixx (also chain_dynamics_code's)."""
+    d0, av, cv = sh[so + 1], sh[so + 2], sh[so + 3]
+    e0p, d0p, avp, cvp = sh[so + 7], sh[so + 8], sh[so + 9], sh[so + 10]
+    awp, cwp, cw = sh[so + 11], sh[so + 12], sh[so + 5]
     mL = m * L
     mL2 = mL * L
     d, cc = mL * d0, mL2 * cv + ixx * cw
@@ -150,7 +154,7 @@ def _forward(q1, q2, q3, v1, v2, v3, f1, f2, f3, c, series, sh, with_mass, mass)
     mL = m * L
     e, d = m * e0, mL * d0
     a, cc = mL * L * av + c[IXX_] * aw, mL * L * cv + c[IXX_] * cw
-    n_L, n_u, n_w = _coriolis(L, u, w, Ld, ud, wd, sh, c)
+    n_L, n_u, n_w = _coriolis(L, u, w, Ld, ud, wd, sh, 0, c[M_], c[IXX_])
     mg = c[MG_]
     grav_b = 2.0 * mg * L * u0_p
     r_L = f1 + f2 + f3 - n_L + mg * u0
@@ -315,208 +319,7 @@ def _observer_solve(wk, r, out):
     out[3], out[4], out[5] = kv1, kv2, kv3
 
 
-# ------------------------------------------------------------------------ integrators
-@_jit()
-def _rhs(kind, x, inp, c, series, sh, with_mass, mass, out):
-    if kind == 0:
-        return _plant_rhs(x, inp, c, series, sh, with_mass, mass, out)
-    return _observer_rhs(x, inp, c, series, sh, with_mass, mass, out)
-
-
-@_jit()
-def _setup_w(kind, x, inp, gh, c, series, sh, wk, f0):
-    """f(x) into f0 and W's solver at x into wk: the status."""
-    status = _rhs(kind, x, inp, c, series, sh, True, wk, f0)
-    if status != STATUS_OK:
-        return status
-    ok = _plant_w(x, gh, c, wk) if kind == 0 else _observer_w(inp, gh, c, wk)
-    return STATUS_OK if ok else STATUS_FAILED
-
-
-@_jit()
-def _solve(kind, wk, r, out):
-    if kind == 0:
-        _plant_solve(wk, r, out)
-    else:
-        _observer_solve(wk, r, out)
-
-
-@_jit()
-def _ros34pw2(kind, y, inp, h, c, series, tab, sh, wk, ws, y_new, err):
-    """One ROS34PW2 step (integrator.ros34pw2_step) into y_new, err: the status.
-    ws holds 6 rows of len(y): u1..u4, a stage state and a right-hand side."""
-    n = y.shape[0]
-    u1, u2, u3, u4, xs, fs = ws[0, :n], ws[1, :n], ws[2, :n], ws[3, :n], ws[4, :n], ws[5, :n]
-    gh = tab[GW_] * h
-    status = _setup_w(kind, y, inp, gh, c, series, sh, wk, fs)
-    if status != STATUS_OK:
-        return status
-    c21, c31, c32 = tab[C21_] / h, tab[C31_] / h, tab[C32_] / h
-    c41, c42, c43 = tab[C41_] / h, tab[C42_] / h, tab[C43_] / h
-    a21, a31, a32, a41, a42, a43 = tab[A21_], tab[A31_], tab[A32_], tab[A41_], tab[A42_], \
-        tab[A43_]
-    _solve(kind, wk, fs, u1)
-    for i in range(n):
-        u1[i] = gh * u1[i]
-        xs[i] = y[i] + a21 * u1[i]
-    status = _rhs(kind, xs, inp, c, series, sh, False, wk, fs)
-    if status != STATUS_OK:
-        return status
-    for i in range(n):
-        fs[i] = fs[i] + c21 * u1[i]
-    _solve(kind, wk, fs, u2)
-    for i in range(n):
-        u2[i] = gh * u2[i]
-        xs[i] = y[i] + a31 * u1[i] + a32 * u2[i]
-    status = _rhs(kind, xs, inp, c, series, sh, False, wk, fs)
-    if status != STATUS_OK:
-        return status
-    for i in range(n):
-        fs[i] = fs[i] + c31 * u1[i] + c32 * u2[i]
-    _solve(kind, wk, fs, u3)
-    for i in range(n):
-        u3[i] = gh * u3[i]
-        xs[i] = y[i] + a41 * u1[i] + a42 * u2[i] + a43 * u3[i]
-    status = _rhs(kind, xs, inp, c, series, sh, False, wk, fs)
-    if status != STATUS_OK:
-        return status
-    for i in range(n):
-        fs[i] = fs[i] + c41 * u1[i] + c42 * u2[i] + c43 * u3[i]
-    _solve(kind, wk, fs, u4)
-    m1, m2, m3, m4 = tab[M1_], tab[M1_ + 1], tab[M1_ + 2], tab[M1_ + 3]
-    e1, e2, e3, e4 = tab[E1_], tab[E1_ + 1], tab[E1_ + 2], tab[E1_ + 3]
-    for i in range(n):
-        u4[i] = gh * u4[i]
-        y_new[i] = y[i] + m1 * u1[i] + m2 * u2[i] + m3 * u3[i] + m4 * u4[i]
-        err[i] = e1 * u1[i] + e2 * u2[i] + e3 * u3[i] + e4 * u4[i]
-    return STATUS_OK
-
-
-@_jit(inline=True)
-def _error_norm(err, y, y_new, rtol, atol):
-    n = err.shape[0]
-    total = 0.0
-    for i in range(n):
-        total += (err[i] / (atol + rtol * max(abs(y[i]), abs(y_new[i])))) ** 2
-    value = math.sqrt(total / n)
-    s = 0.0
-    for i in range(n):
-        s += y_new[i]
-    return value if math.isfinite(value) and math.isfinite(s) else math.inf
-
-
-@_jit(inline=True)
-def _substeps(interval, max_step):
-    return max(1, math.ceil(interval / max_step * (1 - 1e-12)))
-
-
-@_jit()
-def _adaptive(kind, y, inp, interval, h_start, rtol, atol, max_step, c, series, tab, stats):
-    """integrator.advance_adaptive over one interval, y updated in place on success;
-    stats = (h_next, accepted, rejected). Any way the reference raises is STATUS_FAILED."""
-    n = y.shape[0]
-    sh = np.empty(14)
-    wk = np.empty(WORK)
-    ws = np.empty((6, n))
-    y_new = np.empty(n)
-    err = np.empty(n)
-    max_steps = int(tab[TRIES_]) + 20 * _substeps(interval, max_step)
-    t, h_prop = 0.0, min(h_start, max_step)
-    h_next = -1.0
-    accepted = rejected = 0
-    while True:
-        remaining = interval - t
-        if remaining <= 1e-12 * interval:
-            stats[0] = h_prop if h_next < 0.0 else h_next
-            stats[1], stats[2] = accepted, rejected
-            return STATUS_OK
-        if accepted + rejected >= max_steps:
-            return STATUS_FAILED
-        h = remaining / math.ceil(remaining / h_prop * (1 - 1e-12))
-        status = _ros34pw2(kind, y, inp, h, c, series, tab, sh, wk, ws, y_new, err)
-        if status == STATUS_REFERENCE:
-            return status
-        norm = _error_norm(err, y, y_new, rtol, atol) if status == STATUS_OK else math.inf
-        if norm <= 1.0:
-            t = interval if h >= remaining * (1 - 1e-12) else t + h
-            for i in range(n):
-                y[i] = y_new[i]
-            accepted += 1
-            factor = 5.0 if norm == 0.0 else min(5.0, max(0.2, 0.9 * norm ** (-1.0 / 3.0)))
-            h_prop = min(max_step, h * factor)
-            if h_next < 0.0:
-                h_next = h_prop
-        else:
-            rejected += 1
-            factor = 0.25 if norm == math.inf else max(0.2, 0.9 * norm ** (-1.0 / 3.0))
-            h_prop = h * min(factor, 0.9)
-            if h_prop < 1e-14:
-                return STATUS_FAILED
-
-
-@_jit()
-def _ros2_steps(kind, y, inp, interval, max_step, c, series, tab, stats):
-    """ROS2 in equal substeps of at most max_step (SoftArmModel.advance_at_cap /
-    HighGainObserver.advance with METHOD_ROS2), y updated in place on success."""
-    n = y.shape[0]
-    sh = np.empty(14)
-    wk = np.empty(WORK)
-    x, f, k1, k2, xs = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    steps = _substeps(interval, max_step)
-    h = interval / steps
-    for i in range(n):
-        x[i] = y[i]
-    for _ in range(steps):
-        status = _setup_w(kind, x, inp, tab[G2_] * h, c, series, sh, wk, f)
-        if status != STATUS_OK:
-            return status
-        _solve(kind, wk, f, k1)
-        for i in range(n):
-            xs[i] = h * k1[i] + x[i]
-        status = _rhs(kind, xs, inp, c, series, sh, False, wk, f)
-        if status != STATUS_OK:
-            return status
-        for i in range(n):
-            f[i] = -2.0 * k1[i] + f[i]
-        _solve(kind, wk, f, k2)
-        total = 0.0
-        for i in range(n):
-            x[i] = 0.5 * h * k2[i] + (1.5 * h * k1[i] + x[i])
-            total += x[i]
-        if not math.isfinite(total):
-            return STATUS_FAILED
-    for i in range(n):
-        y[i] = x[i]
-    stats[0], stats[1], stats[2] = max_step, steps, 0
-    return STATUS_OK
-
-
-_ADVANCE = "int64(float64[::1], float64[::1], float64, float64, float64, float64, float64, " \
-    "int64, float64[::1], float64[:, ::1], float64[::1], float64[::1])"
-
-
-@_jit(_ADVANCE)
-def plant_advance(y, tau, interval, h_start, rtol, atol, max_step, method, c, series, tab,
-                  stats):
-    """SoftArmModel.advance_floats: the plant state y (9) after ``interval`` s under tau (3)."""
-    if method == 1:
-        return _adaptive(0, y, tau, interval, h_start, rtol, atol, max_step, c, series, tab,
-                         stats)
-    return _ros2_steps(0, y, tau, interval, max_step, c, series, tab, stats)
-
-
-@_jit(_ADVANCE)
-def observer_advance(x, inp, interval, h_start, rtol, atol, max_step, method, c, series, tab,
-                     stats):
-    """HighGainObserver.advance: the estimate x (6) after ``interval`` s; inp = (y, tau, h,
-    g1, g2, use_hysteresis)."""
-    if method == 1:
-        return _adaptive(1, x, inp, interval, h_start, rtol, atol, max_step, c, series, tab,
-                         stats)
-    return _ros2_steps(1, x, inp, interval, max_step, c, series, tab, stats)
-
-
-# ------------------------------------------------------------------------ control laws
+# ------------------------------------------------------------------------ the laws' dynamics
 @_jit(inline=True)
 def _arc_rate(x1, x2, x3, c):
     r = c[R_]
@@ -546,11 +349,13 @@ def _inverse_dynamics(q, qd, v, a, with_v, c, series, sh, out):
     along = d * aL + cc * b_a
     xL, xu, xw = _arc_rate(qd[0], qd[1], qd[2], c)
     if not with_v:
-        n_L, n_u, n_w = _coriolis(L, u, w, xL, xu, xw, sh, c)
+        n_L, n_u, n_w = _coriolis(L, u, w, xL, xu, xw, sh, 0, c[M_], c[IXX_])
     else:
         yL, yu, yw = _arc_rate(v[0], v[1], v[2], c)
-        nL_p, nu_p, nw_p = _coriolis(L, u, w, xL + yL, xu + yu, xw + yw, sh, c)
-        nL_m, nu_m, nw_m = _coriolis(L, u, w, xL - yL, xu - yu, xw - yw, sh, c)
+        nL_p, nu_p, nw_p = _coriolis(L, u, w, xL + yL, xu + yu, xw + yw, sh, 0, c[M_],
+                                     c[IXX_])
+        nL_m, nu_m, nw_m = _coriolis(L, u, w, xL - yL, xu - yu, xw - yw, sh, 0, c[M_],
+                                     c[IXX_])
         n_L, n_u, n_w = 0.25 * (nL_p - nL_m), 0.25 * (nu_p - nu_m), 0.25 * (nw_p - nw_m)
     grav_b = -2.0 * mg * L * u0_p
     f_L = e * aL + d * b_a + n_L - mg * u0
@@ -559,75 +364,6 @@ def _inverse_dynamics(q, qd, v, a, with_v, c, series, sh, out):
     base, bend, cross = f_L / 3.0, f_u / (3.0 * r), SQRT3 * f_w / (3.0 * r)
     out[0], out[1], out[2] = base - 2.0 * bend, base + bend - cross, base + bend + cross
     return STATUS_OK
-
-
-@_jit(inline=True)
-def _saturate(tau, lo, hi, out):
-    """np.minimum(np.maximum(tau, lo), hi) (NaN passes through, as in numpy)."""
-    for i in range(3):
-        x = tau[i]
-        if x == x:
-            x = lo[i] if x < lo[i] else x
-            x = hi[i] if x > hi[i] else x
-        out[i] = x
-
-
-_FORCE = "int64(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], " \
-    "float64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1], float64[::1])"
-
-
-@_jit(_FORCE)
-def pdfl_force(q_d, qd_d, qdd_d, q, qd, h, gains, sat, c, series, out):
-    """PDFLController.force: gains = (Kp[3], Kd[3], hysteresis_compensation), sat =
-    (tau_min[3], tau_max[3]); the saturated tau into out."""
-    a = np.empty(3)
-    tau = np.empty(3)
-    sh = np.empty(14)
-    for i in range(3):
-        a[i] = qdd_d[i] - gains[3 + i] * (qd[i] - qd_d[i]) - gains[i] * (q[i] - q_d[i])
-    status = _inverse_dynamics(q, qd, qd, a, False, c, series, sh, tau)
-    if status != STATUS_OK:
-        return status
-    for i in range(3):
-        tau[i] = tau[i] + c[D_ + i] * qd[i] + c[K_ + i] * q[i]
-        if gains[6] != 0.0:
-            tau[i] = tau[i] + h[i]
-    _saturate(tau, sat[0:3], sat[3:6], out)
-    return STATUS_OK
-
-
-@_jit(_FORCE)
-def passivity_force(q_d, qd_d, qdd_d, q, qd, theta, gains, sat, c, series, out):
-    """AdaptivePassivityController.force: gains = (Lambda[3], K_G[3]), theta = theta_hat."""
-    v = np.empty(3)
-    a = np.empty(3)
-    tau = np.empty(3)
-    sh = np.empty(14)
-    for i in range(3):
-        v[i] = qd_d[i] - gains[i] * (q[i] - q_d[i])
-        a[i] = qdd_d[i] - gains[i] * (qd[i] - qd_d[i])
-    status = _inverse_dynamics(q, qd, v, a, True, c, series, sh, tau)
-    if status != STATUS_OK:
-        return status
-    for i in range(3):
-        tau[i] = tau[i] + theta[i] * q[i] + theta[3 + i] * v[i] - gains[3 + i] * (qd[i] - v[i])
-    _saturate(tau, sat[0:3], sat[3:6], out)
-    return STATUS_OK
-
-
-@_jit("void(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], "
-      "float64[::1], float64[::1], float64[::1], float64[::1])")
-def adaptive_advance(theta, q_d, qd_d, q, qd, gains, decay, gain, leak):
-    """AdaptivePassivityController.advance, theta updated in place: gains = (Lambda[3],
-    gamma[3]); decay, gain and leak (sigma theta_leak) per estimate (``_leak_factors``)."""
-    drive = np.empty(6)
-    for i in range(3):
-        v = qd_d[i] - gains[i] * (q[i] - q_d[i])
-        r = qd[i] - v
-        drive[i] = -(gains[3 + i] * q[i] * r)
-        drive[3 + i] = -(gains[3 + i] * v * r)
-    for i in range(6):
-        theta[i] = decay[i] * theta[i] + gain[i] * (drive[i] + leak[i])
 
 
 # ------------------------------------------------------------------------ trajectory
@@ -669,7 +405,10 @@ def _atanc(tau, atanc_series):
 @_jit("int64(float64, float64[::1], float64[::1], float64[:, ::1], float64[::1])")
 def tip_reference(t, path, arm, atanc_series, out):
     """TipPath.reference_and_tip: path = (hold, radius, rate, centre[3], hold_tip[3]),
-    arm = (L0, r, the actuator directions' 6 components); out = q_d, qd_d, qdd_d, tip_d."""
+    arm = (L0_1, r_1, ..., L0_n, r_n, the actuator directions' 6 components); out = q_d,
+    qd_d, qdd_d (3n each), tip_d. For n sections by the uniform-curvature rule
+    (kinematics.inverse_kinematics_sections): the whole arm is one arc, each section takes
+    the share L0_k / sum L0 of its length and bending (at n = 1 the share is exactly 1)."""
     if path[0] != 0.0:
         x0, y0, z0 = path[6], path[7], path[8]
         x1 = y1 = z1 = x2 = y2 = z2 = 0.0
@@ -696,241 +435,23 @@ def tip_reference(t, path, arm, atanc_series, out):
     sc = _jmul(sc[0], sc[1], sc[2], a0, a1, a2)
     u = _jmul(x0, x1, x2, sc[0], sc[1], sc[2])
     w_ = _jmul(y0, y1, y2, sc[0], sc[1], sc[2])
-    L0, r = arm[0], arm[1]
-    for i in range(3):
-        dx, dy = arm[2 + 2 * i], arm[3 + 2 * i]
-        out[i] = (L[0] - L0) - r * (u[0] * dx + w_[0] * dy)
-        out[3 + i] = L[1] - r * (u[1] * dx + w_[1] * dy)
-        out[6 + i] = L[2] - r * (u[2] * dx + w_[2] * dy)
-    out[9], out[10], out[11] = x0, y0, z0
-    return STATUS_OK
-
-
-# ------------------------------------------------------------------------ the step path
-# C callbacks the FMU binary's shim calls for fmi2DoStep and for the output refresh of
-# fmi2GetReal (cosim/runtime/fmi_shim.c, softarm/fastpath.py): step(t, h, ws) and
-# outputs(ws) -> status, on one instance's workspace ws. ws[0] is the time, ws[1] the stale
-# flag, ws[2] the length of ws; field k (in the order of the block's *_FIELDS) starts at
-# ws[4 + 2 k] and has ws[5 + 2 k] values. Each does what the FMU's step or compute_outputs
-# does, through the same kernels, so either path gives the same floats; a status other
-# than 0 hands the call to the FMU's Python, with ws put back as it was.
-PLANT_FIELDS = ("tau", "q", "qd", "h", "tip", "h_next", "counts", "stats", "settings", "c",
-                "series", "tab", "tip_series")
-OBSERVER_FIELDS = ("y", "tau", "h", "q_hat", "qd_hat", "x_hat", "inp", "h_next", "counts",
-                   "stats", "settings", "c", "series", "tab")
-TRAJECTORY_FIELDS = ("q_d", "qd_d", "qdd_d", "tip_d", "time", "path", "arm", "atanc")
-SENSOR_FIELDS = ("q", "y", "noise", "index", "block")
-PDFL_FIELDS = ("q_d", "qd_d", "qdd_d", "q", "qd", "h", "tau", "gains", "bounds", "c",
-               "series")
-PASSIVITY_FIELDS = ("q_d", "qd_d", "qdd_d", "q", "qd", "tau", "theta_hat", "theta", "gains",
-                    "bounds", "c", "series", "adapt", "leak")
-KINEMATIC_FIELDS = ("q_d", "q", "tau", "gains", "bounds")
-SERIES_ROWS = 15  # softarm.kernels.series(): 14 rows and the bounds row
-ATANC_ROWS = 3
-
-
-@_jit(inline=True)
-def _ws(p):
-    return _carray(p, (int(p[2]),))
-
-
-@_jit(inline=True)
-def _f(a, k):
-    """Field k of the workspace a (a view)."""
-    o = int(a[4 + 2 * k])
-    return a[o:o + int(a[5 + 2 * k])]
-
-
-@_jit(inline=True)
-def _f2(a, k, rows):
-    """Field k as a matrix of ``rows`` rows."""
-    o = int(a[4 + 2 * k])
-    n = int(a[5 + 2 * k])
-    return a[o:o + n].reshape((rows, n // rows))
-
-
-@_cfunc("step")
-def plant_step(t, h, p):
-    """SoftArmPlant.step: x = (q, qd, h), three adjacent fields, advanced over h."""
-    a = _ws(p)
-    o = int(a[4 + 2 * 1])
-    if int(a[4 + 2 * 2]) != o + 3 or int(a[4 + 2 * 3]) != o + 6:
-        return STATUS_REFERENCE
-    x = a[o:o + 9]
-    h_next, counts, stats, settings = _f(a, 5), _f(a, 6), _f(a, 7), _f(a, 8)
-    status = plant_advance(x, _f(a, 0), h, h_next[0], settings[0], settings[1], settings[2],
-                           int(settings[3]), _f(a, 9), _f2(a, 10, SERIES_ROWS), _f(a, 11),
-                           stats)
-    if status != STATUS_OK:
-        return status
-    h_next[0] = stats[0]
-    counts[0] += stats[1]
-    counts[1] += stats[2]
-    return STATUS_OK
-
-
-@_cfunc("outputs")
-def plant_outputs(p):
-    """SoftArmPlant.compute_outputs: tip = kinematics.tip_position(q, L0, r); tip_series =
-    (L0, r, series limit, k, smooth._SCALAR_SINC1[k], smooth._SCALAR_COSC2[k])."""
-    a = _ws(p)
-    q, tip, ts = _f(a, 1), _f(a, 4), _f(a, 12)
-    L0, r = ts[0], ts[1]
-    q1, q2, q3 = q[0], q[1], q[2]
-    L = L0 + (q1 + q2 + q3) / 3.0
-    u = (q2 + q3 - 2.0 * q1) / (3.0 * r)
-    w = SQRT3 * (q3 - q2) / (3.0 * r)
-    z = u * u + w * w
-    if z < ts[2]:  # smooth.sinc1_cosc2
-        n = int(ts[3])
-        s1 = c2 = 0.0
-        for k in range(n):
-            s1 = s1 * z + ts[4 + k]
-            c2 = c2 * z + ts[4 + n + k]
-    else:
-        root = math.sqrt(z)
-        half = 0.5 * root
-        sinc_half = math.sin(half) / half
-        s1, c2 = math.sin(root) / root, 0.5 * sinc_half * sinc_half
-    tip[0], tip[1], tip[2] = L * c2 * u, L * c2 * w, L * s1
-    return STATUS_OK
-
-
-@_cfunc("step")
-def observer_step(t, h, p):
-    """HighGainObserver.step: x_hat advanced over h with inp = (y, tau, h if used, g1, g2,
-    use_hysteresis)."""
-    a = _ws(p)
-    y, tau, hy, x, inp = _f(a, 0), _f(a, 1), _f(a, 2), _f(a, 5), _f(a, 6)
-    h_next, counts, stats, settings = _f(a, 7), _f(a, 8), _f(a, 9), _f(a, 10)
-    for i in range(3):
-        inp[i] = y[i]
-        inp[3 + i] = tau[i]
-    if inp[11] != 0.0:
+    n = (arm.shape[0] - 6) // 2
+    N = 3 * n
+    total = 0.0
+    for k in range(n):
+        total += arm[2 * k]
+    for k in range(n):
+        L0, r = arm[2 * k], arm[2 * k + 1]
+        share = L0 / total
+        Lk0, Lk1, Lk2 = L[0] * share, L[1] * share, L[2] * share
+        u0, u1, u2 = u[0] * share, u[1] * share, u[2] * share
+        w0, w1, w2 = w_[0] * share, w_[1] * share, w_[2] * share
         for i in range(3):
-            inp[6 + i] = hy[i]
-    method = int(settings[3])
-    status = observer_advance(x, inp, h, h_next[0], settings[0], settings[1], settings[2],
-                              method, _f(a, 11), _f2(a, 12, SERIES_ROWS), _f(a, 13), stats)
-    if status != STATUS_OK:
-        return status
-    if method != 2:
-        h_next[0] = stats[0]
-    counts[0] += stats[1]
-    counts[1] += stats[2]
-    return STATUS_OK
-
-
-@_cfunc("outputs")
-def observer_outputs(p):
-    """HighGainObserver.compute_outputs: q_hat, qd_hat from x_hat."""
-    a = _ws(p)
-    q_hat, qd_hat, x = _f(a, 3), _f(a, 4), _f(a, 5)
-    for i in range(3):
-        q_hat[i] = x[i]
-        qd_hat[i] = x[3 + i]
-    return STATUS_OK
-
-
-@_cfunc("step")
-def trajectory_step(t, h, p):
-    """TrajectoryGenerator.step: time = t + h."""
-    a = _ws(p)
-    _f(a, 4)[0] = t + h
-    return STATUS_OK
-
-
-@_cfunc("outputs")
-def trajectory_outputs(p):
-    """TrajectoryGenerator.compute_outputs: tip_reference at the block's time."""
-    a = _ws(p)
-    out = np.empty(12)
-    status = tip_reference(_f(a, 4)[0], _f(a, 5), _f(a, 6), _f2(a, 7, ATANC_ROWS), out)
-    if status != STATUS_OK:
-        return status
-    for k in range(4):
-        field = _f(a, k)
-        for i in range(3):
-            field[i] = out[3 * k + i]
-    return STATUS_OK
-
-
-@_cfunc("step")
-def sensor_step(t, h, p):
-    """Sensor.step: the next noise sample, from the block of samples drawn ahead (row
-    ``index``); at the end of the block the FMU's Python draws the next one."""
-    a = _ws(p)
-    noise, index, block = _f(a, 2), _f(a, 3), _f(a, 4)
-    k = int(index[0])
-    if 3 * (k + 1) > block.size:
-        return STATUS_REFERENCE
-    for i in range(3):
-        noise[i] = block[3 * k + i]
-    index[0] = k + 1
-    return STATUS_OK
-
-
-@_cfunc("outputs")
-def sensor_outputs(p):
-    """Sensor.compute_outputs: y = q + noise."""
-    a = _ws(p)
-    q, y, noise = _f(a, 0), _f(a, 1), _f(a, 2)
-    for i in range(3):
-        y[i] = q[i] + noise[i]
-    return STATUS_OK
-
-
-@_cfunc("step")
-def static_step(t, h, p):
-    """The step of a block without state (a static control law): nothing to do."""
-    return STATUS_OK
-
-
-@_cfunc("outputs")
-def kinematic_outputs(p):
-    """KinematicController's tau: K_kin (q_d - q), saturated (Saturation.apply)."""
-    a = _ws(p)
-    q_d, q, gains, bounds = _f(a, 0), _f(a, 1), _f(a, 3), _f(a, 4)
-    tau = np.empty(3)
-    for i in range(3):
-        tau[i] = gains[i] * (q_d[i] - q[i])
-    _saturate(tau, bounds[0:3], bounds[3:6], _f(a, 2))
-    return STATUS_OK
-
-
-@_cfunc("outputs")
-def pdfl_outputs(p):
-    """PDFLController's tau (pdfl_force); h is the input, or zeros without compensation."""
-    a = _ws(p)
-    return pdfl_force(_f(a, 0), _f(a, 1), _f(a, 2), _f(a, 3), _f(a, 4), _f(a, 5), _f(a, 7),
-                      _f(a, 8), _f(a, 9), _f2(a, 10, SERIES_ROWS), _f(a, 6))
-
-
-@_cfunc("outputs")
-def passivity_outputs(p):
-    """The (adaptive) passivity controller's tau (passivity_force) and theta_hat = theta."""
-    a = _ws(p)
-    theta, theta_hat = _f(a, 7), _f(a, 6)
-    status = passivity_force(_f(a, 0), _f(a, 1), _f(a, 2), _f(a, 3), _f(a, 4), theta,
-                             _f(a, 8), _f(a, 9), _f(a, 10), _f2(a, 11, SERIES_ROWS), _f(a, 5))
-    if status != STATUS_OK:
-        return status
-    for i in range(theta_hat.size):
-        theta_hat[i] = theta[i]
-    return STATUS_OK
-
-
-@_cfunc("step")
-def adaptive_step(t, h, p):
-    """AdaptivePassivityController.advance: theta over h, with the leak factors of
-    ``leak`` = (h they are for, decay[6], gain[6], sigma theta_leak[6]); another h goes to
-    the FMU's Python, which computes them."""
-    a = _ws(p)
-    leak = _f(a, 13)
-    if leak[0] != h:
-        return STATUS_REFERENCE
-    adaptive_advance(_f(a, 7), _f(a, 0), _f(a, 1), _f(a, 3), _f(a, 4), _f(a, 12), leak[1:7],
-                     leak[7:13], leak[13:19])
+            dx, dy = arm[2 * n + 2 * i], arm[2 * n + 1 + 2 * i]
+            out[3 * k + i] = (Lk0 - L0) - r * (u0 * dx + w0 * dy)
+            out[N + 3 * k + i] = Lk1 - r * (u1 * dx + w1 * dy)
+            out[2 * N + 3 * k + i] = Lk2 - r * (u2 * dx + w2 * dy)
+    out[3 * N], out[3 * N + 1], out[3 * N + 2] = x0, y0, z0
     return STATUS_OK
 
 

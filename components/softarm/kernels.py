@@ -22,7 +22,6 @@ processes are safe (tests/test_kernel_cache.py runs three on an empty folder).
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import os
 import shutil
 import sys
@@ -39,11 +38,19 @@ from .kinematics import ACTUATOR_DIRECTIONS
 
 #: set to 1 to run the reference model even where numba is importable
 DISABLE_ENV = "SOFTARM_NO_NUMBA"
-SOURCE = Path(__file__).with_name("kernel_code.py")
+#: the kernel module's source files, run in this order in one namespace (each uses what the
+#: files before it define): the one-section model, the n-section kinematics and dynamics,
+#: the integrators over both, the control laws, the step path's C callbacks
+SOURCES = tuple(Path(__file__).with_name(name) for name in (
+    "kernel_code.py", "chain_kinematics_code.py", "chain_dynamics_code.py",
+    "integrator_code.py", "control_code.py", "step_path_code.py"))
+SOURCE = SOURCES[0]
 # read once, at import: a host may delete the folder it extracted an FMU to while the package
-# stays imported (libcosim does), and the cache key must not need the file again
-_SOURCE_BYTES = SOURCE.read_bytes()
+# stays imported (libcosim does), and the cache key must not need the files again
+_SOURCE_TEXTS = tuple(path.read_bytes() for path in SOURCES)
+_SOURCE_BYTES = b"\0".join(_SOURCE_TEXTS)
 MODULE_PREFIX = "softarm_kernels_"
+PLAIN_PREFIX = "softarm_plain_kernels_"
 
 
 def cache_root() -> Path:
@@ -59,7 +66,7 @@ def _numba_version() -> str:
 
 
 def source_hash(numba_version: str) -> str:
-    """The cache key: kernel_code.py's text, numba's and Python's versions (16 hex digits)."""
+    """The cache key: the kernel files' text, numba's and Python's versions (16 hex digits)."""
     digest = hashlib.sha256(_SOURCE_BYTES)
     digest.update(f"\0numba {numba_version}\0python {sys.implementation.cache_tag}".encode())
     return digest.hexdigest()[:16]
@@ -123,9 +130,10 @@ def load():
 
         _register_locator()
         folder = _writable_folder(cache_root() / key)
-        spec = importlib.util.spec_from_file_location(name, SOURCE)
-        module = importlib.util.module_from_spec(spec)
+        module = _new_module(name)
         module.KERNEL_HASH, module.KERNEL_CACHE_DIR = key, folder or ""
+
+        typed, callbacks = [], []  # compiled once every source has run (see below)
 
         def jit(signature=None, inline=False):
             # without a writable cache folder: compiled for this process only
@@ -135,22 +143,83 @@ def load():
                 options["inline"] = "always"
             if signature is None:
                 return numba.njit(**options)
-            return numba.njit(signature, **options)
+
+            def typed_entry(function):
+                dispatcher = numba.njit(**options)(function)
+                typed.append((dispatcher, signature))
+                return dispatcher
+
+            return typed_entry
 
         def cfunc(kind):
             # the compiled step path's C callbacks (kernel_code's *_step, *_outputs)
             ws = numba.types.CPointer(numba.types.float64)
             signature = (numba.types.int32(numba.types.float64, numba.types.float64, ws)
                          if kind == "step" else numba.types.int32(ws))
-            return numba.cfunc(signature, cache=bool(folder), error_model="numpy")
+
+            def callback(function):
+                callbacks.append((function, signature))
+                return function
+
+            return callback
 
         module.KERNEL_JIT, module.KERNEL_CFUNC, module.KERNEL_CARRAY = jit, cfunc, numba.carray
+        module.COMPILED = True
         sys.modules[name] = module  # the locator looks the module up by name
-        spec.loader.exec_module(module)
+        _run_sources(module)
+        # An entry point with a signature, or a C callback, compiles where it is declared in
+        # numba: before the later files define what it calls. So both compile here, after
+        # every source; a typed entry point then takes only its signature's types, as numba's
+        # njit(signature) does.
+        for dispatcher, signature in typed:
+            dispatcher.compile(signature)
+            dispatcher.disable_compile()
+        for function, signature in callbacks:
+            setattr(module, function.__name__, numba.cfunc(
+                signature, cache=bool(folder), error_model="numpy")(function))
     except Exception as exc:  # a numba that cannot compile them: the reference runs
         sys.modules.pop(name, None)
         return None, f"compiling the kernels failed ({type(exc).__name__}: {exc})"
     return module, ""
+
+
+def plain():
+    """The kernel module run plainly (no numba; its functions are ordinary Python): the
+    n-section model's only form without numba, slow but the same arithmetic. Shared by the
+    FMUs of a process that carry the same text."""
+    name = PLAIN_PREFIX + hashlib.sha256(_SOURCE_BYTES).hexdigest()[:16]
+    module = sys.modules.get(name)
+    if module is None:
+        module = _new_module(name)
+        module.COMPILED = False
+        sys.modules[name] = module
+        try:
+            _run_sources(module)
+        except BaseException:
+            sys.modules.pop(name, None)
+            raise
+    return module
+
+
+def load_or_plain():
+    """(``load()``'s compiled module, or ``plain()`` without numba; why it is not compiled)."""
+    module, why = load()
+    return (module, "") if module is not None else (plain(), why)
+
+
+def _new_module(name: str):
+    import types
+
+    module = types.ModuleType(name, "softarm's kernels (kernel_code.py and the chain files)")
+    module.__file__ = str(SOURCE)
+    return module
+
+
+def _run_sources(module) -> None:
+    """Run the kernel files, in order, in ``module``'s namespace (from their text as read
+    at import, under their own file names)."""
+    for path, text in zip(SOURCES, _SOURCE_TEXTS):
+        exec(compile(text, str(path), "exec", dont_inherit=True), module.__dict__)
 
 
 def _writable_folder(folder: Path) -> str | None:
@@ -227,6 +296,11 @@ def tableau() -> np.ndarray:
                      *_M, *_E, GAMMA, float(MAX_TRIES_PER_CALL)], dtype=float)
 
 
+#: the shape series' columns (terms), the one section's and the chain's alike: the step
+#: path's callbacks take a series field as rows of this many (step_path_code.SERIES_COLUMNS)
+SERIES_COLUMNS = 26
+
+
 def series() -> np.ndarray:
     """The shape integrals' series matrix (dynamics._series_matrix) and, as a 15th row, the
     largest magnitude in each of its columns (kernel_code._shape's truncation bound)."""
@@ -246,9 +320,12 @@ def tip_series(L0: float, r: float) -> np.ndarray:
                      *smooth._SCALAR_SINC1, *smooth._SCALAR_COSC2], dtype=float)
 
 
-def arm_geometry(L0: float, r: float) -> np.ndarray:
-    """(L0, r, the actuator directions' six components) for ``tip_reference``."""
-    return np.array([L0, r, *ACTUATOR_DIRECTIONS.ravel().tolist()], dtype=float)
+def arm_geometry(L0, r) -> np.ndarray:
+    """(L0_1, r_1, ..., L0_n, r_n, the actuator directions' six components) for
+    ``tip_reference``: L0 and r per section (m; numbers for one section)."""
+    L0, r = np.atleast_1d(np.asarray(L0, float)), np.atleast_1d(np.asarray(r, float))
+    return np.array([*np.column_stack([L0, r]).ravel().tolist(),
+                     *ACTUATOR_DIRECTIONS.ravel().tolist()], dtype=float)
 
 
 # ---------------------------------------------------------------- cosim.bench.jit's view

@@ -238,6 +238,40 @@ def _lengths(dL: float, u: float, w: float, r: float) -> list[float]:
     return [dL - r * (u * dx + w * dy) for dx, dy in _DIRECTIONS]
 
 
+#: the redundancy rules of an arm of n sections (the trajectory's ``redundancy``): number ->
+#: what it does. A new rule adds an entry here and its branch in
+#: ``trajectory.PathEvaluator`` and kernel_code.tip_reference.
+UNIFORM_CURVATURE = 1
+REDUNDANCY_RULES = {UNIFORM_CURVATURE: "uniform curvature: the arm is one constant-curvature "
+                    "arc, each section takes the share L0_k / sum L0 of its length and bending "
+                    "(MODEL.md)"}
+
+
+def inverse_kinematics_sections(tip, tip_rate, tip_accel, L0, r
+                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q, dq/dt, d2q/dt2 (3n each; m, m/s, m/s^2) of an arm of n sections (L0, r: one per
+    section, m) whose tip follows the given position, velocity and acceleration, by the
+    uniform-curvature rule (MODEL.md, "Arms of several sections"): all sections bend in
+    one plane with one curvature and one elongation ratio L_k / L0_k, so the arm is one
+    arc of length sum L_k from the base, tangent to +z, through the tip. The one-section
+    inverse kinematics on the whole arc gives (L, b); section k takes the share
+    L0_k / sum L0 of both, exactly (so its derivatives are the arc's, scaled). At n = 1
+    this is ``inverse_kinematics_rates`` (the share is exactly 1)."""
+    L0, r = np.atleast_1d(np.asarray(L0, float)), np.atleast_1d(np.asarray(r, float))
+    jets = [_Jet(float(p), float(v), float(a)) for p, v, a in zip(tip, tip_rate, tip_accel)]
+    L, u, w = _arc_of_tip(*jets)
+    total = 0.0
+    for length in L0.tolist():
+        total += length
+    q, qd, qdd = [], [], []
+    for L0_k, r_k in zip(L0.tolist(), r.tolist()):
+        share = L0_k / total
+        q += _lengths(L.v * share - L0_k, u.v * share, w.v * share, r_k)
+        qd += _lengths(L.d1 * share, u.d1 * share, w.d1 * share, r_k)
+        qdd += _lengths(L.d2 * share, u.d2 * share, w.d2 * share, r_k)
+    return np.array(q), np.array(qd), np.array(qdd)
+
+
 def inverse_kinematics(tip, L0: float, r: float) -> np.ndarray:
     """Actuator lengths q (m) that put the tip at ``tip`` (m), z > 0."""
     return inverse_kinematics_rates(tip, np.zeros(3), np.zeros(3), L0, r)[0]

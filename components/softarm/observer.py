@@ -40,8 +40,10 @@ from .integrator import (
     substeps,
 )
 from .kernels import constants, series, tableau
+from .kernels import plain as plain_kernels
 from .parameters import ArmParameters
 from .plant import PlantStateError, check_integration_settings
+from .sections import ChainDynamics, SectionedArm, outside_model
 
 DEFAULT_EPS = 2e-3
 
@@ -220,3 +222,77 @@ class HighGainObserver:
         self.x_hat = np.array(state, float)
         if h_next is not None:
             self.h_next = float(h_next)
+
+
+class SectionedObserver(HighGainObserver):
+    """The high-gain observer of an arm of n sections: the same law and integrators on
+    3n actuators, Theta0 the chain's forward dynamics (``softarm.sections``) of the nominal
+    arm ``model_params`` (a SectionedArm). The kernels run compiled, or plainly without
+    numba (``kernels`` then stays None: no compiled step path)."""
+
+    def __init__(self, model_params: SectionedArm, g1: float | None = None,
+                 g2: float | None = None, use_hysteresis: bool = False,
+                 max_step: float = 1e-3, q0=None, qd0=None, method: int = METHOD_ROS34PW2,
+                 rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+                 kernels=None) -> None:
+        default_g1, default_g2 = gains_from_eps(DEFAULT_EPS)
+        self.g1 = default_g1 if g1 is None else float(g1)
+        self.g2 = default_g2 if g2 is None else float(g2)
+        for name in ("g1", "g2"):
+            BOUNDS[name].check(name, getattr(self, name))
+        check_integration_settings(method, rtol, atol, max_step)
+        self.arm = model_params
+        N = 3 * model_params.n
+        self.use_hysteresis = bool(use_hysteresis)
+        self.max_step, self.method, self.rtol, self.atol = max_step, method, rtol, atol
+        self.h_next = max_step
+        self.steps_accepted = self.steps_rejected = 0
+        q0 = np.zeros(N) if q0 is None else np.asarray(q0, float)
+        qd0 = np.zeros(N) if qd0 is None else np.asarray(qd0, float)
+        self.x_hat = np.concatenate([q0, qd0])
+        self.kernels = kernels
+        self._module = kernels if kernels is not None else plain_kernels()
+        self.model = ChainDynamics(model_params, self._module)
+        self._args = (float(max_step), int(method), self.model.constants, self.model.series,
+                      tableau())
+        self._inputs = np.zeros(3 * N + 3)
+        self._inputs[3 * N:] = self.g1, self.g2, 1.0 if self.use_hysteresis else 0.0
+        self._x, self._stats = np.empty(2 * N), np.empty(3)
+
+    def derivative(self, x_hat, y, tau, h=None) -> np.ndarray:
+        """d x_hat / dt for measurement y (m), force tau (N) and hysteresis force h (N)."""
+        N = self.model.size
+        inputs = self._inputs.copy()
+        inputs[0:N], inputs[N:2 * N] = y, tau
+        if self.use_hysteresis:
+            inputs[2 * N:3 * N] = h
+        out = np.empty(2 * N)
+        m = self._module
+        status = m._rhs(m.CHAIN_OBSERVER, np.ascontiguousarray(x_hat, dtype=float), inputs,
+                        self.model.constants, self.model.series,
+                        np.empty(int(m.chain_work_size(self.arm.n))), False,
+                        np.empty(int(m.chain_w_size(self.arm.n))), out)
+        if status:
+            raise PlantStateError(outside_model(self.arm, x_hat[:N]))
+        return out
+
+    def advance(self, y, tau, interval: float, h=None) -> None:
+        """Integrate the estimate over ``interval`` s with y, tau, h held (ZOH)."""
+        max_step, method, c, shape_series, tab = self._args
+        inputs, x, stats = self._inputs, self._x, self._stats
+        N = self.model.size
+        inputs[0:N], inputs[N:2 * N] = y, tau
+        if self.use_hysteresis:
+            inputs[2 * N:3 * N] = h
+        x[:] = self.x_hat
+        if self._module.observer_advance(x, inputs, float(interval), float(self.h_next),
+                                         float(self.rtol), float(self.atol), max_step, method,
+                                         c, shape_series, tab, stats):
+            outside = outside_model(self.arm, x[:N], strict=True)
+            raise PlantStateError(outside or f"the observer's step of {interval} s failed "
+                                  "(its estimate diverged or left the model's domain)")
+        self.x_hat = x.copy()
+        if method != METHOD_ROS2:
+            self.h_next = float(stats[0])
+        self.steps_accepted += int(stats[1])
+        self.steps_rejected += int(stats[2])

@@ -27,13 +27,14 @@ from typing import NamedTuple
 import numpy as np
 
 from .bounds import BOUNDS
-from .dynamics import ArmDynamics
+from .dynamics import SERIES_MAX_PHI, ArmDynamics
 from .hysteresis import lane_rate, lane_slopes
 from .integrator import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
     GAMMA,
     GAMMA_W,
+    MAX_TRIES_PER_CALL,
     METHOD_ROS2,
     METHOD_ROS34PW2,
     METHODS,
@@ -44,8 +45,10 @@ from .integrator import (
     substeps,
 )
 from .kernels import constants, series, tableau
+from .kernels import plain as plain_kernels
 from .kinematics import inverse_kinematics, tip_position
 from .parameters import INITIAL_TIP, ArmParameters
+from .sections import ChainDynamics, SectionedArm, outside_model
 
 #: Default largest internal step (s): the cap of the error-controlled steps, and ROS2's
 #: substep (one per 1 ms communication step).
@@ -303,6 +306,105 @@ class SoftArmModel:
         return y_new
 
 
+class SectionedArmModel:
+    """The plant of an arm of n sections (MODEL.md, "Arms of several sections"):
+    x = (q, qd, h), 9n states, stepped like ``SoftArmModel`` (the same integrators, W the
+    same stiff part of the Jacobian for 3n actuators) by the chain kernels
+    (``softarm.sections``), compiled or, without numba, run plainly: the n-section model has
+    one transcription. Its stateless interface is SoftArmModel's.
+
+    Args:
+        arm: the sections' parameters.
+        max_step, method, rtol, atol: as ``SoftArmModel``.
+        kernels: ``softarm.kernels.load()``'s compiled module, or None: ``kernels.plain()``
+            runs (``kernels`` stays None, so the FMU attaches no compiled step path).
+    """
+
+    def __init__(self, arm: SectionedArm, max_step: float = DEFAULT_MAX_STEP,
+                 method: int = METHOD_ROS34PW2, rtol: float = DEFAULT_RTOL,
+                 atol: float = DEFAULT_ATOL, kernels=None) -> None:
+        check_integration_settings(method, rtol, atol, max_step)
+        self.arm = self.params = arm
+        self.max_step, self.method, self.rtol, self.atol = max_step, method, rtol, atol
+        self.kernels = kernels
+        self._module = kernels if kernels is not None else plain_kernels()
+        self.dynamics = ChainDynamics(arm, self._module)
+        self.size = 3 * arm.n
+        self._args = (float(max_step), int(method), self.dynamics.constants,
+                      self.dynamics.series, tableau())
+        self._y, self._tau, self._stats = np.empty(9 * arm.n), np.empty(self.size), np.empty(3)
+
+    def initial_state(self, q0=None, qd0=None, h0=None) -> np.ndarray:
+        """x0 = (q0, qd0, h0); q0 defaults to rest at the scaled initial tip (MODEL.md)."""
+        N = self.size
+        q0 = self.arm.initial_q() if q0 is None else q0
+        qd0 = np.zeros(N) if qd0 is None else qd0
+        h0 = np.zeros(N) if h0 is None else h0
+        return np.concatenate([np.asarray(q0, float), np.asarray(qd0, float),
+                               np.asarray(h0, float)])
+
+    def tip(self, x) -> np.ndarray:
+        """Tip position (m) of state x (the tip of section n)."""
+        return self.dynamics.tip(np.asarray(x[:self.size], float))
+
+    def derivative(self, x, tau) -> np.ndarray:
+        """dx/dt for state x (9n,) under actuator forces tau (3n,), N."""
+        x = np.ascontiguousarray(x, dtype=float)
+        out = np.empty(x.size)
+        n = self.arm.n
+        status = self._module._rhs(self._module.CHAIN_PLANT, x,
+                                   np.ascontiguousarray(tau, dtype=float),
+                                   self.dynamics.constants, self.dynamics.series,
+                                   np.empty(int(self._module.chain_work_size(n))), False,
+                                   np.empty(int(self._module.chain_w_size(n))), out)
+        if status:
+            raise PlantStateError(outside_model(self.arm, x[:self.size]))
+        return out
+
+    def advance(self, x, tau, interval: float) -> np.ndarray:
+        """State after ``interval`` s with tau (N) held constant (the step-size controller
+        starting at ``max_step``)."""
+        x = np.array(x, dtype=float)
+        self.advance_array(x, np.asarray(tau, float), interval)
+        return x
+
+    def advance_array(self, x: np.ndarray, tau: np.ndarray, interval: float,
+                      h_start: float = math.inf) -> tuple[float, int, int]:
+        """SoftArmModel.advance_array: ``x`` (9n) becomes the state after ``interval`` s
+        under ``tau`` (3n, N); (h_next s, accepted, rejected). ``x`` changes only on
+        success: PlantStateError or IntegrationError leave it as it was."""
+        max_step, method, c, shape_series, tab = self._args
+        state, stats = self._y, self._stats
+        state[:], self._tau[:] = x, tau
+        if not self._module.plant_advance(state, self._tau, float(interval), float(h_start),
+                                          float(self.rtol), float(self.atol), max_step,
+                                          method, c, shape_series, tab, stats):
+            x[:] = state
+            h_next, accepted, rejected = stats.tolist()
+            return h_next, int(accepted), int(rejected)
+        raise self._failure(state, stats, interval)
+
+    def _failure(self, state: np.ndarray, stats: np.ndarray, interval: float) -> Exception:
+        """The error of a step the kernels could not take (``state`` where they stopped)."""
+        if not all_finite(state.tolist()):
+            return IntegrationError(f"non-finite state in a step of {interval} s")
+        outside = outside_model(self.arm, state[:self.size], strict=True)
+        if outside:
+            return PlantStateError(outside)
+        if self.method == METHOD_ROS2:
+            return IntegrationError(f"a ROS2 substep of {interval} s left the model's domain "
+                                    "(a section's arc length or bending) or diverged")
+        t, accepted, rejected = stats.tolist()
+        limit = MAX_TRIES_PER_CALL + 20 * substeps(interval, self.max_step)
+        if accepted + rejected >= limit:
+            return IntegrationError(f"more than {limit} internal steps in one call of "
+                                    f"{interval} s (the work bound per step)")
+        return IntegrationError(f"step size below 1e-14 s at {t:.9g} s into a call of "
+                                f"{interval} s: the trial states leave the model's domain (a "
+                                "section's arc length <= 0 or bending beyond "
+                                f"{SERIES_MAX_PHI:g} rad) or the arm diverges")
+
+
 def _axpy(a: float, x: list[float], y: list[float]) -> list[float]:
     """a x + y for the nine-element state, written out: here a list comprehension over zip
     costs four times as much as the arithmetic."""
@@ -312,5 +414,10 @@ def _axpy(a: float, x: list[float], y: list[float]) -> list[float]:
             a * x6 + y6, a * x7 + y7, a * x8 + y8, a * x9 + y9]
 
 
-__all__ = ["SoftArmModel", "PlantStateError", "IntegrationError", "DEFAULT_MAX_STEP", "Advanced",
-           "check_integration_settings"]
+def all_finite(values: list[float]) -> bool:
+    """True when every value is finite (their sum is, short of overflow past 1e308)."""
+    return math.isfinite(sum(values))
+
+
+__all__ = ["SoftArmModel", "SectionedArmModel", "PlantStateError", "IntegrationError",
+           "DEFAULT_MAX_STEP", "Advanced", "check_integration_settings"]

@@ -17,11 +17,14 @@ DEFAULT_SEED = 1
 
 class NoisySensor:
     """Args: std (m, per actuator, per sample, >= 0; default 1e-4 per MODEL.md); seed
-    (default :data:`DEFAULT_SEED`)."""
+    (default :data:`DEFAULT_SEED`); actuators: how many (3n for n sections). The samples
+    are drawn actuator by actuator from one generator: the first three actuators of a
+    longer arm see other samples than a one-section arm with the same seed."""
 
-    def __init__(self, std=1e-4, seed: int = DEFAULT_SEED) -> None:
+    def __init__(self, std=1e-4, seed: int = DEFAULT_SEED, actuators: int = 3) -> None:
         BOUNDS["noise_std"].check("noise_std", std)  # as given: a number or per actuator
-        std = np.array(np.broadcast_to(np.asarray(std, float), (3,)))
+        self.actuators = int(actuators)
+        std = np.array(np.broadcast_to(np.asarray(std, float), (self.actuators,)))
         BOUNDS["seed"].check("seed", int(seed))
         self.std = std
         self.seed = int(seed)
@@ -31,7 +34,7 @@ class NoisySensor:
         self._ahead: np.ndarray | None = None  # draws_ahead's block while it is unchanged
 
     def _draw(self) -> np.ndarray:
-        return self.std * self._rng.standard_normal(3)
+        return self.std * self._rng.standard_normal(self.actuators)
 
     def measure(self, q) -> np.ndarray:
         """The measurement at the current sample, m."""
@@ -49,15 +52,15 @@ class NoisySensor:
         if self._ahead is None or len(self._ahead) != samples:
             rng = np.random.Generator(np.random.PCG64())
             rng.bit_generator.state = self._rng.bit_generator.state
-            self._ahead = self.std * rng.standard_normal((samples, 3))
+            self._ahead = self.std * rng.standard_normal((samples, self.actuators))
         return self._ahead
 
     def skip(self, samples: int, noise) -> None:
         """Move the generator past ``samples`` draws of ``advance`` (numpy fills arrays in
-        order: one draw of 3 k values leaves it where k draws of 3 do), the last of which
+        order: one draw of N k values leaves it where k draws of N do), the last of which
         gave ``noise`` (m)."""
         if samples > 0:
-            self._rng.standard_normal(3 * samples)
+            self._rng.standard_normal(self.actuators * samples)
             self._rng_state = self._ahead = None
         self.noise = np.array(noise, float)
 

@@ -3,7 +3,10 @@
 Circle mode: tip_d(t) = centre + (R sin(w t), R cos(w t), 0), the paper's R = 0.1 m,
 w = 3 rad/s, centre (0, 0, 0.147) m. Hold mode: tip_d(t) = a fixed point (regulation).
 q_d, qd_d, qdd_d come from the exact constant-curvature inverse kinematics, differentiated
-exactly (``kinematics.inverse_kinematics_rates``).
+exactly (``kinematics.inverse_kinematics_rates``). For an arm of n sections the tip has
+3 coordinates and the arm 3n actuators: a redundancy rule resolves it (``RULES``); the
+default, and so far the only one, is MODEL.md's uniform-curvature rule
+(``kinematics.inverse_kinematics_sections``), in closed form with exact derivatives.
 """
 
 from __future__ import annotations
@@ -15,10 +18,18 @@ import numpy as np
 
 from .controllers import Reference
 from .kernels import arm_geometry, atanc_series
-from .kinematics import inverse_kinematics_rates
+from .kinematics import (
+    REDUNDANCY_RULES,
+    UNIFORM_CURVATURE,
+    inverse_kinematics_rates,
+    inverse_kinematics_sections,
+)
 
 CIRCLE = "circle"
 HOLD = "hold"
+
+#: the redundancy rules for n sections (the FMU's ``redundancy`` parameter)
+RULES = REDUNDANCY_RULES
 
 
 @dataclass(frozen=True)
@@ -70,24 +81,39 @@ class TipPath:
 
 
 class PathEvaluator:
-    """``TipPath.reference_and_tip`` of one arm (L0, r in m) as one array (12,): q_d (m),
-    qd_d (m/s), qdd_d (m/s^2), tip_d (m). With ``kernels`` (``softarm.kernels.load()``) the
-    compiled ``tip_reference`` computes it; without, or for a call it declines (a tip at or
-    below the base, where the reference raises its ValueError), the reference does."""
+    """``TipPath.reference_and_tip`` of an arm as one array (9n + 3,): q_d (m), qd_d (m/s),
+    qdd_d (m/s^2) (3n each), tip_d (m). L0, r: the sections' lengths and radii (m; a number
+    for one section); ``rule``: the redundancy rule for n > 1 (``RULES``). With ``kernels``
+    (``softarm.kernels.load()``) the compiled ``tip_reference`` computes it; without, or for
+    a call it declines (a tip at or below the base, where the reference raises its
+    ValueError), the reference does."""
 
-    def __init__(self, path: TipPath, L0: float, r: float, kernels=None) -> None:
-        self.path, self.L0, self.r, self.kernels = path, float(L0), float(r), kernels
+    def __init__(self, path: TipPath, L0, r, kernels=None,
+                 rule: int = UNIFORM_CURVATURE) -> None:
+        if rule not in RULES:
+            raise ValueError(f"redundancy = {rule!r} is not a rule: " + "; ".join(
+                f"{k} = {v}" for k, v in RULES.items()))
+        self.path, self.kernels, self.rule = path, kernels, rule
+        self.L0 = np.atleast_1d(np.asarray(L0, float)).copy()
+        self.r = np.atleast_1d(np.asarray(r, float)).copy()
+        self.size = 3 * self.L0.size
         if kernels is not None:
             self._path = np.array([1.0 if path.mode == HOLD else 0.0, path.radius, path.rate,
                                    *path.centre, *path.hold_tip], dtype=float)
-            self._arm, self._atanc = arm_geometry(L0, r), atanc_series()
+            self._arm, self._atanc = arm_geometry(self.L0, self.r), atanc_series()
 
     def evaluate(self, t: float) -> np.ndarray:
         """q_d, qd_d, qdd_d and tip_d at time t (s), concatenated."""
-        out = np.empty(12)
+        N = self.size
+        out = np.empty(3 * N + 3)
         if self.kernels is not None and not self.kernels.tip_reference(
                 float(t), self._path, self._arm, self._atanc, out):
             return out
-        ref, tip = self.path.reference_and_tip(t, self.L0, self.r)
-        out[0:3], out[3:6], out[6:9], out[9:12] = ref.q_d, ref.qd_d, ref.qdd_d, tip
+        if N == 3:
+            ref, tip = self.path.reference_and_tip(t, float(self.L0[0]), float(self.r[0]))
+            q_d, qd_d, qdd_d = ref.q_d, ref.qd_d, ref.qdd_d
+        else:
+            tip, rate, accel = self.path._tip_floats(t)
+            q_d, qd_d, qdd_d = inverse_kinematics_sections(tip, rate, accel, self.L0, self.r)
+        out[0:N], out[N:2 * N], out[2 * N:3 * N], out[3 * N:] = q_d, qd_d, qdd_d, tip
         return out

@@ -368,19 +368,66 @@ def source_hash(script: Path, package_dir: Path) -> str:
     return digest.hexdigest()[:12]
 
 
-def bundled_names(script: Path, package_dir: Path) -> tuple[str, str]:
-    """(script module, bundled package) names of the FMU built from ``script``:
-    ``<Name>_<hash>`` and ``softarm_<Name>_<hash>``, the hash of the sources. pythonfmu
-    imports both by name, and Python keeps the first module of a name for the whole process,
-    so two builds from different sources must not share a name (else the second FMU loaded
-    would run the first one's code); builds from the same sources may."""
-    tag = f"{script.stem}_{source_hash(script, package_dir)}"
+def family_name(model: str, sections: int = 1) -> str:
+    """The model identifier of ``model`` in the family for ``sections`` sections:
+    ``SoftArmPlant`` for one, ``SoftArmPlant_2s`` for two (so the families load side by side
+    in one host)."""
+    return model if sections == 1 else f"{model}_{sections}s"
+
+
+_FAMILY = re.compile(r"^(?P<model>[A-Za-z_][A-Za-z0-9_]*?)_(?P<n>[1-9][0-9]*)s$")
+
+
+def family_of(model: str) -> tuple[str, int]:
+    """(block model, sections) of a model identifier: ``("SoftArmPlant", 2)`` for
+    ``SoftArmPlant_2s`` (and ``("SoftArmPlant", 1)`` for ``SoftArmPlant``)."""
+    m = _FAMILY.match(model)
+    if m is None or int(m.group("n")) < 2:
+        return model, 1
+    return m.group("model"), int(m.group("n"))
+
+
+@functools.cache
+def family_class(cls: type, sections: int) -> type:
+    """The block class ``cls`` of a family for ``sections`` sections (the class a family's
+    script exports, made in-process: benchmarks, the linear analysis, the wiring)."""
+    if sections == 1:
+        return cls
+    return type(family_name(cls.__name__, sections), (cls,),
+                {"sections": sections, "__module__": cls.__module__})
+
+
+def check_sections(sections) -> int:
+    """``sections`` as an int >= 1, else ValueError naming it."""
+    if isinstance(sections, bool) or not isinstance(sections, int) or sections < 1:
+        raise ValueError(f"sections = {sections!r} must be an integer >= 1")
+    return sections
+
+
+def bundled_names(script: Path, package_dir: Path, sections: int = 1) -> tuple[str, str]:
+    """(script module, bundled package) names of the FMU built from ``script`` for
+    ``sections``: ``<Name>_<hash>`` and ``softarm_<Name>_<hash>``, Name the family name, the
+    hash of the sources. pythonfmu imports both by name, and Python keeps the first module of
+    a name for the whole process, so two builds from different sources must not share a name
+    (else the second FMU loaded would run the first one's code); builds from the same sources
+    may."""
+    tag = f"{family_name(script.stem, sections)}_{source_hash(script, package_dir)}"
     return tag, f"{PACKAGE}_{tag}"
 
 
-def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Path]) -> Path:
-    """Build one FMU from ``script``; returns the .fmu path. ``shim``: the status shims by
-    platform (:func:`compile_shim`)."""
+def family_script(source: str, model: str, sections: int) -> str:
+    """An FMU script's text for ``sections`` sections: the script itself, then the class
+    pythonfmu exports (the deepest subclass in the file): its block with ``sections`` set."""
+    if sections == 1:
+        return source
+    name = family_name(model, sections)
+    return f"{source.rstrip()}\n\n\nclass {name}({model}):\n    sections = {sections}\n"
+
+
+def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Path],
+              sections: int = 1) -> Path:
+    """Build one FMU from ``script`` for an arm of ``sections`` sections; returns the .fmu
+    path. ``shim``: the status shims by platform (:func:`compile_shim`)."""
     import pythonfmu
     from pythonfmu import FmuBuilder
 
@@ -388,13 +435,14 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Pa
         raise BuildError(f"pythonfmu was imported from {pythonfmu.__file__}, which has no "
                          "binaries (an FMU's bundled copy?): build before loading FMUs, or in "
                          "another process")
-    name = script.stem
-    module, bundled = bundled_names(script, package_dir)
+    name = family_name(script.stem, sections)
+    module, bundled = bundled_names(script, package_dir, sections)
     requirements = host_requirements(script, package_dir)
     with tempfile.TemporaryDirectory(prefix=f"build_{name}_") as tmp:
         stage = Path(tmp)
         staged_script = stage / f"{module}.py"
-        staged_script.write_text(rewrite_imports(script.read_text(), bundled))
+        staged_script.write_text(rewrite_imports(
+            family_script(script.read_text(), script.stem, sections), bundled))
         shutil.copytree(package_dir, stage / bundled,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info"))
         (stage / HOST_FILE).write_text(requirements.host_file())
@@ -431,12 +479,14 @@ def fmu_scripts(script_dir: Path) -> list[Path]:
 def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None = None,
               script_dir: str | os.PathLike | None = None,
               package_dir: str | os.PathLike | None = None, validate: bool = True,
-              verbose: bool = True, quiet: bool = True) -> list[Path]:
+              verbose: bool = True, quiet: bool = True, sections: int = 1) -> list[Path]:
     """Build FMUs; returns the paths of the built .fmu files.
 
     out_dir      destination, created if needed; a relative path is taken relative to the
                  working directory
     names        FMU names (script stems) to build; default: every script in script_dir
+    sections     the family's section count: 1, today's FMUs; n > 1, each as
+                 ``<Name>_<n>s`` with its signals 3n wide (:func:`family_name`)
     script_dir   default: the project's FMU scripts; package_dir default: its model package
                  (:func:`fmu_sources`)
     validate     run fmpy.validate_fmu on each FMU and raise BuildError on problems
@@ -449,6 +499,7 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
         package_dir = default_package if package_dir is None else package_dir
     script_dir, package_dir = Path(script_dir), Path(package_dir)
     out = Path(out_dir).absolute()
+    sections = check_sections(sections)
 
     scripts = fmu_scripts(script_dir)
     if names is not None:
@@ -464,11 +515,13 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
     from cosim.runtime.progress import Progress
 
     built = []
+    family = "" if sections == 1 else f" for {sections} sections"
     with tempfile.TemporaryDirectory(prefix="fmi_shim_") as tmp, \
-            Progress(len(scripts), f"building {len(scripts)} FMUs", "FMUs", quiet) as bar:
+            Progress(len(scripts), f"building {len(scripts)} FMUs{family}", "FMUs",
+                     quiet) as bar:
         shim = compile_shim(Path(tmp))
         for script in scripts:
-            fmu = build_fmu(script.resolve(), out, package_dir.resolve(), shim)
+            fmu = build_fmu(script.resolve(), out, package_dir.resolve(), shim, sections)
             if validate:
                 from fmpy.validation import validate_fmu
 
@@ -556,11 +609,28 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", "-o", "--out-dir", dest="out_dir", default="fmus",
                         help="output folder, created if needed (default: ./fmus, the folder "
                              "every other command uses when given no --fmus)")
+    parser.add_argument("--sections", type=_sections_argument, default=1, metavar="N",
+                        help="build the family for an arm of N sections: <Name>_<N>s, "
+                             "signals 3N wide (default 1: today's FMUs)")
     parser.add_argument("--no-validate", action="store_true", help="skip fmpy.validate_fmu")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--no-cache-fill", action="store_true",
                         help="do not compile the FMUs' numba kernels into the per-user cache "
                              "now (the first FMU to need them compiles them instead)")
+
+
+def _sections_argument(text: str) -> int:
+    """argparse type of ``--sections`` (cosim.cliargs.count's message; the runtime does not
+    depend on the CLI's modules)."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return value
 
 
 def prefill_kernel_cache(package_dir: str | os.PathLike | None = None) -> dict:
@@ -587,7 +657,7 @@ def run(args) -> int:
     is one line."""
     try:
         build_all(args.out_dir, names=args.names or None, validate=not args.no_validate,
-                  quiet=args.quiet)
+                  quiet=args.quiet, sections=args.sections)
     except UnknownFmu as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

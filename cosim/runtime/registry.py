@@ -104,6 +104,12 @@ def model_name(fmu: str) -> str:
     return Path(fmu).stem if fmu.endswith(".fmu") else fmu
 
 
+def block_name(fmu: str) -> str:
+    """The block a component's ``fmu`` is, whatever its family (``SoftArmPlant`` for
+    ``fmus/SoftArmPlant_2s.fmu``, ``SoftArmPlant_2s`` and ``SoftArmPlant``)."""
+    return build.family_of(model_name(fmu))[0]
+
+
 def load(path: Path) -> type:
     """The FMU class of the script ``path``; ValueError naming the file when a user's script
     cannot be imported (a syntax error, a missing module, no class named like the file)."""
@@ -115,9 +121,13 @@ def load(path: Path) -> type:
 
 
 def slave_class(model: str) -> type:
-    """The FMU class of ``model``, wherever its script is."""
+    """The FMU class of ``model``, wherever its script is; a family's model
+    (``SoftArmPlant_2s``) is its block's class for that many sections."""
     found = scripts()
     if model not in found:
+        block, sections = build.family_of(model)
+        if sections > 1 and block in found:
+            return build.family_class(load(found[block]), sections)
         raise FileNotFoundError(f"no FMU script for the FMU model {model!r} (in "
                                 f"components/fmus, {FMU_PATH_ENV} or the "
                                 f"{ENTRY_POINT_GROUP} entry points)")
@@ -150,6 +160,7 @@ def ensure_built(out_dir: str | os.PathLike = "fmus") -> Path:
     return build.ensure_built(out_dir, extra_scripts=user_scripts())
 
 
-__all__ = ["FMU_PATH_ENV", "ENTRY_POINT_GROUP", "RegisteredController", "model_name", "load",
+__all__ = ["FMU_PATH_ENV", "ENTRY_POINT_GROUP", "RegisteredController", "model_name",
+           "block_name", "load",
            "scripts",
            "user_scripts", "slave_class", "controllers", "controller", "ensure_built"]

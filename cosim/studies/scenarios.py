@@ -23,6 +23,7 @@ import re
 from dataclasses import dataclass, replace
 
 from cosim.runtime import registry
+from cosim.runtime.build import check_sections, family_name
 from cosim.runtime.system import ComponentSpec, Connection, SystemSpec, connect, vector
 from softarm.observer import gains_from_eps
 from softarm.sensor import DEFAULT_SEED
@@ -79,7 +80,8 @@ def with_integration(system: SystemSpec, **settings: float | int) -> SystemSpec:
         raise ValueError(f"unknown integration settings {sorted(unknown)}: use method, rtol, "
                          "atol, max_step")
     components = [replace(c, parameters=c.parameters | settings)
-                  if c.fmu in INTEGRATING_FMUS else c for c in system.components]
+                  if registry.block_name(c.fmu) in INTEGRATING_FMUS else c
+                  for c in system.components]
     return replace(system, components=components)
 
 
@@ -89,8 +91,9 @@ def study(number: int) -> Study:
     return STUDIES[number]
 
 
-def _triple(name: str, value: float) -> dict[str, float]:
-    return {n: float(value) for n in vector(name)}
+def _triple(name: str, value: float, size: int = 3) -> dict[str, float]:
+    """Every element of a per-actuator vector (``size`` = 3n of them) set to ``value``."""
+    return {n: float(value) for n in vector(name, size)}
 
 
 def variables(model: str, causality: str) -> list[str]:
@@ -116,17 +119,20 @@ def _expand(values: dict, declared: list[str], where: str) -> dict:
     return out
 
 
-def controller_parameters(s: Study, controller: str) -> dict:
-    """Parameter values of the controller FMU in study ``s``: the study's model of the arm
-    (``K_hat``, ``D_hat`` when uncertain, where the FMU declares them), the registration's
-    fixed values and the study's values of its ``study_parameters``."""
+def controller_parameters(s: Study, controller: str, sections: int = 1) -> dict:
+    """Parameter values of the controller FMU in study ``s`` for an arm of ``sections``: the
+    study's model of the arm (``K_hat``, ``D_hat`` when uncertain, where the FMU declares
+    them), the registration's fixed values and the study's values of its
+    ``study_parameters``."""
     entry = registry.controller(controller)
-    declared = variables(entry.model, "parameter")
+    declared = variables(family_name(entry.model, sections), "parameter")
     where = f"controller {controller!r} ({entry.script.name})"
     params: dict = {}
+    N = 3 * sections
     if s.uncertain and controller not in s.exact_model:
-        params |= {n: v for n, v in (_triple("K_hat", UNCERTAIN_K)
-                                     | _triple("D_hat", UNCERTAIN_D)).items() if n in declared}
+        params |= {n: v for n, v in (_triple("K_hat", UNCERTAIN_K, N)
+                                     | _triple("D_hat", UNCERTAIN_D, N)).items()
+                   if n in declared}
     params |= _expand(dict(entry.variant.parameters), declared, where)
     for name, attribute in entry.variant.study_parameters.items():
         if not hasattr(s, attribute):
@@ -192,27 +198,36 @@ def unconnected_inputs(system: SystemSpec) -> list[str]:
 
 
 def system(number: int, controller: str, step: float = 1e-3, seed: int = DEFAULT_SEED,
-           sigma_toward_initial: bool | None = None) -> SystemSpec:
+           sigma_toward_initial: bool | None = None, sections: int = 1) -> SystemSpec:
     """The closed loop of ``controller`` in study ``number`` (instances: trajectory,
-    controller, plant, and in study 4 sensor and observer). ``sigma_toward_initial``
-    overrides the study's sigma-modification variant (MODEL.md)."""
+    controller, plant, and in study 4 sensor and observer), for an arm of ``sections``
+    sections (the FMU family ``<Name>_<n>s``; MODEL.md: the same study settings per
+    actuator, the task scaled to the arm). ``sigma_toward_initial`` overrides the study's
+    sigma-modification variant (MODEL.md)."""
     s = study(number)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed = {seed!r} must be an integer >= 0")
+    sections = check_sections(sections)
     if sigma_toward_initial is not None:
         s = replace(s, sigma_toward_initial=sigma_toward_initial)
     check_controller(s, controller)
-    fmu = registry.controller(controller).model
+    N = 3 * sections
+
+    def model(block: str) -> str:
+        return family_name(block, sections)
+
+    fmu = model(registry.controller(controller).model)
     components = [
-        ComponentSpec("trajectory", "TrajectoryGenerator"),
-        ComponentSpec("controller", fmu, controller_parameters(s, controller)),
-        ComponentSpec("plant", "SoftArmPlant", {"hysteresis": s.hysteresis}),
+        ComponentSpec("trajectory", model("TrajectoryGenerator")),
+        ComponentSpec("controller", fmu, controller_parameters(s, controller, sections)),
+        ComponentSpec("plant", model("SoftArmPlant"), {"hysteresis": s.hysteresis}),
     ]
-    if "tau[1]" not in variables(fmu, "output"):
-        raise ValueError(f"controller {controller!r}: the FMU {fmu} declares no output tau[1..3]"
-                         " (the plant's actuator forces)")
-    connections = connect("controller", "tau", "plant", "tau")
-    trajectory, plant = (variables(m, "output") for m in ("TrajectoryGenerator", "SoftArmPlant"))
+    if f"tau[{N}]" not in variables(fmu, "output"):
+        raise ValueError(f"controller {controller!r}: the FMU {fmu} declares no output "
+                         f"tau[1..{N}] (the plant's actuator forces)")
+    connections = connect("controller", "tau", "plant", "tau", N)
+    trajectory, plant = (variables(model(m), "output")
+                         for m in ("TrajectoryGenerator", "SoftArmPlant"))
     # the signals a controller may take, by name: the reference and the plant's outputs
     sources = {_split(n)[0]: ("trajectory", _split(n)[0], trajectory) for n in trajectory}
     sources |= {_split(n)[0]: ("plant", _split(n)[0], plant) for n in plant}
@@ -221,19 +236,23 @@ def system(number: int, controller: str, step: float = 1e-3, seed: int = DEFAULT
         g1, g2 = gains_from_eps(IDEAL_OBSERVER_EPS if exact else OBSERVER_EPS)
         observer = {"g1": g1, "g2": g2, "use_hysteresis": exact}
         if s.uncertain and not exact:
-            observer |= _triple("K", UNCERTAIN_K) | _triple("D", UNCERTAIN_D)
+            observer |= _triple("K", UNCERTAIN_K, N) | _triple("D", UNCERTAIN_D, N)
         components += [
-            ComponentSpec("sensor", "Sensor", {"noise_std": s.noise_std, "seed": int(seed)}),
-            ComponentSpec("observer", "HighGainObserver", observer),
+            ComponentSpec("sensor", model("Sensor"), {"noise_std": s.noise_std,
+                                                      "seed": int(seed)}),
+            ComponentSpec("observer", model("HighGainObserver"), observer),
         ]
-        connections += connect("plant", "q", "sensor", "q")
-        connections += connect("sensor", "y", "observer", "y")
-        connections += connect("controller", "tau", "observer", "tau")
-        connections += connect("plant", "h", "observer", "h")
+        connections += connect("plant", "q", "sensor", "q", N)
+        connections += connect("sensor", "y", "observer", "y", N)
+        connections += connect("controller", "tau", "observer", "tau", N)
+        connections += connect("plant", "h", "observer", "h", N)
         # no velocity measurement: the controller sees the observer's estimates
-        estimates = variables("HighGainObserver", "output")
+        estimates = variables(model("HighGainObserver"), "output")
         sources |= {"q": ("observer", "q_hat", estimates), "qd": ("observer", "qd_hat", estimates)}
     connections += wire_inputs("controller", variables(fmu, "input"), sources)
-    return SystemSpec(f"study{number}_{controller}", components, connections,
+    arm = "" if sections == 1 else f"_{sections}s"
+    described = "" if sections == 1 else f", an arm of {sections} sections"
+    return SystemSpec(f"study{number}_{controller}{arm}", components, connections,
                       stop_time=s.stop_time, step=step,
-                      description=f"Study {number} ({s.title}), controller {controller}")
+                      description=f"Study {number} ({s.title}), controller {controller}"
+                                  f"{described}")

@@ -1,0 +1,403 @@
+"""Kinematics of an arm of n sections in numba's subset (MODEL.md, "Arms of several sections").
+
+Run by ``softarm.kernels`` in the namespace of ``kernel_code`` (after it, before
+``chain_dynamics_code``): compiled by numba when it is there, run plainly otherwise (the
+n-section model has no other transcription). Names from kernel_code used here: ``_jit``,
+``SQRT3``, the constants' length ``NC`` and offsets (``L0_``, ``R_``, ...), the status codes.
+
+Sections k = 0 .. n-1 from the base (MODEL.md numbers them 1 .. n). Section k is the
+one-section arc of ``kinematics`` in its own base frame, with arc coordinates
+s_k = (L, u, w) of q_k = q[3k:3k+3]; its base frame is section k-1's tip frame:
+
+    Rw_k(xi) = Rw_{k-1}(1) R_k(xi),    Pw_k(xi) = Pw_{k-1}(1) + Rw_{k-1}(1) P_k(xi).
+
+Every pose is written with the smooth kernels of ``smooth`` (sinc1, cosc2, sinc3 of
+S = u^2 + w^2 = phi^2), so the straight section is an ordinary point.
+
+Velocities and accelerations are carried from section to section as the base frame's
+(V, W, A, alpha): the velocity of its origin and its angular velocity, the acceleration of
+its origin and its angular acceleration, all in the base frame's own axes. With the tip
+pose (R, P) of section k, the tip Jacobians JP = dP/ds and Jw (the tip's angular velocity
+in the section's base axes per sdot) and the velocity products cP = d^2P/ds^2 [sdot, sdot]
+and cw = d(Jw)/dt sdot, the next base frame has
+
+    V' = R^T (V + W x P + JP sdot)
+    W' = R^T (W + Jw sdot)
+    A' = R^T (A + alpha x P + W x (W x P) + 2 W x (JP sdot) + JP sddot + cP)
+    alpha' = R^T (alpha + W x (Jw sdot) + Jw sddot + cw)
+
+(the world acceleration of a point moving in a moving frame, in the new frame's axes).
+Gravity enters as the base's fictitious upward acceleration A_0 = -g e_z (MODEL.md's
+g = -9.81 is the z component of gravity), as in recursive Newton-Euler.
+
+Layout. Everything per evaluation lives in one flat work array (no views: numba pays for
+each): per section a row of SEC_WIDTH values at ``k * SEC_WIDTH`` (offsets S*_ below), then
+per section its shape values (SHAPE_ROWS, offsets H_*) at ``shape_offset(n, k)``, then the
+dynamics' matrices (chain_dynamics_code).
+"""
+
+import math
+
+import numpy as np
+
+# the chain's constants vector cc: a header of CH values (n, g the z component of gravity
+# (m/s^2), two reserved zeros), then one block of kernel_code's NC values per section, in
+# the one-section layout (L0_, R_, M_, ..., SMAX_)
+CH = 4
+G_ = 1
+
+# one section's row of the work array
+SL_, SU_, SW_, SLD_, SUD_, SWD_, SS_ = 0, 1, 2, 3, 4, 5, 6  # s, sdot, S = u^2 + w^2
+SR_ = 7  # tip rotation R (row-major 3 x 3)
+SP_ = 16  # tip position P (3)
+SJP_ = 19  # dP/ds (row-major 3 x 3: rows x y z, columns L u w)
+SJW_ = 28  # tip angular velocity per (udot, wdot) (row-major 3 x 2)
+SCP_ = 34  # d^2P/ds^2 [sdot, sdot] (3)
+SCW_ = 37  # d(Jw)/dt sdot (3)
+SV_, SOM_, SA_, SAL_ = 40, 43, 46, 49  # V, W, A, alpha of the section's base frame
+SQ_ = 52  # the generalized force on s (3; chain_dynamics_code)
+SF_ = 55  # the wrench at the base: force (3), moment about the base origin (3)
+SST_ = 61  # St = [R^T JP; R^T Jw] (row-major 6 x 3): the next base's (A, alpha) per sddot
+SEC_WIDTH = 80
+
+# the shape values of a section (the rows of softarm.sections.chain_series at its S;
+# ' = d/dS): rows 0-13 are kernel_code._shape's
+H_E0, H_D0, H_AV, H_CV, H_AW, H_CW, H_U0 = 0, 1, 2, 3, 4, 5, 6
+H_E0P, H_D0P, H_AVP, H_CVP, H_AWP, H_CWP, H_U0P = 7, 8, 9, 10, 11, 12, 13
+H_C1, H_C1P = 14, 15
+H_S2, H_CHI, H_NU3, H_S2P, H_CHIP, H_NU3P, H_C1PP, H_U0PP = 16, 17, 18, 19, 20, 21, 22, 23
+H_SINC1, H_COSC2, H_SINC3, H_SINC1P, H_COSC2P, H_SINC3P, H_SINC1PP, H_COSC2PP = (
+    24, 25, 26, 27, 28, 29, 30, 31)
+SHAPE_ROWS = 32  # the 33rd row of the series bounds each column (_series_rows)
+ROW_BLOCK = 8  # rows evaluated together (independent Horner chains)
+
+
+@_jit(inline=True)
+def chain_sections(cc):
+    """The number of sections n of a chain constants vector."""
+    return int(cc[0])
+
+
+@_jit(inline=True)
+def shape_offset(n, k):
+    """Where section k's shape values start in the work array."""
+    return n * SEC_WIDTH + k * SHAPE_ROWS
+
+
+# --------------------------------------------------------------------------- series
+@_jit(inline=True)
+def _series_rows(S, series, first, count, out, o):
+    """Rows first .. first+count-1 (a multiple of ROW_BLOCK) of the chain's series at S
+    into out[o + first:o + first + count], by Horner's rule, eight independent chains at a
+    time. The terms from the first k where the bound row times S**k is below 1e-20 and
+    falls at least twofold per term are left out (as kernel_code._shape)."""
+    terms = series.shape[1]
+    n = terms
+    power = 1.0
+    for k in range(terms - 1):
+        if series[SHAPE_ROWS, k] * power < 1e-20 and \
+                S * series[SHAPE_ROWS, k + 1] < 0.5 * series[SHAPE_ROWS, k]:
+            n = k
+            break
+        power *= S
+    for i in range(first, first + count, ROW_BLOCK):
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+        for k in range(n - 1, -1, -1):
+            a0 = a0 * S + series[i, k]
+            a1 = a1 * S + series[i + 1, k]
+            a2 = a2 * S + series[i + 2, k]
+            a3 = a3 * S + series[i + 3, k]
+            a4 = a4 * S + series[i + 4, k]
+            a5 = a5 * S + series[i + 5, k]
+            a6 = a6 * S + series[i + 6, k]
+            a7 = a7 * S + series[i + 7, k]
+        j = o + i
+        out[j], out[j + 1], out[j + 2], out[j + 3] = a0, a1, a2, a3
+        out[j + 4], out[j + 5], out[j + 6], out[j + 7] = a4, a5, a6, a7
+
+
+# --------------------------------------------------------------------------- 3-vectors
+@_jit(inline=True)
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@_jit(inline=True)
+def _rot_t(R, o, x0, x1, x2):
+    """R^T x for the row-major 3 x 3 matrix at R[o:o+9]."""
+    return (R[o] * x0 + R[o + 3] * x1 + R[o + 6] * x2,
+            R[o + 1] * x0 + R[o + 4] * x1 + R[o + 7] * x2,
+            R[o + 2] * x0 + R[o + 5] * x1 + R[o + 8] * x2)
+
+
+@_jit(inline=True)
+def _rot(R, o, x0, x1, x2):
+    """R x for the row-major 3 x 3 matrix at R[o:o+9]."""
+    return (R[o] * x0 + R[o + 1] * x1 + R[o + 2] * x2,
+            R[o + 3] * x0 + R[o + 4] * x1 + R[o + 5] * x2,
+            R[o + 6] * x0 + R[o + 7] * x1 + R[o + 8] * x2)
+
+
+# --------------------------------------------------------------------------- arc points
+# A point of the form X = L (f(S) u, f(S) w, g(S)): the tip P(1) (f = cosc2, g = sinc1) and
+# the section's first moment of position int_0^1 P dxi (f = c1, g = u0) alike.
+@_jit(inline=True)
+def _arc_point_rate(L, u, w, Ld, ud, wd, f, f1, g, g1):
+    """dX/dt = dX/ds sdot (f1, g1: the S-derivatives)."""
+    beta = u * ud + w * wd
+    h = Ld * f
+    k = 2.0 * L * f1 * beta
+    return (h * u + L * f * ud + k * u, h * w + L * f * wd + k * w,
+            Ld * g + 2.0 * L * g1 * beta)
+
+
+@_jit(inline=True)
+def _arc_point_curvature(L, u, w, Ld, ud, wd, f, f1, f2, g, g1, g2):
+    """d^2X/ds^2 [sdot, sdot]: d^2X/dt^2 with sddot = 0 (f2, g2: second S-derivatives)."""
+    beta = u * ud + w * wd
+    v2 = ud * ud + wd * wd
+    along_bd = 2.0 * Ld * f + 4.0 * L * f1 * beta
+    along_b = 4.0 * Ld * f1 * beta + L * (4.0 * f2 * beta * beta + 2.0 * f1 * v2)
+    return (along_bd * ud + along_b * u, along_bd * wd + along_b * w,
+            4.0 * Ld * g1 * beta + L * (4.0 * g2 * beta * beta + 2.0 * g1 * v2))
+
+
+@_jit(inline=True)
+def _arc_point_jacobian(L, u, w, f, f1, g, g1, out, o):
+    """dX/ds into out[o:o+9] (row-major: rows x y z, columns L u w)."""
+    out[o], out[o + 3], out[o + 6] = f * u, f * w, g
+    out[o + 1] = L * (f + 2.0 * f1 * u * u)
+    out[o + 2] = out[o + 4] = 2.0 * L * f1 * u * w
+    out[o + 5] = L * (f + 2.0 * f1 * w * w)
+    out[o + 7], out[o + 8] = 2.0 * L * g1 * u, 2.0 * L * g1 * w
+
+
+# --------------------------------------------------------------------------- sections
+@_jit(inline=True)
+def _section_arc(k, q, cc, w, ro):
+    """s_k and S of section k into its row w[ro:]; False when L <= 0 or S beyond the
+    series (phi > 4 rad): outside the model."""
+    o = CH + NC * k
+    r, L0 = cc[o + R_], cc[o + L0_]
+    j = 3 * k
+    q1, q2, q3 = q[j], q[j + 1], q[j + 2]
+    L = L0 + (q1 + q2 + q3) / 3.0
+    u = (q2 + q3 - 2.0 * q1) / (3.0 * r)
+    v = SQRT3 * (q3 - q2) / (3.0 * r)
+    S = u * u + v * v
+    w[ro + SL_], w[ro + SU_], w[ro + SW_], w[ro + SS_] = L, u, v, S
+    return L > 0.0 and S <= cc[o + SMAX_]
+
+
+@_jit(inline=True)
+def _arc_rates(k, x, cc):
+    """(xL, xu, xw) = A_k x_k: the arc-coordinate image of an actuator-space vector."""
+    r = cc[CH + NC * k + R_]
+    j = 3 * k
+    v1, v2, v3 = x[j], x[j + 1], x[j + 2]
+    return (v1 + v2 + v3) / 3.0, (v2 + v3 - 2.0 * v1) / (3.0 * r), SQRT3 * (v3 - v2) / (3.0 * r)
+
+
+@_jit(inline=True)
+def _section_tip(w, ro, so):
+    """The tip of a section in its base frame: R, P, JP, Jw and St into its row, from the
+    tip kernels' shape values at w[so:]."""
+    L, u, v, S = w[ro + SL_], w[ro + SU_], w[ro + SW_], w[ro + SS_]
+    s1, c2, s3 = w[so + H_SINC1], w[so + H_COSC2], w[so + H_SINC3]
+    R = ro + SR_
+    # R = I + sinc1 [psi]x + cosc2 [psi]x^2, psi = (-w, u, 0) (kinematics.backbone at xi = 1)
+    w[R], w[R + 1], w[R + 2] = 1.0 - c2 * u * u, -c2 * u * v, s1 * u
+    w[R + 3], w[R + 4], w[R + 5] = -c2 * u * v, 1.0 - c2 * v * v, s1 * v
+    w[R + 6], w[R + 7], w[R + 8] = -s1 * u, -s1 * v, 1.0 - c2 * S
+    w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2] = L * c2 * u, L * c2 * v, L * s1
+    _arc_point_jacobian(L, u, v, c2, w[so + H_COSC2P], s1, w[so + H_SINC1P], w, ro + SJP_)
+    # tip angular velocity (base axes): w_h = sinc1 J bd + sinc3 (b . bd) J b,
+    # w_z = cosc2 (b x bd), J the quarter turn (x, y) -> (-y, x)
+    J = ro + SJW_
+    w[J], w[J + 1] = -s3 * u * v, -s1 - s3 * v * v
+    w[J + 2], w[J + 3] = s1 + s3 * u * u, s3 * u * v
+    w[J + 4], w[J + 5] = -c2 * v, c2 * u
+    # St = [R^T JP; R^T Jw]
+    T = ro + SST_
+    for c in range(3):
+        a, b, d = _rot_t(w, R, w[ro + SJP_ + c], w[ro + SJP_ + 3 + c], w[ro + SJP_ + 6 + c])
+        w[T + c], w[T + 3 + c], w[T + 6 + c] = a, b, d
+    w[T + 9] = w[T + 12] = w[T + 15] = 0.0
+    for c in range(2):
+        a, b, d = _rot_t(w, R, w[J + c], w[J + 2 + c], w[J + 4 + c])
+        w[T + 10 + c], w[T + 13 + c], w[T + 16 + c] = a, b, d
+
+
+@_jit(inline=True)
+def _section_rates(k, qd, cc, w, ro, so, tip):
+    """sdot_k of section k from qd, and (``tip``) its tip's velocity products cP, cw."""
+    Ld, ud, wd = _arc_rates(k, qd, cc)
+    w[ro + SLD_], w[ro + SUD_], w[ro + SWD_] = Ld, ud, wd
+    if not tip:
+        return
+    L, u, v = w[ro + SL_], w[ro + SU_], w[ro + SW_]
+    s1p, c2, c2p, s3, s3p = w[so + H_SINC1P], w[so + H_COSC2], w[so + H_COSC2P], \
+        w[so + H_SINC3], w[so + H_SINC3P]
+    cx, cy, cz = _arc_point_curvature(L, u, v, Ld, ud, wd, c2, c2p, w[so + H_COSC2PP],
+                                      w[so + H_SINC1], s1p, w[so + H_SINC1PP])
+    w[ro + SCP_], w[ro + SCP_ + 1], w[ro + SCP_ + 2] = cx, cy, cz
+    beta = u * ud + v * wd
+    gam = u * wd - v * ud
+    v2 = ud * ud + wd * wd
+    along_jbd = 2.0 * s1p * beta + s3 * beta
+    along_jb = 2.0 * s3p * beta * beta + s3 * v2
+    w[ro + SCW_] = -along_jbd * wd - along_jb * v
+    w[ro + SCW_ + 1] = along_jbd * ud + along_jb * u
+    w[ro + SCW_ + 2] = 2.0 * c2p * beta * gam
+
+
+@_jit(inline=True)
+def _propagate(w, ro, no, sdd0, sdd1, sdd2):
+    """The next section's base frame's (V, W, A, alpha) (its row at w[no:]) from this
+    section's base and tip (row at w[ro:]) and its sddot (module doc)."""
+    V0, V1, V2 = w[ro + SV_], w[ro + SV_ + 1], w[ro + SV_ + 2]
+    W0, W1, W2 = w[ro + SOM_], w[ro + SOM_ + 1], w[ro + SOM_ + 2]
+    P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
+    Ld, ud, wd = w[ro + SLD_], w[ro + SUD_], w[ro + SWD_]
+    R = ro + SR_
+    j = ro + SJP_
+    # JP sdot and Jw sdot (the tip's velocity and angular velocity relative to the base)
+    pv0 = w[j] * Ld + w[j + 1] * ud + w[j + 2] * wd
+    pv1 = w[j + 3] * Ld + w[j + 4] * ud + w[j + 5] * wd
+    pv2 = w[j + 6] * Ld + w[j + 7] * ud + w[j + 8] * wd
+    pa0 = w[j] * sdd0 + w[j + 1] * sdd1 + w[j + 2] * sdd2 + w[ro + SCP_]
+    pa1 = w[j + 3] * sdd0 + w[j + 4] * sdd1 + w[j + 5] * sdd2 + w[ro + SCP_ + 1]
+    pa2 = w[j + 6] * sdd0 + w[j + 7] * sdd1 + w[j + 8] * sdd2 + w[ro + SCP_ + 2]
+    j = ro + SJW_
+    wv0 = w[j] * ud + w[j + 1] * wd
+    wv1 = w[j + 2] * ud + w[j + 3] * wd
+    wv2 = w[j + 4] * ud + w[j + 5] * wd
+    wa0 = w[j] * sdd1 + w[j + 1] * sdd2 + w[ro + SCW_]
+    wa1 = w[j + 2] * sdd1 + w[j + 3] * sdd2 + w[ro + SCW_ + 1]
+    wa2 = w[j + 4] * sdd1 + w[j + 5] * sdd2 + w[ro + SCW_ + 2]
+    x0, x1, x2 = _cross(W0, W1, W2, P0, P1, P2)
+    a, b, c = _rot_t(w, R, V0 + x0 + pv0, V1 + x1 + pv1, V2 + x2 + pv2)
+    w[no + SV_], w[no + SV_ + 1], w[no + SV_ + 2] = a, b, c
+    a, b, c = _rot_t(w, R, W0 + wv0, W1 + wv1, W2 + wv2)
+    w[no + SOM_], w[no + SOM_ + 1], w[no + SOM_ + 2] = a, b, c
+    al0, al1, al2 = w[ro + SAL_], w[ro + SAL_ + 1], w[ro + SAL_ + 2]
+    y0, y1, y2 = _cross(al0, al1, al2, P0, P1, P2)
+    z0, z1, z2 = _cross(W0, W1, W2, x0, x1, x2)  # W x (W x P)
+    c0, c1, c2 = _cross(W0, W1, W2, pv0, pv1, pv2)
+    a, b, c = _rot_t(w, R, w[ro + SA_] + y0 + z0 + 2.0 * c0 + pa0,
+                     w[ro + SA_ + 1] + y1 + z1 + 2.0 * c1 + pa1,
+                     w[ro + SA_ + 2] + y2 + z2 + 2.0 * c2 + pa2)
+    w[no + SA_], w[no + SA_ + 1], w[no + SA_ + 2] = a, b, c
+    d0, d1, d2 = _cross(W0, W1, W2, wv0, wv1, wv2)
+    a, b, c = _rot_t(w, R, al0 + d0 + wa0, al1 + d1 + wa1, al2 + d2 + wa2)
+    w[no + SAL_], w[no + SAL_ + 1], w[no + SAL_ + 2] = a, b, c
+
+
+@_jit(inline=True)
+def _ground(w, ro, g):
+    """The base frame of the first section: at rest, with gravity as the fictitious upward
+    acceleration -g e_z (g the z component of gravity, m/s^2)."""
+    for i in range(SV_, SAL_ + 3):
+        w[ro + i] = 0.0
+    w[ro + SA_ + 2] = -g
+
+
+# --------------------------------------------------------------------------- the chain
+@_jit(inline=True)
+def _sinc1_cosc2(z):
+    """sinc1 and cosc2 of z >= 0 as smooth.sinc1_cosc2 computes them (the same floats):
+    their Taylor series below z = 1e-2 (six terms: z**6/13! < 1e-22 there), the
+    cancellation-free closed forms sin(a)/a and (sin(a/2)/(a/2))**2/2 above."""
+    if z < 1e-2:
+        s1 = 1.0 + z * (-1.0 / 6 + z * (1.0 / 120 + z * (-1.0 / 5040 + z * (
+            1.0 / 362880 + z * (-1.0 / 39916800)))))
+        c2 = 0.5 + z * (-1.0 / 24 + z * (1.0 / 720 + z * (-1.0 / 40320 + z * (
+            1.0 / 3628800 + z * (-1.0 / 479001600)))))
+        return s1, c2
+    root = math.sqrt(z)
+    half = 0.5 * root
+    sinc_half = math.sin(half) / half
+    return math.sin(root) / root, 0.5 * sinc_half * sinc_half
+
+
+@_jit(inline=True)
+def _local_pose(L, u, v, x, R, o):
+    """The pose of slice x of a section in its base frame: R(x) into R[o:o+9] (row-major),
+    P(x) returned (kinematics.backbone)."""
+    z = x * x * (u * u + v * v)
+    s1, c2 = _sinc1_cosc2(z)
+    pu, pw = x * u, x * v  # psi = x (-w, u, 0)
+    R[o], R[o + 1], R[o + 2] = 1.0 - c2 * pu * pu, -c2 * pu * pw, s1 * pu
+    R[o + 3], R[o + 4], R[o + 5] = -c2 * pu * pw, 1.0 - c2 * pw * pw, s1 * pw
+    R[o + 6], R[o + 7], R[o + 8] = -s1 * pu, -s1 * pw, 1.0 - c2 * z
+    return L * x * x * c2 * u, L * x * x * c2 * v, L * x * s1
+
+
+@_jit(inline=True)
+def _section_shape(k, q, cc):
+    """(L, u, w) of section k at q, and whether L > 0."""
+    o = CH + NC * k
+    r, L0 = cc[o + R_], cc[o + L0_]
+    j = 3 * k
+    q1, q2, q3 = q[j], q[j + 1], q[j + 2]
+    L = L0 + (q1 + q2 + q3) / 3.0
+    return L, (q2 + q3 - 2.0 * q1) / (3.0 * r), SQRT3 * (q3 - q2) / (3.0 * r), L > 0.0
+
+
+@_jit(inline=True)
+def _compose(A, B, out):
+    """out = A B for row-major 3 x 3 matrices."""
+    for i in range(3):
+        for j in range(3):
+            out[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j]
+
+
+@_jit()
+def chain_backbone(q, cc, xi, positions, rotations):
+    """World positions (n, len(xi), 3) (m) and rotations (n, len(xi), 9) (row-major) of
+    the slices xi of every section, chained through the sections' tips; the status
+    (STATUS_FAILED when a section's L <= 0)."""
+    n = chain_sections(cc)
+    base = np.eye(3).ravel().copy()
+    bp = np.zeros(3)
+    local = np.empty(9)
+    tip = np.empty(9)
+    for k in range(n):
+        L, u, v, ok = _section_shape(k, q, cc)
+        if not ok:
+            return STATUS_FAILED
+        for i in range(xi.shape[0]):
+            a0, a1, a2 = _local_pose(L, u, v, xi[i], local, 0)
+            p0, p1, p2 = _rot(base, 0, a0, a1, a2)
+            positions[k, i, 0], positions[k, i, 1], positions[k, i, 2] = \
+                bp[0] + p0, bp[1] + p1, bp[2] + p2
+            _compose(base, local, rotations[k, i])
+        a0, a1, a2 = _local_pose(L, u, v, 1.0, local, 0)
+        p0, p1, p2 = _rot(base, 0, a0, a1, a2)
+        bp[0], bp[1], bp[2] = bp[0] + p0, bp[1] + p1, bp[2] + p2
+        _compose(base, local, tip)
+        base[:] = tip
+    return STATUS_OK
+
+
+@_jit()
+def chain_tip(q, cc, out):
+    """The tip Pw_n(1) (m) of the arm at q (3n) into out[0:3]; the status (STATUS_FAILED
+    when a section's L <= 0). At n = 1 the same floats as kinematics.tip_position."""
+    n = chain_sections(cc)
+    px = py = pz = 0.0
+    base = np.eye(3).ravel().copy()
+    local = np.empty(9)
+    nxt = np.empty(9)
+    for k in range(n):
+        L, u, v, ok = _section_shape(k, q, cc)
+        if not ok:
+            return STATUS_FAILED
+        a0, a1, a2 = _local_pose(L, u, v, 1.0, local, 0)
+        p0, p1, p2 = _rot(base, 0, a0, a1, a2)
+        px, py, pz = px + p0, py + p1, pz + p2
+        if k + 1 < n:
+            _compose(base, local, nxt)
+            base[:] = nxt
+    out[0], out[1], out[2] = px, py, pz
+    return STATUS_OK
