@@ -378,10 +378,16 @@ def check_times(t0: float, stop: float, step: float) -> None:
                          f"start time {t0}: the times would repeat")
 
 
+#: The range of an FMI 2.0 ``fmi2Integer`` (a C ``int``: ctypes wraps anything outside it
+#: silently, so seed = 2**32 + 5 would run as seed 5).
+INTEGER_MIN, INTEGER_MAX = -2**31, 2**31 - 1
+
+
 def check_value(where: str, type_: str, value) -> None:
     """ValueError unless ``value`` is a value of the FMI type ``type_`` without loss: an
-    Integer is an integer (2.0 is accepted, 2.7 is not), a Boolean is True or False (not
-    0.5, nor 1), a Real is a number (not a Boolean)."""
+    Integer is an integer (2.0 is accepted, 2.7 is not) within :data:`INTEGER_MIN` ..
+    :data:`INTEGER_MAX`, a Boolean is True or False (not 0.5, nor 1), a Real is a number
+    (not a Boolean)."""
     if type_ == "Boolean":
         if not isinstance(value, bool):
             raise InvalidSystem(f"{where} = {value!r} is not a Boolean (true or false)")
@@ -390,6 +396,9 @@ def check_value(where: str, type_: str, value) -> None:
         if isinstance(value, bool) or not integral:
             raise InvalidSystem(f"{where} = {value!r} is not an integer (the parameter is "
                                 f"{type_})")
+        if not INTEGER_MIN <= value <= INTEGER_MAX:
+            raise InvalidSystem(f"{where} = {value!r} is outside the range of an FMI Integer "
+                                f"({INTEGER_MIN} to {INTEGER_MAX})")
     elif type_ == "Real":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InvalidSystem(f"{where} = {value!r} is not a number (the parameter is Real)")
@@ -777,6 +786,6 @@ class _Progress:
 
 __all__ = ["Master", "Result", "CoSimulationError", "Interrupted", "SetupError",
            "AlgebraicLoopError", "feedthrough_order", "time_grid", "step_size", "check_times",
-           "check_value", "check_component", "undriven_inputs",
+           "check_value", "INTEGER_MIN", "INTEGER_MAX", "check_component", "undriven_inputs",
            "exchange_plan", "real_interface",
            "FEEDTHROUGH", "JACOBI"]

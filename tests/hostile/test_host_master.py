@@ -43,6 +43,12 @@ def test_grid_to_1e9_s_yields_at_once():
     ("Integer", True, "p = True is not an integer (the parameter is Integer)"),
     ("Integer", "3", "p = '3' is not an integer (the parameter is Integer)"),
     ("Integer", math.nan, "p = nan is not an integer (the parameter is Integer)"),
+    ("Integer", 2**31, "p = 2147483648 is outside the range of an FMI Integer "
+     "(-2147483648 to 2147483647)"),
+    ("Integer", 2**32 + 5, "p = 4294967301 is outside the range of an FMI Integer "
+     "(-2147483648 to 2147483647)"),
+    ("Integer", -2.0**31 - 1, "p = -2147483649.0 is outside the range of an FMI Integer "
+     "(-2147483648 to 2147483647)"),
     ("Boolean", 0.5, "p = 0.5 is not a Boolean (true or false)"),
     ("Boolean", 1, "p = 1 is not a Boolean (true or false)"),
     ("Real", False, "p = False is not a number (the parameter is Real)"),
@@ -55,7 +61,8 @@ def test_parameter_values_must_fit_their_type(type_, value, message):
     assert str(info.value) == message
 
 
-@pytest.mark.parametrize("type_,value", [("Integer", 2), ("Integer", 2.0), ("Boolean", True),
+@pytest.mark.parametrize("type_,value", [("Integer", 2), ("Integer", 2.0), ("Integer", 2**31 - 1),
+                                         ("Integer", -2**31), ("Boolean", True),
                                          ("Real", 3), ("Real", 1e-3)])
 def test_lossless_values_are_accepted(type_, value):
     check_value("p", type_, value)
