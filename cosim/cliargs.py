@@ -1,7 +1,8 @@
 """Checked command-line arguments: every user mistake is one line naming the value, exit 2.
 
 Numbers are parsed by :func:`number` (argparse ``type=``), which refuses what no run can
-use: ``--stop inf``, ``--step 0``, ``--seed -1``, non-numeric text. :class:`Parser` makes
+use: ``--stop inf``, ``--step 0``, ``--seed -1``, ``--seed 2147483648`` (beyond an FMI
+Integer), ``--seeds 0``, non-numeric text. :class:`Parser` makes
 argparse's own errors (unknown option, missing argument, a refused value) one line
 ``softarm <command>: error: argument --stop: ...`` with exit code 2, instead of usage text.
 """
@@ -14,6 +15,8 @@ import re
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
+
+from cosim.runtime.master import INTEGER_MAX
 
 #: What argparse should read as a negative number, not an option: its own pattern misses
 #: exponents and inf/nan, so ``--step -1e-3`` ended in "expected one argument".
@@ -33,9 +36,11 @@ class Parser(argparse.ArgumentParser):
 
 
 def number(kind: type = float, *, minimum: float | None = None, above: float | None = None,
+           maximum: float | None = None,
            finite: bool = True) -> Callable[[str], float | int]:
     """An argparse ``type`` for a number: ``kind`` (float or int), finite unless
-    ``finite=False``, at least ``minimum`` and/or strictly above ``above``."""
+    ``finite=False``, at least ``minimum`` and/or strictly above ``above``, at most
+    ``maximum``."""
     def parse(text: str):
         try:
             value = kind(text)
@@ -48,18 +53,20 @@ def number(kind: type = float, *, minimum: float | None = None, above: float | N
             raise argparse.ArgumentTypeError(f"{text!r} must be > {above:g}")
         if minimum is not None and not value >= minimum:
             raise argparse.ArgumentTypeError(f"{text!r} must be >= {minimum:g}")
+        if maximum is not None and not value <= maximum:
+            raise argparse.ArgumentTypeError(f"{text!r} must be <= {maximum}")
         return value
 
     parse.__name__ = kind.__name__  # argparse names the type in some messages
     return parse
 
 
-#: The common kinds: a time or step (s) > 0, a stop time (finite), a count or seed >= 0.
+#: The common kinds: a time or step (s) > 0, a stop time (finite), a count >= 1, a seed
+#: 0 .. 2**31 - 1 (the noise seed is the Sensor's FMI Integer parameter ``seed``).
 positive = number(float, above=0.0)
 finite = number(float)
 count = number(int, minimum=1)
-seed = number(int, minimum=0)
-
+seed = number(int, minimum=0, maximum=INTEGER_MAX)
 
 
 def add_fmus(parser: argparse.ArgumentParser, needed: str = "the FMUs it runs") -> None:

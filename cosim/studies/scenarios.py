@@ -23,6 +23,7 @@ import re
 from dataclasses import dataclass, replace
 
 from cosim.runtime import registry
+from cosim.runtime.master import INTEGER_MAX
 from cosim.runtime.system import ComponentSpec, Connection, SystemSpec, connect, vector
 from softarm.observer import gains_from_eps
 from softarm.sensor import DEFAULT_SEED
@@ -191,14 +192,30 @@ def unconnected_inputs(system: SystemSpec) -> list[str]:
     return lines
 
 
+def check_seed(seed: int) -> None:
+    """ValueError unless ``seed`` is a noise seed: an integer from 0 to 2**31 - 1 (the
+    Sensor's ``seed`` is an FMI Integer)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= INTEGER_MAX:
+        raise ValueError(f"seed = {seed!r} must be an integer from 0 to {INTEGER_MAX}")
+
+
+def noise_seeded(system: SystemSpec) -> bool:
+    """Whether ``system``'s results depend on the noise seed: some component takes a
+    ``seed`` parameter with a non-zero ``noise_std`` (in the paper's studies, study 4's
+    sensor). Read from the loop's parameters, not from the study's number, so a loop of
+    another shape (more sections, wider signals) answers for itself."""
+    return any("seed" in c.parameters and c.parameters.get("noise_std", 1.0) != 0
+               for c in system.components)
+
+
 def system(number: int, controller: str, step: float = 1e-3, seed: int = DEFAULT_SEED,
            sigma_toward_initial: bool | None = None) -> SystemSpec:
     """The closed loop of ``controller`` in study ``number`` (instances: trajectory,
     controller, plant, and in study 4 sensor and observer). ``sigma_toward_initial``
-    overrides the study's sigma-modification variant (MODEL.md)."""
+    overrides the study's sigma-modification variant (MODEL.md); ``seed`` is the start value
+    of the sensor's ``seed`` (the loops with noise; :func:`noise_seeded`)."""
     s = study(number)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed = {seed!r} must be an integer >= 0")
+    check_seed(seed)
     if sigma_toward_initial is not None:
         s = replace(s, sigma_toward_initial=sigma_toward_initial)
     check_controller(s, controller)
