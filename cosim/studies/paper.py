@@ -1,12 +1,16 @@
 """The paper's studies: run every controller's closed loop, compute the metrics, draw the figures.
 
-``softarm study N [--out DIR] [--step H] [--controllers a,b]`` writes into DIR:
+``softarm study N [--out DIR] [--step H] [--controllers a,b] [--seed S] [--seeds K]`` writes
+into DIR:
     study<N>_<controller>.csv   every recorded signal (time, instance.variable, ..., tip_error)
     metrics.csv                 one row per controller (columns below; appended per study)
     study<N>_tracking.png       tip x, y, z against the target
     study<N>_path3d.png         3-D tip paths
     study<N>_effort.png         actuator forces
     study<N>_error.png          time-varying L2 tip error
+    runs.json                   each run's status, generation and noise seed (null: no noise)
+and, with ``--seeds K`` > 1 for a loop with noise, the runs over the seeds S .. S+K-1
+(:mod:`cosim.studies.seeds`): metrics_seeds.csv, metrics_seeds_summary.json.
 
 Metrics (tracking uses the true, noise-free tip, MODEL.md):
     rms_transient_m     RMS of |tip - tip_d| over 0 <= t < 2 s
@@ -44,6 +48,7 @@ from cosim.runtime.progress import Progress
 from cosim.runtime.system import SystemSpec, vector
 from cosim.studies import scenarios
 from softarm.controllers import Saturation
+from softarm.sensor import DEFAULT_SEED
 
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
                   "saturated_fraction", "chattering_N", "wall_s"]
@@ -141,6 +146,22 @@ class _StudySink:
             self.on_time(row[0])
 
 
+@dataclass(frozen=True)
+class Task:
+    """One run of a study, as a worker process receives it: the loop (study, controller,
+    sigma variant, noise seed), the FMU folder, step and stop time (s), and the folder of its
+    CSV, or None for a run of the seeds (metrics only: no CSV, no trace kept for figures)."""
+
+    number: int
+    controller: str
+    fmu_dir: str
+    step: float
+    stop: float | None
+    out: str | None
+    variant: bool | None = None
+    seed: int = DEFAULT_SEED
+
+
 @dataclass
 class RunOutcome:
     """What one run of a study left: its status (completed, interrupted, failed), the rows
@@ -148,6 +169,7 @@ class RunOutcome:
 
     controller: str
     status: str
+    seed: int | None = None
     rows: int = 0
     t_end: float | None = None
     metrics: Metrics | None = None
@@ -157,13 +179,14 @@ class RunOutcome:
 
 
 def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float | None,
-            out: str | None, seed: int = 1, sigma_toward_initial: bool | None = None,
+            out: str | None, seed: int = DEFAULT_SEED, sigma_toward_initial: bool | None = None,
             keep_rows: bool = True,
             stop_requested: Callable[[], bool] | None = None,
             on_time: Callable[[float], None] | None = None) -> tuple[Metrics, Result]:
     """Run one closed loop (feedthrough ordering); streams its CSV into ``out`` when given
     (``.part`` while running, renamed when it ends: completed, failed or interrupted);
-    ``on_time`` is told the time (s) of every row as it is computed.
+    ``seed`` is the sensor's noise seed (loops with noise); ``on_time`` is told the time (s)
+    of every row as it is computed.
 
     Returns the metrics and the Result: every row (with ``tip_error``) when ``keep_rows``,
     else the :data:`TRACE_COLUMNS` only. On failure or interruption the partial CSV is kept
@@ -222,30 +245,31 @@ def _init_worker(stop_event, clocks=None) -> None:
     scratch.remove_at_worker_exit()
 
 
-def _worker(args, on_time: Callable[[float], None] | None = None) -> RunOutcome:
-    slot, (number, controller, fmu_dir, step, stop, out, variant) = args
+def _worker(args: tuple[int, Task],
+            on_time: Callable[[float], None] | None = None) -> RunOutcome:
+    slot, task = args
     stop_requested = _STOP.is_set if _STOP is not None else None
     if stop_requested is not None and stop_requested():
-        return RunOutcome(controller, "not run")
+        return RunOutcome(task.controller, "not run", task.seed)
     if on_time is None and _CLOCKS is not None:
         def on_time(t: float) -> None:
             _CLOCKS[slot] = t
     try:
-        m, result = run_one(number, controller, fmu_dir, step, stop, out,
-                            sigma_toward_initial=variant, keep_rows=False,
-                            stop_requested=stop_requested, on_time=on_time)
+        m, result = run_one(task.number, task.controller, task.fmu_dir, task.step, task.stop,
+                            task.out, seed=task.seed, sigma_toward_initial=task.variant,
+                            keep_rows=False, stop_requested=stop_requested, on_time=on_time)
     except CoSimulationError as exc:
         path = exc.result.path
-        return RunOutcome(controller, "interrupted" if isinstance(exc, Interrupted)
-                          else "failed", exc.result.count,
+        return RunOutcome(task.controller, "interrupted" if isinstance(exc, Interrupted)
+                          else "failed", task.seed, exc.result.count,
                           exc.result.last_time if exc.result.count else None,
                           error=str(exc), csv=str(path) if path else None)
-    return RunOutcome(controller, "completed", result.count, result.last_time, m,
-                      (result.columns, result.table(result.columns)),
-                      csv=str(result.path) if result.path else None)
+    trace = (result.columns, result.table(result.columns)) if task.out is not None else None
+    return RunOutcome(task.controller, "completed", task.seed, result.count, result.last_time,
+                      m, trace, csv=str(result.path) if result.path else None)
 
 
-def _run_tasks(tasks: list[tuple], jobs: int,
+def _run_tasks(tasks: list[Task], jobs: int,
                progress: Progress | None = None) -> tuple[list[RunOutcome], bool]:
     """Every task's outcome (in task order) and whether Ctrl-C interrupted them;
     ``progress`` follows the simulated time summed over the tasks (s).
@@ -253,7 +277,6 @@ def _run_tasks(tasks: list[tuple], jobs: int,
     In parallel, Ctrl-C in the parent sets the workers' stop event, cancels the tasks not
     yet started and waits for the running ones to end their runs (they stop at the next
     step); a second Ctrl-C stops waiting and shuts the pool down without waiting."""
-    names = [t[1] for t in tasks]
     if jobs <= 1:
         outcomes: list[RunOutcome] = []
         for slot, task in enumerate(tasks):
@@ -267,11 +290,10 @@ def _run_tasks(tasks: list[tuple], jobs: int,
                 break
             if outcomes[-1].status == "interrupted":
                 break
-        done = {o.controller for o in outcomes}
         interrupted = len(outcomes) < len(tasks) or any(o.status == "interrupted"
                                                          for o in outcomes)
-        return outcomes + [RunOutcome(c, "not run") for c in names if c not in done], \
-            interrupted
+        return outcomes + [RunOutcome(t.controller, "not run", t.seed)
+                           for t in tasks[len(outcomes):]], interrupted
     context = multiprocessing.get_context()
     stop_event = context.Event()
     clocks = context.Array("d", len(tasks), lock=False)  # one writer per slot
@@ -301,15 +323,16 @@ def _run_tasks(tasks: list[tuple], jobs: int,
         # worker did not stop in time or a second Ctrl-C said not to
         pool.shutdown(wait=not stuck, cancel_futures=True)
     outcomes = []
-    for name, f in zip(names, futures):
+    for task, f in zip(tasks, futures):
         if f.done() and not f.cancelled() and f.exception() is None:
             outcomes.append(f.result())
         elif f.done() and not f.cancelled():
-            outcomes.append(RunOutcome(name, "failed", error=f"{type(f.exception()).__name__}:"
+            outcomes.append(RunOutcome(task.controller, "failed", task.seed,
+                                       error=f"{type(f.exception()).__name__}:"
                                        f" {f.exception()}"))
         else:
-            outcomes.append(RunOutcome(name, "not run"))
-    outcomes += [RunOutcome(n, "not run") for n in names[len(outcomes):]]
+            outcomes.append(RunOutcome(task.controller, "not run", task.seed))
+    outcomes += [RunOutcome(t.controller, "not run", t.seed) for t in tasks[len(outcomes):]]
     return outcomes, interrupted or any(o.status == "interrupted" for o in outcomes)
 
 
@@ -317,19 +340,30 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
               controllers: list[str] | None = None, fmu_dir: str | Path | None = None,
               stop: float | None = None, jobs: int | None = None,
               verbose: bool = True, sigma_toward_initial: bool | None = None,
-              quiet: bool = True) -> list[Metrics]:
+              quiet: bool = True, seed: int = DEFAULT_SEED, seeds: int = 1) -> list[Metrics]:
     """Run the study's controllers (in parallel processes), write CSVs, metrics and figures.
 
-    Everything is checked before the first run (controllers, step, stop time, ``jobs``, a
-    writable ``out``, the FMUs: ``fmu_dir`` as ``--fmus``, :func:`fmu_folder`). Unless
-    ``quiet``, a progress bar on stderr follows the simulated time of all runs. The
+    Everything is checked before the first run (controllers, step, stop time, ``jobs``, the
+    seeds, a writable ``out``, the FMUs: ``fmu_dir`` as ``--fmus``, :func:`fmu_folder`).
+    Unless ``quiet``, a progress bar on stderr follows the simulated time of all runs. The
     folder's record ``runs.json`` is written before the runs (the
     chosen runs "running", their old metrics rows removed) and after them, last: each run's
-    status (completed, interrupted, failed, not run), rows, end time and generation.
-    ``metrics.csv`` only ever holds rows of runs completed in the generation runs.json
-    names for them. Raises Interrupted on Ctrl-C (after recording what completed),
-    CoSimulationError if a run failed, ValueError (OutputError) for a bad argument.
+    status (completed, interrupted, failed, not run), rows, end time, generation and noise
+    seed (None when its loop has no noise). ``metrics.csv`` only ever holds rows of runs
+    completed in the generation runs.json names for them.
+
+    ``seed`` is the sensor's noise seed of these runs. With ``seeds`` K > 1, every chosen
+    controller whose loop has noise (:func:`scenarios.noise_seeded`) also runs at the seeds
+    ``seed + 1 .. seed + K - 1`` (metrics only: no CSV, no figure), in the same pool of
+    ``jobs`` processes, and ``metrics_seeds.csv`` gets one row per controller and seed
+    ``seed .. seed + K - 1`` (seed's row is its run above), runs.json's ``seed_runs`` each
+    run's status, ``metrics_seeds_summary.json`` the spread and the claims over the seeds
+    (:mod:`cosim.studies.seeds`); a loop without noise runs once (the seed has no effect).
+    Raises Interrupted on Ctrl-C (after recording what completed), CoSimulationError if a
+    run failed, ValueError (OutputError) for a bad argument.
     """
+    from cosim.studies import seeds as seeding
+
     s = scenarios.study(number)
     chosen = list(controllers) if controllers else list(s.controllers)
     for c in chosen:
@@ -340,32 +374,59 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     check_times(0.0, s.stop_time if stop is None else stop, step)
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
+    seed_range = seeding.seed_list(seed, seeds)
     out = check_folder(out)
-    systems = [scenarios.system(number, c, step=step, sigma_toward_initial=sigma_toward_initial)
-               for c in chosen]
+    systems = [scenarios.system(number, c, step=step, seed=seed,
+                                sigma_toward_initial=sigma_toward_initial) for c in chosen]
     fmu_dir = fmu_folder(fmu_dir, models(*systems), quiet=quiet)
-    jobs = jobs or min(len(chosen), os.cpu_count() or 1)
+    noisy = [c for c, system in zip(chosen, systems) if scenarios.noise_seeded(system)]
+    over_seeds = noisy if len(seed_range) > 1 else []  # the controllers run over the seeds
+    tasks = [Task(number, c, str(fmu_dir), step, stop, str(out), sigma_toward_initial, seed)
+             for c in chosen]
+    tasks += [Task(number, c, str(fmu_dir), step, stop, None, sigma_toward_initial, k)
+              for k in seed_range[1:] for c in over_seeds]
+    jobs = jobs or min(len(tasks), os.cpu_count() or 1)
     generation = f"{time.strftime('%Y-%m-%dT%H:%M:%S')}-{os.getpid()}"
     record = read_json(out / RUNS_FILE)
     record.setdefault("runs", {})
-    keys = [f"study{number}_{c}" for c in chosen]
-    for key in keys:
-        record["runs"][key] = {"status": "running", "generation": generation}
+    seed_record = record.setdefault("seed_runs", {})
+    keys = {c: f"study{number}_{c}" for c in chosen}
+    for c, key in keys.items():
+        record["runs"][key] = {"status": "running", "generation": generation,
+                               "seed": seed if c in noisy else None}
+        seed_record.pop(key, None)
+        if c in over_seeds:
+            seed_record[key] = {"generation": generation, "seeds": {
+                str(k): {"status": "running"} for k in seed_range}}
     record["generation"] = generation
     write_metrics(out / "metrics.csv", [], drop=[(number, c) for c in chosen])
+    seeding.write_seed_metrics(out, [], drop=[(number, c) for c in chosen])
     write_json(out / RUNS_FILE, record)
-    tasks = [(number, c, str(fmu_dir), step, stop, str(out), sigma_toward_initial)
-             for c in chosen]
+    if verbose and not noisy and (len(seed_range) > 1 or seed != DEFAULT_SEED):
+        print(f"study {number}: no noise in its loops, so the seed has no effect"
+              + (f": each controller runs once (not over {len(seed_range)} seeds)"
+                 if len(seed_range) > 1 else ""))
+    elif verbose and over_seeds:
+        print(f"study {number}: {len(over_seeds)} controllers over "
+              f"{seeding.seeds_text(seed_range)}: {len(tasks)} runs, {jobs} processes")
     start = time.perf_counter()
     horizon = s.stop_time if stop is None else stop
     with Progress(len(tasks) * horizon, f"study {number}", "s simulated", quiet) as bar:
         outcomes, interrupted = _run_tasks(tasks, jobs, bar)
-    rows, traces, failures = [], {}, []
-    for key, o in zip(keys, outcomes):
-        record["runs"][key] = {"status": o.status, "generation": generation, "rows": o.rows,
-                               "t_end": o.t_end, "csv": o.csv and Path(o.csv).name,
-                               "error": o.error}
-        if o.status == "completed":
+    rows, traces, failures, seed_rows = [], {}, [], []
+    for task, o in zip(tasks, outcomes):
+        key = keys[o.controller]
+        if task.out is not None:  # the study's run of this controller
+            record["runs"][key] = {"status": o.status, "generation": generation,
+                                   "rows": o.rows, "t_end": o.t_end,
+                                   "csv": o.csv and Path(o.csv).name, "error": o.error,
+                                   "seed": seed if o.controller in noisy else None}
+        if o.controller in over_seeds:
+            seed_record[key]["seeds"][str(o.seed)] = {
+                "status": o.status, "rows": o.rows, "t_end": o.t_end, "error": o.error}
+            if o.status == "completed":
+                seed_rows.append(asdict(o.metrics) | {"seed": o.seed})
+        if o.status == "completed" and task.out is not None:
             rows.append(o.metrics)
             traces[o.controller] = o.trace
             if verbose:
@@ -374,8 +435,14 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
                       f"{1e3 * m.rms_steady_m:8.3f} mm  transient {1e3 * m.rms_transient_m:7.2f}"
                       f" mm  max|tau| {m.max_abs_tau_N:6.1f} N  wall {m.wall_s:5.1f} s")
         elif o.status == "failed":
-            failures.append(f"{o.controller}: {o.error}")
+            failures.append(f"{o.controller}"
+                            + (f" (seed {o.seed})" if task.out is None else "") + f": {o.error}")
     write_metrics(out / "metrics.csv", rows)
+    if over_seeds:
+        seeding.write_seed_metrics(out, seed_rows)
+    from cosim.studies.report import write_seed_summary
+
+    summary = write_seed_summary(out)
     if traces and not interrupted:
         from cosim.studies.figures import study_figures
 
@@ -384,14 +451,24 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
             "generation": generation, "controllers": list(traces)}
     write_json(out / RUNS_FILE, record)
     if interrupted:
-        kept = [f"{o.controller} ({o.status}, {o.rows} rows)" for o in outcomes
-                if o.status != "not run"]
-        t_stop = max((o.t_end for o in outcomes if o.t_end is not None), default=0.0)
+        kept = [f"{o.controller} ({o.status}, {o.rows} rows)"
+                for task, o in zip(tasks, outcomes)
+                if task.out is not None and o.status != "not run"]
+        t_stop = max((o.t_end for task, o in zip(tasks, outcomes)
+                      if task.out is not None and o.t_end is not None), default=0.0)
         raise Interrupted(f"study {number} interrupted at t = {t_stop:.9g} s; kept in {out}: "
                           + (", ".join(kept) or "no rows"), Result(["time"]))
+    if verbose and over_seeds and f"study{number}" in summary:
+        from cosim.studies.report import over_seeds_lines
+
+        print(seeding.spread_text(number, summary[f"study{number}"]))
+        for line in over_seeds_lines(summary[f"study{number}"]):
+            print(f"  {line}")
     if verbose:
-        print(f"study {number}: {len(rows)} controllers in {time.perf_counter() - start:.1f} s "
-              f"wall; results in {out}")
+        print(f"study {number}: {len(rows)} controllers"
+              + (f", and {len(seed_rows)} rows of {seeding.SEEDS_FILE} over "
+                 f"{seeding.seeds_text(seed_range)}," if over_seeds else "")
+              + f" in {time.perf_counter() - start:.1f} s wall; results in {out}")
     for failure in failures:
         print(f"study {number} failed: {failure}", file=sys.stderr)
     if failures:
@@ -403,24 +480,38 @@ def write_metrics(path: Path, rows: list[Metrics],
                   drop: list[tuple[int, str]] = ()) -> None:
     """Merge rows into metrics.csv (atomically): rows of the same (study, controller) are
     replaced, and those of the pairs in ``drop`` removed."""
-    gone = {(m.study, m.controller) for m in rows} | set(drop)
+    merge_rows(path, METRIC_COLUMNS,
+               [{k: v for k, v in asdict(m).items() if k in METRIC_COLUMNS} for m in rows],
+               key=lambda r: (int(r["study"]), r["controller"]),
+               drop=lambda r: (int(r["study"]), r["controller"]) in set(drop))
+
+
+def merge_rows(path: Path, columns: list[str], rows: list[dict], key: Callable[[dict], tuple],
+               drop: Callable[[dict], bool], remove_empty: bool = False) -> None:
+    """Merge ``rows`` into the CSV ``path`` (atomically), sorted by study, the study's order
+    of its controllers (:func:`row_order`) and the rest of ``key``: a row already there is
+    kept unless ``rows`` has one with its ``key`` or ``drop(row)``. With ``remove_empty`` a
+    result without rows removes the file (and writes none)."""
+    new_keys = {key(r) for r in rows}
     existing = []
     if path.is_file():
         with open(path, newline="") as f:
-            existing = [r for r in csv.DictReader(f)
-                        if (int(r["study"]), r["controller"]) not in gone]
-    new = [{k: v for k, v in asdict(m).items() if k in METRIC_COLUMNS} for m in rows]
-    merged = sorted(existing + new, key=lambda r: (int(r["study"]), *_order(r)))
+            existing = [r for r in csv.DictReader(f) if key(r) not in new_keys and not drop(r)]
+    merged = sorted(existing + [{c: r[c] for c in columns} for r in rows],
+                    key=lambda r: (int(r["study"]), *row_order(r), *key(r)[2:]))
+    if remove_empty and not merged:
+        path.unlink(missing_ok=True)
+        return
 
     def write(f):
-        writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+        writer = csv.DictWriter(f, fieldnames=columns)
         writer.writeheader()
         writer.writerows(merged)
 
     write_atomic(path, write)
 
 
-def _order(row) -> tuple[int, str]:
+def row_order(row: dict) -> tuple[int, str]:
     """Rows of a study in the study's order of its controllers, others after by name."""
     names = scenarios.study(int(row["study"])).controllers
     c = row["controller"]
@@ -447,11 +538,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sigma-toward-initial", action="store_true",
                         help="variant: sigma modification leaks toward the initial estimates "
                              "instead of toward 0 (the paper's)")
+    parser.add_argument("--seed", type=cliargs.seed, default=DEFAULT_SEED,
+                        help="the noisy sensor's seed (study 4; the other studies have no "
+                             f"noise), 0 to 2147483647 (default {DEFAULT_SEED})")
+    parser.add_argument("--seeds", type=cliargs.count, default=None, metavar="K",
+                        help="also run every controller of a study with noise at the seeds "
+                             "SEED+1 .. SEED+K-1: metrics_seeds.csv, the spread and the claims"
+                             " over the seeds (default 1; 'all': 10)")
 
 
 def run(args) -> int:
     """``softarm study``: exit 0, 1 when a run failed, 2 for a mistake in the arguments
-    (checked before any run, the variant's included), 130 on Ctrl-C."""
+    (checked before any run, the variant's and the seeds' included), 130 on Ctrl-C.
+    ``--seeds`` defaults to 1 for one study and to :data:`cosim.studies.seeds.ALL_SEEDS`
+    for ``all`` (only study 4 has noise: the others run once)."""
+    from cosim.studies.seeds import ALL_SEEDS, seed_list
+
     try:
         numbers = (sorted(scenarios.STUDIES) if args.number == "all"
                    else [_study_number(args.number)])
@@ -467,6 +569,8 @@ def run(args) -> int:
             unknown = [c for c in controllers if c not in known]
             if unknown:
                 raise ValueError(f"no study has the controller {unknown[0]!r}")
+        seeds = args.seeds or (ALL_SEEDS if args.number == "all" else 1)
+        seed_list(args.seed, seeds)
         check_folder(args.out)
         # checked (or built) once, before any run
         fmu_dir = fmu_folder(args.fmus, models(*(scenarios.system(n, c) for n in numbers
@@ -479,18 +583,19 @@ def run(args) -> int:
     runs = [(n, Path(args.out), [c for c in controllers
                                  if c in scenarios.study_controllers(scenarios.study(n))]
              if controllers else None, args.jobs,
-             True if args.sigma_toward_initial else None) for n in numbers]
+             True if args.sigma_toward_initial else None, seeds) for n in numbers]
     if 4 in numbers and not args.sigma_toward_initial and (
             controllers is None or "adaptive_sigma" in controllers):
-        # the documented variant of the claims report (MODEL.md: sigma toward theta_0)
-        runs.append((4, Path(args.out) / VARIANT_DIR, ["adaptive_sigma"], 1, True))
-    for n, out, chosen, jobs, variant in runs:
+        # the documented variant of the claims report (MODEL.md: sigma toward theta_0), at
+        # the seed of the study's runs (one seed: it is compared with the run at that seed)
+        runs.append((4, Path(args.out) / VARIANT_DIR, ["adaptive_sigma"], 1, True, 1))
+    for n, out, chosen, jobs, variant, k in runs:
         if chosen == []:
             continue
         try:
             run_study(n, out, step=args.step, controllers=chosen, fmu_dir=fmu_dir,
                       stop=args.stop, jobs=jobs, sigma_toward_initial=variant,
-                      quiet=args.quiet)
+                      quiet=args.quiet, seed=args.seed, seeds=k)
         except Interrupted as exc:
             print(str(exc), file=sys.stderr)
             status = 130

@@ -8,13 +8,23 @@ not hold. The verdict rules are stated in the report; the defaults are never tun
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from cosim.runtime.outputs import write_atomic
+from cosim.runtime.outputs import read_json, write_atomic, write_json
 from cosim.studies.figures import LABELS
-from cosim.studies.paper import VARIANT_DIR, overshoot, read_metrics
+from cosim.studies.paper import RUNS_FILE, VARIANT_DIR, overshoot, read_metrics
+from cosim.studies.seeds import (
+    SPREAD_HEADER,
+    SUMMARY_FILE,
+    read_seed_metrics,
+    seeds_text,
+    spread,
+    spread_rows,
+)
 from softarm.integrator import DEFAULT_ATOL, DEFAULT_RTOL
 
 
@@ -54,66 +64,181 @@ def _ranking(m: dict, key: str = "rms_steady_m") -> str:
     return " < ".join(f"{LABELS.get(c, c)} ({_mm(m[c][key])})" for c in order)
 
 
-def claims(out: Path) -> list[tuple[str, str, list[str]]]:
-    """(claim, verdict, evidence lines) for every study present in metrics.csv."""
+Checks = dict[str, bool]  # a claim's checks by name: the claim holds when all do
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One of the paper's claims (MODEL.md): ``evaluate(m, overshoot)`` takes the metrics of
+    the study's controllers (``m[controller][metric]``, floats) and a function giving a
+    controller's overshoot (m), and returns the named checks and the evidence lines. The
+    one source of the claim checks, for the single-seed report and for every seed."""
+
+    study: int
+    text: str
+    controllers: tuple[str, ...]
+    evaluate: Callable[[dict, Callable[[str], float] | None], tuple[Checks, list[str]]]
+    uses_runs: bool = False  # reads the run CSVs (overshoot): not checked over seeds
+
+
+def _study1(m: dict, shoot: Callable[[str], float] | None) -> tuple[Checks, list[str]]:
+    pd, pa, kin = m["pdfl"], m["passivity"], m["kinematic"]
+    ratio = max(pd["rms_steady_m"], pa["rms_steady_m"]) / min(pd["rms_steady_m"],
+                                                               pa["rms_steady_m"])
+    overshoots = {c: shoot(c) for c in ("kinematic", "pdfl", "passivity")}
+    checks = {"PD+FL and passivity comparable": ratio < 3.0,
+              "kinematic saturates": kin["saturated_fraction"] > 0,
+              "kinematic overshoots": overshoots["kinematic"] > 2 * max(overshoots["pdfl"],
+                                                                        overshoots["passivity"])}
+    return checks, [
+        f"steady-state RMS tip error: {_ranking(m)}; PD+FL/passivity ratio {ratio:.2f} "
+        "(comparable: < 3)",
+        f"kinematic saturated {100 * kin['saturated_fraction']:.1f} % of samples, "
+        f"max |tau| {kin['max_abs_tau_N']:.0f} N (PD+FL {pd['max_abs_tau_N']:.0f} N, "
+        f"passivity {pa['max_abs_tau_N']:.0f} N)",
+        "overshoot (largest excursion of a tip coordinate past the target, 0-2 s): "
+        + ", ".join(f"{LABELS[c]} {_mm(v)}" for c, v in overshoots.items())
+        + " (overshoots: more than twice the dynamic controllers')"]
+
+
+def _study2(m: dict, shoot: Callable[[str], float] | None) -> tuple[Checks, list[str]]:
+    s = {c: m[c]["rms_steady_m"] for c in m}
+    return ({"adaptive < passivity": s["adaptive"] < s["passivity"],
+             "passivity < PD+FL": s["passivity"] < s["pdfl"]},
+            [f"steady-state RMS tip error: {_ranking(m)}",
+             f"transient RMS: {_ranking(m, 'rms_transient_m')}"])
+
+
+def _study3(m: dict, shoot: Callable[[str], float] | None) -> tuple[Checks, list[str]]:
+    s = {c: m[c]["rms_steady_m"] for c in m}
+    return ({"PD+FL + hyst. comp. best": s["pdfl_hc"] == min(s.values()),
+             "PD+FL worst": s["pdfl"] == max(s.values())},
+            [f"steady-state RMS tip error: {_ranking(m)}"])
+
+
+def _study4(m: dict, shoot: Callable[[str], float] | None) -> tuple[Checks, list[str]]:
+    s = {c: m[c]["rms_steady_m"] for c in m}
+    chatter = {c: m[c]["chattering_N"] for c in m}
+    checks = {"ideal best": s["pdfl_hc"] == min(s.values()),
+              "sigma < adaptive": s["adaptive_sigma"] < s["adaptive"],
+              "sigma < passivity": s["adaptive_sigma"] < s["passivity"],
+              "PD+FL chatters most": max(chatter, key=chatter.get) == "pdfl"}
+    return checks, [
+        f"steady-state RMS tip error: {_ranking(m)}",
+        "chattering index (RMS of force increments): " + ", ".join(
+            f"{LABELS[c]} {v:.3f} N" for c, v in sorted(chatter.items(), key=lambda kv: -kv[1])),
+        "checks: " + ", ".join(f"{name} {ok}" for name, ok in checks.items()),
+        "adaptive + sigma-mod. is saturated "
+        f"{100 * m['adaptive_sigma']['saturated_fraction']:.1f} % of the time"]
+
+
+CLAIMS = (
+    Claim(1, "Study 1 (exact model): PD+FL and passivity are comparable; the kinematic "
+          "controller overshoots and saturates.", ("kinematic", "pdfl", "passivity"), _study1,
+          uses_runs=True),
+    Claim(2, "Study 2 (parametric uncertainty): adaptive passivity is best, passivity next, "
+          "PD+FL worst.", ("pdfl", "passivity", "adaptive"), _study2),
+    Claim(3, "Study 3 (hysteresis): PD+FL with hysteresis compensation is best, PD+FL worst.",
+          ("pdfl", "pdfl_hc", "passivity", "adaptive"), _study3),
+    Claim(4, "Study 4 (practical): the ideal (PD+FL + hysteresis compensation, exact model) is "
+          "best; adaptive with sigma modification beats adaptive without and passivity; "
+          "PD+FL chatters most.", ("pdfl_hc", "pdfl", "passivity", "adaptive",
+                                   "adaptive_sigma"), _study4),
+)
+
+
+def claims(out: Path) -> list[tuple[str, str, str | None, list[str]]]:
+    """(claim, verdict, over seeds, evidence lines) for every study present in metrics.csv;
+    "over seeds" (:func:`over_seeds_text`) says on how many of the seeds of metrics_seeds.csv
+    the claim holds (None: the study was not run over seeds)."""
     rows = read_metrics(out / "metrics.csv")
+    seed_rows = read_seed_metrics(out)
     found = []
-    m = _by(rows, 1)
-    if {"kinematic", "pdfl", "passivity"} <= set(m):
-        pd, pa, kin = m["pdfl"], m["passivity"], m["kinematic"]
-        ratio = max(pd["rms_steady_m"], pa["rms_steady_m"]) / min(pd["rms_steady_m"],
-                                                                   pa["rms_steady_m"])
-        shoot = {c: _overshoot(out, 1, c) for c in ("kinematic", "pdfl", "passivity")}
-        checks = [ratio < 3.0, kin["saturated_fraction"] > 0,
-                  shoot["kinematic"] > 2 * max(shoot["pdfl"], shoot["passivity"])]
-        found.append((
-            "Study 1 (exact model): PD+FL and passivity are comparable; the kinematic "
-            "controller overshoots and saturates.", _verdict(checks),
-            [f"steady-state RMS tip error: {_ranking(m)}; PD+FL/passivity ratio {ratio:.2f} "
-             "(comparable: < 3)",
-             f"kinematic saturated {100 * kin['saturated_fraction']:.1f} % of samples, "
-             f"max |tau| {kin['max_abs_tau_N']:.0f} N (PD+FL {pd['max_abs_tau_N']:.0f} N, "
-             f"passivity {pa['max_abs_tau_N']:.0f} N)",
-             "overshoot (largest excursion of a tip coordinate past the target, 0-2 s): "
-             + ", ".join(f"{LABELS[c]} {_mm(v)}" for c, v in shoot.items())
-             + " (overshoots: more than twice the dynamic controllers')"]))
-    m = _by(rows, 2)
-    if {"pdfl", "passivity", "adaptive"} <= set(m):
-        s = {c: m[c]["rms_steady_m"] for c in m}
-        checks = [s["adaptive"] < s["passivity"], s["passivity"] < s["pdfl"]]
-        found.append((
-            "Study 2 (parametric uncertainty): adaptive passivity is best, passivity next, "
-            "PD+FL worst.", _verdict(checks),
-            [f"steady-state RMS tip error: {_ranking(m)}",
-             f"transient RMS: {_ranking(m, 'rms_transient_m')}"]))
-    m = _by(rows, 3)
-    if {"pdfl", "pdfl_hc", "passivity", "adaptive"} <= set(m):
-        s = {c: m[c]["rms_steady_m"] for c in m}
-        checks = [s["pdfl_hc"] == min(s.values()), s["pdfl"] == max(s.values())]
-        found.append((
-            "Study 3 (hysteresis): PD+FL with hysteresis compensation is best, PD+FL worst.",
-            _verdict(checks), [f"steady-state RMS tip error: {_ranking(m)}"]))
-    m = _by(rows, 4)
-    if {"pdfl_hc", "pdfl", "passivity", "adaptive", "adaptive_sigma"} <= set(m):
-        s = {c: m[c]["rms_steady_m"] for c in m}
-        chatter = {c: m[c]["chattering_N"] for c in m}
-        checks = [s["pdfl_hc"] == min(s.values()),
-                  s["adaptive_sigma"] < s["adaptive"], s["adaptive_sigma"] < s["passivity"],
-                  max(chatter, key=chatter.get) == "pdfl"]
-        found.append((
-            "Study 4 (practical): the ideal (PD+FL + hysteresis compensation, exact model) is "
-            "best; adaptive with sigma modification beats adaptive without and passivity; "
-            "PD+FL chatters most.", _verdict(checks),
-            [f"steady-state RMS tip error: {_ranking(m)}",
-             "chattering index (RMS of force increments): " + ", ".join(
-                 f"{LABELS[c]} {v:.3f} N" for c, v in sorted(chatter.items(),
-                                                              key=lambda kv: -kv[1])),
-             f"checks: ideal best {checks[0]}, sigma < adaptive {checks[1]}, "
-             f"sigma < passivity {checks[2]}, PD+FL chatters most {checks[3]}",
-             "adaptive + sigma-mod. is saturated "
-             f"{100 * m['adaptive_sigma']['saturated_fraction']:.1f} % of the time"]
-            + _sampled_stability_line() + _variant_lines(out, m)))
+    for claim in CLAIMS:
+        m = _by(rows, claim.study)
+        if not set(claim.controllers) <= set(m):
+            continue
+        checks, evidence = claim.evaluate(
+            m, lambda c, n=claim.study: _overshoot(out, n, c))
+        if claim.study == 4:
+            evidence += _sampled_stability_line() + _variant_lines(out, m)
+        over = claim_over_seeds(claim, seed_rows)
+        found.append((claim.text, _verdict(list(checks.values())),
+                      None if over is None else over_seeds_text(over), evidence))
     return found
+
+
+def claim_over_seeds(claim: Claim, rows: list[dict]) -> dict | None:
+    """The seeds of metrics_seeds.csv's ``rows`` on which ``claim`` holds (every check), by
+    the same checks as the single-seed report: ``{"claim", "seeds"`` (those with a row of
+    every controller the claim compares), ``"holds_on"`` (seeds), ``"checks"`` (name: how
+    many seeds it holds on), ``"incomplete"`` (seeds lacking a controller's row)``}``;
+    None when no seed has every controller, or the claim reads the run CSVs."""
+    if claim.uses_runs:
+        return None
+    by_seed: dict[int, list[dict]] = {}
+    for r in rows:
+        if int(r["study"]) == claim.study:
+            by_seed.setdefault(int(r["seed"]), []).append(r)
+    complete = sorted(k for k, rs in by_seed.items()
+                      if set(claim.controllers) <= {r["controller"] for r in rs})
+    if not complete:
+        return None
+    holds, counts = [], {}
+    for k in complete:
+        checks, _ = claim.evaluate(_by(by_seed[k], claim.study), None)
+        if all(checks.values()):
+            holds.append(k)
+        for name, ok in checks.items():
+            counts[name] = counts.get(name, 0) + bool(ok)
+    return {"claim": claim.text, "study": claim.study, "seeds": complete, "holds_on": holds,
+            "checks": counts, "incomplete": sorted(set(by_seed) - set(complete))}
+
+
+def over_seeds_text(over: dict) -> str:
+    """A claim's result over seeds: "**holds over seeds**" when it holds on all of them,
+    else on how many (and which fraction); then each check's count."""
+    n, k = len(over["seeds"]), len(over["holds_on"])
+    verdict = ("**holds over seeds** (on every one)" if k == n
+               else f"**holds on {k} of {n} seeds** ({100 * k / n:.0f} %)")
+    text = (f"over {seeds_text(over['seeds'])}: {verdict}; each check: "
+            + ", ".join(f"{name} {c}/{n}" for name, c in over["checks"].items()))
+    if over["incomplete"]:
+        text += (f"; not counted: {seeds_text(over['incomplete'])}, without every "
+                 "controller's run")
+    return text
+
+
+def seed_summary(out: Path) -> dict:
+    """Per study of metrics_seeds.csv (``"study4"``): :func:`cosim.studies.seeds.spread`
+    with ``"claims"``, each claim's :func:`claim_over_seeds`."""
+    rows = read_seed_metrics(out)
+    summary = {}
+    for number in sorted({int(r["study"]) for r in rows}):
+        entry = spread(rows, number)
+        entry["claims"] = [over for claim in CLAIMS if claim.study == number
+                           and (over := claim_over_seeds(claim, rows)) is not None]
+        summary[f"study{number}"] = entry
+    return summary
+
+
+def write_seed_summary(out: Path) -> dict:
+    """Write :func:`seed_summary` to ``out/metrics_seeds_summary.json`` (removed when there
+    is no run over seeds) and return it."""
+    summary = seed_summary(Path(out))
+    path = Path(out) / SUMMARY_FILE
+    if summary:
+        write_json(path, summary)
+    else:
+        path.unlink(missing_ok=True)
+    return summary
+
+
+def over_seeds_lines(entry: dict) -> list[str]:
+    """One line per claim of a study's :func:`seed_summary` entry (``softarm study``'s
+    stdout)."""
+    return [f"claim of study {over['study']}: {over_seeds_text(over).replace('**', '')}"
+            for over in entry["claims"]]
 
 
 def _sampled_stability_line(controller: str = "adaptive_sigma") -> list[str]:
@@ -171,6 +296,50 @@ NOTES = """## Notes on what does not hold
 """
 
 
+def seed_statement(out: Path) -> list[str]:
+    """The report's line on the noise seed, from runs.json: the seed each study with noise
+    ran at (said when its controllers' seeds differ), the studies without noise (the seed
+    has no effect on them), and the studies also run over seeds."""
+    runs = read_json(Path(out) / RUNS_FILE).get("runs", {})
+    rows = read_metrics(Path(out) / "metrics.csv")
+    seeded, noiseless, unknown = {}, [], []
+    for number in sorted({int(r["study"]) for r in rows}):
+        entries = [runs.get(f"study{number}_{r['controller']}", {}) for r in rows
+                   if int(r["study"]) == number]
+        if any("seed" not in e for e in entries):
+            unknown.append(number)
+        elif all(e["seed"] is None for e in entries):
+            noiseless.append(number)
+        else:
+            seeded[number] = {r["controller"]: runs[f"study{number}_{r['controller']}"]["seed"]
+                              for r in rows if int(r["study"]) == number}
+    parts = []
+    for number, by_controller in seeded.items():
+        values = sorted({v for v in by_controller.values() if v is not None})
+        if len(values) == 1:
+            parts.append(f"study {number} ran with the sensor's noise seed {values[0]} "
+                         "(`--seed`)")
+        else:
+            parts.append(f"study {number}'s controllers ran at different noise seeds ("
+                         + ", ".join(f"{c}: {v}" for c, v in by_controller.items())
+                         + "), so its comparison mixes noise realisations")
+    if noiseless:
+        names, many = ", ".join(map(str, noiseless)), len(noiseless) > 1
+        parts.append(f"{'studies' if many else 'study'} {names} {'have' if many else 'has'} "
+                     "no measurement noise, so the seed has no effect on "
+                     f"{'them' if many else 'it'} (run once whatever `--seeds`)")
+    if unknown:
+        parts.append("the seed of study " + ", ".join(map(str, unknown))
+                     + " is not recorded (runs.json from before issue #22)")
+    summary = seed_summary(out)
+    for key, entry in summary.items():
+        parts.append(f"study {key[5:]} also ran over {seeds_text(entry['seeds'])} "
+                     f"(`--seeds`): each of its claims says on how many of them it holds, and "
+                     f"\"Spread over noise seeds: study {key[5:]}\" below gives the spread of "
+                     "its metrics")
+    return [("Noise seed: " + "; ".join(parts) + ".")] if parts else []
+
+
 def write_report(out: Path) -> Path:
     out = Path(out)
     lines = ["# The paper's claims, checked", "",
@@ -179,13 +348,22 @@ def write_report(out: Path) -> Path:
              f"observer integrated by ROS34PW2 under error control at rtol {DEFAULT_RTOL:g}, "
              f"atol {DEFAULT_ATOL:g}, converged: tightening both tenfold moves no steady RMS "
              "by more than 0.5 %). A claim *holds* when every check listed holds, *partly* "
-             "when some do.", ""]
+             "when some do.", "", *seed_statement(out), ""]
     found = claims(out)
-    for claim, verdict, evidence in found:
-        lines += [f"## {claim}", "", f"Verdict: {verdict}", ""]
+    for claim, verdict, over, evidence in found:
+        lines += [f"## {claim}", "", f"Verdict: {verdict}" + (
+            f" (the single-seed runs)\n\n{over[0].upper()}{over[1:]}" if over else ""), ""]
         lines += [f"- {e}" for e in evidence] + [""]
-    if any(verdict != "**holds**" for _, verdict, _ in found):
+    if any(verdict != "**holds**" for _, verdict, _, _ in found):
         lines += NOTES.splitlines() + [""]
+    for key, entry in seed_summary(out).items():
+        lines += [f"## Spread over noise seeds: study {key[5:]}", "",
+                  f"Each controller of study {key[5:]} run at {seeds_text(entry['seeds'])} "
+                  "(`--seeds`; every row in `metrics_seeds.csv`, these numbers in "
+                  "`metrics_seeds_summary.json`): mean, sample standard deviation (n - 1), "
+                  "min and max over the seeds of every metric the noise drives.", "",
+                  "| " + " | ".join(SPREAD_HEADER) + " |", "|" + "---|" * len(SPREAD_HEADER)]
+        lines += ["| " + " | ".join(r) + " |" for r in spread_rows(entry)] + [""]
     with open(out / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     if rows:

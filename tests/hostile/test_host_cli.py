@@ -113,6 +113,15 @@ STUDY_CASES = [
     (["1", "--stop", "x"], _arg("study", "--stop", "'x' is not a number")),
     (["1", "--jobs", "0"], _arg("study", "--jobs", "'0' must be >= 1")),
     (["1", "--jobs", "two"], _arg("study", "--jobs", "'two' is not an integer")),
+    (["4", "--seeds", "0"], _arg("study", "--seeds", "'0' must be >= 1")),
+    (["all", "--seeds", "-2"], _arg("study", "--seeds", "'-2' must be >= 1")),
+    (["4", "--seeds", "2.5"], _arg("study", "--seeds", "'2.5' is not an integer")),
+    (["4", "--seed", "-1"], _arg("study", "--seed", "'-1' must be >= 0")),
+    (["1", "--seed", "1.5"], _arg("study", "--seed", "'1.5' is not an integer")),
+    (["4", "--seed", "2147483648"], _arg("study", "--seed", "'2147483648' must be <= "
+                                         "2147483647")),
+    (["4", "--seed", "2147483640", "--seeds", "10"], "error: seeds 2147483640 to 2147483649: "
+     "2147483649 is beyond 2147483647, the largest seed (the sensor's seed is an FMI Integer)"),
     (["5"], "error: study 5 does not exist: choose one of [1, 2, 3, 4]"),
     (["one"], "error: study must be 1-4 or 'all', not 'one'"),
     (["1", "--controllers", "pdfl,foo"], "error: study 1 has no controller 'foo': choose one "
@@ -140,6 +149,8 @@ def test_study_refuses_an_unwritable_out(tmp_path, capsys):
 EXPORT_CASES = [
     (["--seed", "-1"], _arg("export-ssp", "--seed", "'-1' must be >= 0")),
     (["--seed", "1.5"], _arg("export-ssp", "--seed", "'1.5' is not an integer")),
+    (["--seed", "4294967301"], _arg("export-ssp", "--seed", "'4294967301' must be <= "
+                                    "2147483647")),
     (["--step", "0"], _arg("export-ssp", "--step", "'0' must be > 0")),
     (["--step", "inf"], _arg("export-ssp", "--step", "'inf' must be a finite number")),
     (["--study", "0"], _arg("export-ssp", "--study", "'0' must be >= 1")),
