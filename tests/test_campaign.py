@@ -170,6 +170,25 @@ def test_an_integer_parameter_takes_integers_only(built_fmus, tmp_path):
         check_parameters(spec, study_loop(4, spec.controllers), built_fmus)
 
 
+def test_an_integer_parameter_stays_within_the_fmi_integer(built_fmus, tmp_path):
+    """sensor.seed beyond 2**31 - 1 is refused before anything runs (the FMU declares no
+    maximum; ctypes would wrap the value into another seed)."""
+    spec = load_spec(write_spec(tmp_path, "\n".join([
+        "study = 4", 'controllers = ["pdfl"]', "samples = 2", 'design = "monte-carlo"',
+        "seed = 1", "[parameters]",
+        '"sensor.seed" = { dist = "integers", low = 0, high = 4294967296 }'])))
+    with pytest.raises(SpecError) as info:
+        check_parameters(spec, study_loop(4, spec.controllers), built_fmus)
+    assert str(info.value).endswith(
+        "parameter 'sensor.seed': values in [0, 4294967295] fall outside the range of an FMI "
+        "Integer (-2147483648 to 2147483647), Sensor.seed's type")
+    fixed = load_spec(write_spec(tmp_path, "\n".join([
+        "study = 4", 'controllers = ["pdfl"]', "samples = 2", 'design = "monte-carlo"',
+        "seed = 1", "[parameters]", '"sensor.seed" = { value = 7 }',
+        '"plant.m" = { dist = "uniform", low = 0.1, high = 0.2 }'])))
+    check_parameters(fixed, study_loop(4, fixed.controllers), built_fmus)  # a fixed seed
+
+
 def test_draws_depend_on_spec_and_seed_only_with_common_random_numbers():
     data = {"study": 4, "controllers": ["pdfl", "passivity"], "samples": 16,
             "design": "latin-hypercube", "seed": 7,

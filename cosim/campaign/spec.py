@@ -29,6 +29,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from cosim.runtime.master import INTEGER_MAX, INTEGER_MIN
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
@@ -255,6 +257,10 @@ def check_against(spec: CampaignSpec, parameter: Parameter, variables: dict,
         if var.type not in ("Real", "Integer", "Boolean"):
             raise SpecError(f"{where}: {fmu_name}.{var.name} has type {var.type}, which "
                             "campaigns cannot vary")
+        if var.type == "Integer" and not INTEGER_MIN <= low <= high <= INTEGER_MAX:
+            raise SpecError(f"{where}: values in [{int(low)}, {int(high)}] fall outside the "
+                            f"range of an FMI Integer ({INTEGER_MIN} to {INTEGER_MAX}), "
+                            f"{fmu_name}.{var.name}'s type")
         vmin = float(var.min) if var.min is not None else -math.inf
         vmax = float(var.max) if var.max is not None else math.inf
         if low < vmin or high > vmax:
