@@ -4,7 +4,8 @@
     softarm build [NAME ...] [--out DIR] [--quiet] [--no-cache-fill]
     softarm cache info|clear
     softarm run SYSTEM.ssp [--ordering feedthrough|jacobi] [--step H] [--stop T] [--out DIR]
-    softarm study N|all [--out DIR] [--step H] [--controllers a,b] [--quiet]
+    softarm study N|all [--out DIR] [--step H] [--controllers a,b] [--seed S] [--seeds K]
+                        [--quiet]
     softarm export-ssp --study N --controller C --out FILE.ssp [--embed-parameters]
     softarm export-fmu --study N --controller C --out FILE.fmu
     softarm openloop [--out DIR]
