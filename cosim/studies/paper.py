@@ -456,6 +456,9 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
                 if task.out is not None and o.status != "not run"]
         t_stop = max((o.t_end for task, o in zip(tasks, outcomes)
                       if task.out is not None and o.t_end is not None), default=0.0)
+        if over_seeds:
+            kept.append(f"over the seeds {len(seed_rows)} of {len(over_seeds) * len(seed_range)}"
+                        f" runs completed (in {seeding.SEEDS_FILE})")
         raise Interrupted(f"study {number} interrupted at t = {t_stop:.9g} s; kept in {out}: "
                           + (", ".join(kept) or "no rows"), Result(["time"]))
     if verbose and over_seeds and f"study{number}" in summary:

@@ -160,3 +160,30 @@ def test_interrupted_rerun_never_mixes_generations(built_fmus, tmp_path):
     assert record["runs"]["study1_passivity"] == old["runs"]["study1_passivity"]
     assert record["runs"]["study1_pdfl"]["generation"] == record["generation"] != old[
         "generation"]
+
+
+def test_study_ctrl_c_during_runs_over_seeds_records_every_seed(built_fmus, tmp_path):
+    """Study 4 over three seeds, interrupted while its two single-seed runs stream: they are
+    kept and recorded as interrupted, the runs over the seeds as interrupted (seed 1, the
+    same runs) or not run, and metrics_seeds.csv holds no row of a run that did not
+    complete (none here, so there is no file)."""
+    out = tmp_path / "out"
+    proc = start("study", "4", "--controllers", "pdfl,passivity", "--seeds", "3", "--stop",
+                 "1e4", "--jobs", "2", "--out", out, "--fmus", built_fmus, "--no-report")
+    wait_for(lambda: sum(size(p) > 50_000 for p in out.glob("*.part")) == 2, proc,
+             what="both workers streaming")
+    proc.send_signal(signal.SIGINT)
+    code, stdout, err = finish(proc)
+    assert code == 130, err
+    assert stdout.splitlines()[0] == ("study 4: 2 controllers over the 3 seeds 1-3: 6 runs, "
+                                      "2 processes")
+    line = err.strip().splitlines()[-1]
+    assert line.startswith("study 4 interrupted at t = ") and line.endswith(
+        ", over the seeds 0 of 6 runs completed (in metrics_seeds.csv)")
+    record = _check_record(out, {"study4_pdfl": {"interrupted"},
+                                 "study4_passivity": {"interrupted"}})
+    for c in ("pdfl", "passivity"):
+        assert record["runs"][f"study4_{c}"]["seed"] == 1
+        assert {k: v["status"] for k, v in record["seed_runs"][f"study4_{c}"]["seeds"].items()
+                } == {"1": "interrupted", "2": "not run", "3": "not run"}
+    assert not (out / "metrics_seeds.csv").exists()
