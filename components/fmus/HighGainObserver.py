@@ -50,7 +50,7 @@ class HighGainObserver(BlockSlave):
         self.observer = None
 
     def make_observer(self) -> Law:
-        law = Law if self.sections == 1 else SectionedObserver
+        law = SectionedObserver if self.chained else Law
         return law(model_params=model_parameters(self), g1=self.g1, g2=self.g2,
                    use_hysteresis=self.use_hysteresis, max_step=self.max_step,
                    q0=self.q_hat0.copy(), qd0=self.qd_hat0.copy(), method=self.method,

@@ -61,7 +61,8 @@ class SoftArmPlant(BlockSlave):
         self.output("q", q0, "m", "actuator length changes", depends_on=["q0[i]"])
         self.output("qd", zero, "m/s", "actuator rates", depends_on=["qd0[i]"])
         self.output("h", zero, "N", "hysteresis forces", depends_on=["h0[i]"])
-        self.model = SoftArmModel(p) if n == 1 else SectionedArmModel(arm)
+        self.model = SectionedArmModel(arm or SectionedArm.uniform(1)) if self.chained else \
+            SoftArmModel(p)
         tip = "tip position x, y, z" if n == 1 else "position x, y, z of the tip of section n"
         self.output("tip", self.model.tip(np.concatenate([q0, zero, zero])), "m", tip,
                     depends_on=["q0", "L0", "r"])
@@ -81,10 +82,10 @@ class SoftArmPlant(BlockSlave):
 
     def validate_parameters(self):
         params = self._params()  # raises ValueError naming the first bad parameter
-        model = SoftArmModel if self.sections == 1 else SectionedArmModel
+        model = SectionedArmModel if self.chained else SoftArmModel
         self.model = model(params, max_step=self.max_step, method=self.method, rtol=self.rtol,
                            atol=self.atol, kernels=self.compiled_kernels())
-        if self.sections > 1:
+        if self.chained:
             outside = outside_model(params, self.q0, strict=True)
             if outside:
                 raise ValueError(f"q0 = {self.q0.tolist()}: {outside}")
@@ -98,10 +99,10 @@ class SoftArmPlant(BlockSlave):
         self._h_next = self.max_step
 
     def compute_outputs(self):
-        if self.sections == 1:
-            self.tip = tip_position(self.q, self.L0, self.r)  # a fresh array: no copy needed
-        else:
+        if self.chained:
             self.tip = self.model.tip(self._x)
+        else:
+            self.tip = tip_position(self.q, self.L0, self.r)  # a fresh array: no copy needed
 
     def step(self, t, h):
         try:  # q, qd, h at once (views of _x), only on success: nothing changed if rejected
@@ -144,7 +145,7 @@ class SoftArmPlant(BlockSlave):
 
     def _fast_constants(self):
         # n sections: plant_outputs chains the sections' tips from the constants c instead
-        tips = tip_series(self.L0, self.r) if self.sections == 1 else np.zeros(0)
+        tips = np.zeros(0) if self.chained else tip_series(self.L0, self.r)
         return {**integrator_constants(self.model), "tip_series": tips}
 
     def _fast_unpack(self, views):

@@ -90,12 +90,16 @@ def model_parameters(block: BlockSlave, stiffness_name="K", damping_name="D",
     gamma_h (per actuator) when the model has hysteresis."""
     K, D = getattr(block, stiffness_name), getattr(block, damping_name)
     n = block.sections
-    if n == 1:
+    if not block.chained:
         return ArmParameters(m=block.m, L0=block.L0, r=block.r, Ixx=block.Ixx, g=block.g,
                              K=K.copy(), D=D.copy(), hysteresis=hysteresis, **bouc_wen)
+
+    def section(name: str, k: int) -> float:
+        return float(np.atleast_1d(getattr(block, name))[k])
+
     return SectionedArm(tuple(
-        ArmParameters(m=float(block.m[k]), L0=float(block.L0[k]), r=float(block.r[k]),
-                      Ixx=float(block.Ixx[k]), g=block.g, K=K[3 * k:3 * k + 3].copy(),
+        ArmParameters(m=section("m", k), L0=section("L0", k), r=section("r", k),
+                      Ixx=section("Ixx", k), g=block.g, K=K[3 * k:3 * k + 3].copy(),
                       D=D[3 * k:3 * k + 3].copy(), hysteresis=hysteresis,
                       **{name: np.broadcast_to(value, (3 * n,))[3 * k:3 * k + 3]
                          for name, value in bouc_wen.items()})

@@ -394,11 +394,19 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
 
     #: the number of sections of the arm (a family for n sections sets it: cosim.runtime.build)
     sections: int = 1
+    #: run the n-section model even at one section (the family ``<Name>_1s``: how the tests
+    #: and the benchmark hold the general code to the one-section code)
+    general_model: bool = False
 
     @property
     def actuators(self) -> int:
         """The number of actuators, 3 per section: the length of every per-actuator signal."""
         return 3 * self.sections
+
+    @property
+    def chained(self) -> bool:
+        """Whether the block runs the n-section model (softarm.sections)."""
+        return self.sections > 1 or self.general_model
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -368,33 +368,34 @@ def source_hash(script: Path, package_dir: Path) -> str:
     return digest.hexdigest()[:12]
 
 
-def family_name(model: str, sections: int = 1) -> str:
+def family_name(model: str, sections: int = 1, general: bool = False) -> str:
     """The model identifier of ``model`` in the family for ``sections`` sections:
     ``SoftArmPlant`` for one, ``SoftArmPlant_2s`` for two (so the families load side by side
-    in one host)."""
-    return model if sections == 1 else f"{model}_{sections}s"
+    in one host); ``general``: the n-section model at one section, ``SoftArmPlant_1s``."""
+    return model if sections == 1 and not general else f"{model}_{sections}s"
 
 
 _FAMILY = re.compile(r"^(?P<model>[A-Za-z_][A-Za-z0-9_]*?)_(?P<n>[1-9][0-9]*)s$")
 
 
-def family_of(model: str) -> tuple[str, int]:
-    """(block model, sections) of a model identifier: ``("SoftArmPlant", 2)`` for
-    ``SoftArmPlant_2s`` (and ``("SoftArmPlant", 1)`` for ``SoftArmPlant``)."""
+def family_of(model: str) -> tuple[str, int, bool]:
+    """(block model, sections, general) of a model identifier: ``("SoftArmPlant", 2, True)``
+    for ``SoftArmPlant_2s``, ``("SoftArmPlant", 1, True)`` for ``SoftArmPlant_1s`` and
+    ``("SoftArmPlant", 1, False)`` for ``SoftArmPlant``."""
     m = _FAMILY.match(model)
-    if m is None or int(m.group("n")) < 2:
-        return model, 1
-    return m.group("model"), int(m.group("n"))
+    if m is None:
+        return model, 1, False
+    return m.group("model"), int(m.group("n")), True
 
 
 @functools.cache
-def family_class(cls: type, sections: int) -> type:
+def family_class(cls: type, sections: int, general: bool = False) -> type:
     """The block class ``cls`` of a family for ``sections`` sections (the class a family's
     script exports, made in-process: benchmarks, the linear analysis, the wiring)."""
-    if sections == 1:
+    if sections == 1 and not general:
         return cls
-    return type(family_name(cls.__name__, sections), (cls,),
-                {"sections": sections, "__module__": cls.__module__})
+    return type(family_name(cls.__name__, sections, general), (cls,),
+                {"sections": sections, "general_model": True, "__module__": cls.__module__})
 
 
 def check_sections(sections) -> int:
@@ -404,30 +405,34 @@ def check_sections(sections) -> int:
     return sections
 
 
-def bundled_names(script: Path, package_dir: Path, sections: int = 1) -> tuple[str, str]:
+def bundled_names(script: Path, package_dir: Path, sections: int = 1,
+                  general: bool = False) -> tuple[str, str]:
     """(script module, bundled package) names of the FMU built from ``script`` for
     ``sections``: ``<Name>_<hash>`` and ``softarm_<Name>_<hash>``, Name the family name, the
     hash of the sources. pythonfmu imports both by name, and Python keeps the first module of
     a name for the whole process, so two builds from different sources must not share a name
     (else the second FMU loaded would run the first one's code); builds from the same sources
     may."""
-    tag = f"{family_name(script.stem, sections)}_{source_hash(script, package_dir)}"
+    tag = f"{family_name(script.stem, sections, general)}_{source_hash(script, package_dir)}"
     return tag, f"{PACKAGE}_{tag}"
 
 
-def family_script(source: str, model: str, sections: int) -> str:
+def family_script(source: str, model: str, sections: int, general: bool = False) -> str:
     """An FMU script's text for ``sections`` sections: the script itself, then the class
-    pythonfmu exports (the deepest subclass in the file): its block with ``sections`` set."""
-    if sections == 1:
+    pythonfmu exports (the deepest subclass in the file): its block with ``sections`` set
+    (and ``general_model``: the n-section model even at one section)."""
+    if sections == 1 and not general:
         return source
-    name = family_name(model, sections)
-    return f"{source.rstrip()}\n\n\nclass {name}({model}):\n    sections = {sections}\n"
+    name = family_name(model, sections, general)
+    return (f"{source.rstrip()}\n\n\nclass {name}({model}):\n    sections = {sections}\n"
+            "    general_model = True\n")
 
 
 def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Path],
-              sections: int = 1) -> Path:
-    """Build one FMU from ``script`` for an arm of ``sections`` sections; returns the .fmu
-    path. ``shim``: the status shims by platform (:func:`compile_shim`)."""
+              sections: int = 1, general: bool = False) -> Path:
+    """Build one FMU from ``script`` for an arm of ``sections`` sections (``general``: the
+    n-section model even at one); returns the .fmu path. ``shim``: the status shims by
+    platform (:func:`compile_shim`)."""
     import pythonfmu
     from pythonfmu import FmuBuilder
 
@@ -435,14 +440,14 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Pa
         raise BuildError(f"pythonfmu was imported from {pythonfmu.__file__}, which has no "
                          "binaries (an FMU's bundled copy?): build before loading FMUs, or in "
                          "another process")
-    name = family_name(script.stem, sections)
-    module, bundled = bundled_names(script, package_dir, sections)
+    name = family_name(script.stem, sections, general)
+    module, bundled = bundled_names(script, package_dir, sections, general)
     requirements = host_requirements(script, package_dir)
     with tempfile.TemporaryDirectory(prefix=f"build_{name}_") as tmp:
         stage = Path(tmp)
         staged_script = stage / f"{module}.py"
         staged_script.write_text(rewrite_imports(
-            family_script(script.read_text(), script.stem, sections), bundled))
+            family_script(script.read_text(), script.stem, sections, general), bundled))
         shutil.copytree(package_dir, stage / bundled,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info"))
         (stage / HOST_FILE).write_text(requirements.host_file())
@@ -479,7 +484,8 @@ def fmu_scripts(script_dir: Path) -> list[Path]:
 def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None = None,
               script_dir: str | os.PathLike | None = None,
               package_dir: str | os.PathLike | None = None, validate: bool = True,
-              verbose: bool = True, quiet: bool = True, sections: int = 1) -> list[Path]:
+              verbose: bool = True, quiet: bool = True, sections: int = 1,
+              general: bool = False) -> list[Path]:
     """Build FMUs; returns the paths of the built .fmu files.
 
     out_dir      destination, created if needed; a relative path is taken relative to the
@@ -487,6 +493,8 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
     names        FMU names (script stems) to build; default: every script in script_dir
     sections     the family's section count: 1, today's FMUs; n > 1, each as
                  ``<Name>_<n>s`` with its signals 3n wide (:func:`family_name`)
+    general      the n-section model even at one section (``<Name>_1s``: the tests' and the
+                 benchmark's view of the general code at n = 1)
     script_dir   default: the project's FMU scripts; package_dir default: its model package
                  (:func:`fmu_sources`)
     validate     run fmpy.validate_fmu on each FMU and raise BuildError on problems
@@ -521,7 +529,8 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
                      quiet) as bar:
         shim = compile_shim(Path(tmp))
         for script in scripts:
-            fmu = build_fmu(script.resolve(), out, package_dir.resolve(), shim, sections)
+            fmu = build_fmu(script.resolve(), out, package_dir.resolve(), shim, sections,
+                            general)
             if validate:
                 from fmpy.validation import validate_fmu
 

@@ -125,9 +125,9 @@ def slave_class(model: str) -> type:
     (``SoftArmPlant_2s``) is its block's class for that many sections."""
     found = scripts()
     if model not in found:
-        block, sections = build.family_of(model)
-        if sections > 1 and block in found:
-            return build.family_class(load(found[block]), sections)
+        block, sections, general = build.family_of(model)
+        if general and block in found:
+            return build.family_class(load(found[block]), sections, general)
         raise FileNotFoundError(f"no FMU script for the FMU model {model!r} (in "
                                 f"components/fmus, {FMU_PATH_ENV} or the "
                                 f"{ENTRY_POINT_GROUP} entry points)")
