@@ -400,9 +400,23 @@ class SectionedArmModel:
             return IntegrationError(f"more than {limit} internal steps in one call of "
                                     f"{interval} s (the work bound per step)")
         return IntegrationError(f"step size below 1e-14 s at {t:.9g} s into a call of "
-                                f"{interval} s: the trial states leave the model's domain (a "
-                                "section's arc length <= 0 or bending beyond "
-                                f"{SERIES_MAX_PHI:g} rad) or the arm diverges")
+                                f"{interval} s: {self._approaching_edge(state)}")
+
+    def _approaching_edge(self, state: np.ndarray) -> str:
+        """Which edge of the model's domain the state at a failed step runs into: the
+        section whose arc length is nearest to 0 while shrinking (rate < 0), or whose
+        bending angle is nearest the series' limit."""
+        N = self.size
+        worst, why = math.inf, ""
+        for k, p in enumerate(self.arm.sections):
+            q, qd = state[3 * k:3 * k + 3], state[N + 3 * k:N + 3 * k + 3]
+            L, Ld = p.L0 + q.sum() / 3.0, qd.sum() / 3.0
+            if Ld < 0 and L / -Ld < worst:
+                worst = L / -Ld
+                why = (f"section {k + 1}'s arc length L = {L:.3g} m shrinks at {-Ld:.3g} m/s "
+                       "(the model needs L > 0)")
+        return why or ("the trial states leave the model's domain (a section's bending beyond "
+                       f"{SERIES_MAX_PHI:g} rad) or the arm diverges")
 
 
 def _axpy(a: float, x: list[float], y: list[float]) -> list[float]:
