@@ -248,3 +248,16 @@ def observer_advance(x, inp, interval, h_start, rtol, atol, max_step, method, c,
         return _adaptive(kind, x, inp, interval, h_start, rtol, atol, max_step, c, series,
                          tab, stats)
     return _ros2_steps(kind, x, inp, interval, max_step, c, series, tab, stats)
+
+
+# ------------------------------------------------------------------------ softarm bench
+@_jit()
+def rhs_loop(kind, x, inp, c, series, reps):
+    """``reps`` right-hand sides of ``kind`` at x under inp (the benchmark's per-call cost,
+    ``softarm bench --sections``; compiled on first use only); the last status."""
+    sh, wk = _workspaces(kind, c)
+    out = np.empty(x.shape[0])
+    status = STATUS_OK
+    for _ in range(reps):
+        status = _rhs(kind, x, inp, c, series, sh, False, wk, out)
+    return status

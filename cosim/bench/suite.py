@@ -13,6 +13,7 @@ Each figure is the median over repeated timing runs, taken side by side in one p
     plant_exchange_us         a master's whole step: setReal tau, doStep, getReal 12 outputs
     plant_exchange_direct_us  the same three calls on the class directly
 with ``--jit``, the figures of ``cosim.bench.jit`` (the plant step compiled by numba),
+with ``--sections N ...`` those of ``cosim.bench.sections`` (arms of several sections),
 and the co-simulation figures of ``cosim.bench.fmi_cost`` (study 4's heaviest loop, its FMI
 floor, its in-process twin, the solve_ivp peer, peak memory). ``--scaling`` adds the wall
 time against simulated time and against the communication step, as a table and a PNG.
@@ -177,13 +178,22 @@ def run(args) -> int:
         print("softarm bench --jit: numba is not installed; install the jit extra: "
               "python3 -m pip install -e '.[jit]'", file=sys.stderr)
         return 2
-    fmu_dir = fmu_folder(args.fmus, project_models(), quiet=args.quiet)
+    families = sorted(set(args.sections or ()) - {1})
+    needed = [m for n in (1, *families) for m in project_models(n)]
+    fmu_dir = fmu_folder(args.fmus, needed, quiet=args.quiet, sections=(1, *families))
     figures = bench_plant(fmu_dir, calls=args.calls, repeats=args.repeats)
     if args.jit:
         figures |= bench_jit(calls=args.calls, repeats=args.repeats)
     stop = 2.0 if args.quick else 10.0
     figures |= bench_cosim(fmu_dir, stop=stop, repeats=1 if args.quick else 5,
                            peer_horizon=0.2 if args.quick else 1.0)
+    if args.sections:
+        from cosim.bench.sections import kernel_figures, study4_figures
+
+        figures |= kernel_figures(repeats=1 if args.quick else 5)
+        for n in families:
+            figures |= study4_figures(fmu_dir, n, stop=stop, repeats=1 if args.quick else 3,
+                                      replay_stop=0.5 if args.quick else 2.0)
     extra = {}
     if args.scaling:
         extra = scaling(fmu_dir)
@@ -222,6 +232,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scaling", action="store_true",
                         help="also time the loop against simulated time and the step")
     parser.add_argument("--out", default="out", help="folder for the scaling PNG")
+    parser.add_argument("--sections", type=cliargs.count, nargs="+", metavar="N",
+                        help="also the figures of arms of N sections (cosim.bench.sections): "
+                             "study 4's loop for each N > 1 and the n-section kernels' costs "
+                             "for n = 1 .. 4")
     parser.add_argument("--jit", action="store_true",
                         help="also time the plant step compiled by numba (the jit extra), "
                              "checked against the model")

@@ -571,37 +571,43 @@ def slave_class(model: str) -> type:
     return script_class(fmu_sources()[0] / f"{model}.py")
 
 
-def stale_scripts(out_dir: str | os.PathLike, extra_scripts: Iterable[Path] = ()
-                  ) -> list[Path]:
+def stale_scripts(out_dir: str | os.PathLike, extra_scripts: Iterable[Path] = (),
+                  sections: int = 1) -> list[Path]:
     """The FMU scripts (the project's, then ``extra_scripts``: users' controllers) whose FMU
-    is missing in ``out_dir`` or older than one of its sources (the script, the shared
-    package, the shim)."""
+    of the family for ``sections`` is missing in ``out_dir`` or older than one of its sources
+    (the script, the shared package, the shim)."""
     out = Path(out_dir)
     script_dir, package_dir = fmu_sources()
     newest_shared = max(p.stat().st_mtime for p in [*package_dir.glob("*.py"), SHIM_SOURCE])
-    return [s for s in [*fmu_scripts(script_dir), *extra_scripts]
-            if not (out / f"{s.stem}.fmu").is_file()
-            or (out / f"{s.stem}.fmu").stat().st_mtime < max(newest_shared, s.stat().st_mtime)]
+
+    def stale(script: Path) -> bool:
+        fmu = out / f"{family_name(script.stem, sections)}.fmu"
+        return not fmu.is_file() or fmu.stat().st_mtime < max(newest_shared,
+                                                              script.stat().st_mtime)
+
+    return [s for s in [*fmu_scripts(script_dir), *extra_scripts] if stale(s)]
 
 
 def build_scripts(out_dir: str | os.PathLike, scripts: Iterable[Path],
-                  quiet: bool = True) -> list[Path]:
-    """Build the given FMU scripts into ``out_dir``, folder by folder; the FMUs built."""
+                  quiet: bool = True, sections: int = 1) -> list[Path]:
+    """Build the given FMU scripts into ``out_dir``, folder by folder, in the family for
+    ``sections``; the FMUs built."""
     scripts = list(scripts)
     built = []
     for folder in dict.fromkeys(s.parent for s in scripts):
         built += build_all(out_dir, names=[s.stem for s in scripts if s.parent == folder],
-                           script_dir=folder, verbose=False, quiet=quiet)
+                           script_dir=folder, verbose=False, quiet=quiet, sections=sections)
     return built
 
 
 def ensure_built(out_dir: str | os.PathLike = "fmus", quiet: bool = True,
-                 extra_scripts: Iterable[Path] = ()) -> Path:
-    """Build the FMUs into ``out_dir`` (relative: to the working directory) unless every one
-    is newer than all of its sources; returns the folder. ``extra_scripts`` are FMU scripts
-    outside the project's (users' controllers), built the same way."""
+                 extra_scripts: Iterable[Path] = (), sections: int = 1) -> Path:
+    """Build the FMUs of the family for ``sections`` into ``out_dir`` (relative: to the
+    working directory) unless every one is newer than all of its sources; returns the
+    folder. ``extra_scripts`` are FMU scripts outside the project's (users' controllers),
+    built the same way."""
     out = Path(out_dir).absolute()
-    build_scripts(out, stale_scripts(out, extra_scripts), quiet)
+    build_scripts(out, stale_scripts(out, extra_scripts, sections), quiet, sections)
     return out
 
 

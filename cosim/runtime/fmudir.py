@@ -37,23 +37,27 @@ def models(*systems: SystemSpec) -> list[str]:
                               if Path(c.fmu).suffix != ".fmu"))
 
 
-def project_models() -> list[str]:
-    """Every FMU the project builds (the names of its FMU scripts)."""
-    return [s.stem for s in build.fmu_scripts(build.fmu_sources()[0])]
+def project_models(sections: int = 1) -> list[str]:
+    """Every FMU the project builds in the family for ``sections`` (its FMU scripts' names,
+    ``<Name>_<n>s`` for n > 1)."""
+    return [build.family_name(s.stem, sections)
+            for s in build.fmu_scripts(build.fmu_sources()[0])]
 
 
 def fmu_folder(value: str | os.PathLike | None, needed: Iterable[str] = (),
-               quiet: bool = False) -> Path:
-    """The folder of FMUs for ``--fmus value`` (None: the default, built on demand), as an
-    absolute path; FmuFolderError when ``value`` is no folder or lacks one of ``needed``
-    (model names, ``<name>.fmu``)."""
+               quiet: bool = False, sections: Iterable[int] = (1,)) -> Path:
+    """The folder of FMUs for ``--fmus value`` (None: the default, where the families for
+    ``sections`` are built on demand), as an absolute path; FmuFolderError when ``value`` is
+    no folder or lacks one of ``needed`` (model names, ``<name>.fmu``)."""
     if value is None:
         folder = Path(DEFAULT).absolute()
-        stale = build.stale_scripts(folder, registry.user_scripts())  # users' FMUs too
-        if stale:
-            print(f"building {len(stale)} FMUs into {folder} (no --fmus given)",
-                  file=sys.stderr, flush=True)
-            build.build_scripts(folder, stale, quiet=quiet)
+        for n in dict.fromkeys(sections):
+            stale = build.stale_scripts(folder, registry.user_scripts(), n)  # users' too
+            if stale:
+                family = "" if n == 1 else f" for {n} sections"
+                print(f"building {len(stale)} FMUs{family} into {folder} (no --fmus given)",
+                      file=sys.stderr, flush=True)
+                build.build_scripts(folder, stale, quiet=quiet, sections=n)
         return folder
     folder = Path(value).expanduser().absolute()
     if not folder.is_dir():
@@ -62,8 +66,11 @@ def fmu_folder(value: str | os.PathLike | None, needed: Iterable[str] = (),
                              f"'softarm build --out {value}'")
     missing = [f"{m}.fmu" for m in dict.fromkeys(needed) if not (folder / f"{m}.fmu").is_file()]
     if missing:
+        families = sorted({build.family_of(Path(m).stem)[1] for m in missing})
+        how = " and ".join(f"'softarm build --out {value}"
+                           + ("" if n == 1 else f" --sections {n}") + "'" for n in families)
         raise FmuFolderError(f"--fmus {value}: no {', '.join(missing)} in {folder}; build "
-                             f"the FMUs there with 'softarm build --out {value}'")
+                             f"the FMUs there with {how}")
     return folder
 
 

@@ -31,7 +31,9 @@ def _get(trace, name):
     return data[:, columns.index(name)]
 
 
-def study_figures(number: int, title: str, traces: dict, out: Path) -> list[Path]:
+def study_figures(number: int, title: str, traces: dict, out: Path,
+                  sections: int = 1) -> list[Path]:
+    """The study's figures into ``out`` (an arm of ``sections`` sections); their paths."""
     plt = _plt()
     out = Path(out)
     paths = []

@@ -53,8 +53,6 @@ from softarm.sensor import DEFAULT_SEED
 METRIC_COLUMNS = ["study", "controller", "rms_transient_m", "rms_steady_m", "max_abs_tau_N",
                   "saturated_fraction", "chattering_N", "wall_s"]
 TRANSIENT_END = 2.0  # s
-#: the controllers' force bounds (the saturated fraction counts samples at them)
-DEFAULT_BOUNDS = Saturation()
 #: where ``softarm study`` puts the sigma-toward-initial variant of study 4
 VARIANT_DIR = "variant_sigma_toward_initial"
 #: the record of which runs of a study folder completed, in which generation (written last)
@@ -90,12 +88,20 @@ def overshoot(t: np.ndarray, tip: np.ndarray, tip_d: np.ndarray) -> float:
     return float(max(0.0, ((tip - tip_d)[window] * approach).max()))
 
 
+def actuators(columns: list[str]) -> int:
+    """The number of actuators of a run's columns (its controller's tau[1..3n])."""
+    return sum(1 for c in columns if c.startswith("controller.tau["))
+
+
 def metrics(number: int, controller: str, result: Result,
-            bounds: Saturation = DEFAULT_BOUNDS) -> Metrics:
-    """The metrics.csv row of one run; ``result`` carries the ``tip_error`` column that
-    ``run_one`` appends."""
-    t, error, tau = np.hsplit(result.table(["time", "tip_error", *vector("controller.tau")]),
-                              [1, 2])
+            bounds: Saturation | None = None) -> Metrics:
+    """The metrics.csv row of one run (of an arm of any number of sections); ``result``
+    carries the ``tip_error`` column that ``run_one`` appends; ``bounds``: the force bounds
+    (default: the controllers' defaults, 0 to 500 N)."""
+    N = actuators(result.columns)
+    bounds = bounds or Saturation(actuators=N)
+    t, error, tau = np.hsplit(result.table(["time", "tip_error",
+                                            *vector("controller.tau", N)]), [1, 2])
     t, error = t[:, 0], error[:, 0]
     transient, steady = t < TRANSIENT_END, t >= TRANSIENT_END
     at_bound = (tau <= bounds.tau_min + 1e-9) | (tau >= bounds.tau_max - 1e-9)
@@ -112,28 +118,37 @@ def metrics(number: int, controller: str, result: Result,
         wall_s=result.wall_time)
 
 
-#: The columns a study keeps in memory per run (the figures' traces and the metrics).
-TRACE_COLUMNS = ["time", *vector("plant.tip"), *vector("trajectory.tip_d"),
-                 *vector("controller.tau"), "tip_error"]
+def trace_columns(sections: int = 1) -> list[str]:
+    """The columns a study keeps in memory per run of an arm of ``sections``: the figures'
+    traces (the tip, its target, the forces, the actuator lengths of the backbone pictures)
+    and the metrics."""
+    N = 3 * sections
+    return ["time", *vector("plant.tip"), *vector("trajectory.tip_d"),
+            *vector("controller.tau", N), *vector("plant.q", N), "tip_error"]
+
+
+#: The one-section arm's (the paper's) trace columns.
+TRACE_COLUMNS = trace_columns()
 
 
 class _StudySink:
     """Receives the master's rows as they are computed: appends ``tip_error`` (m) to each
     row (in place, so a row kept in memory has it too), streams it to the run's CSV and
-    keeps the :data:`TRACE_COLUMNS` only, so memory grows by 11 numbers per sample, not by
+    keeps the :func:`trace_columns` only, so memory grows by 11 + 6n numbers per sample, not by
     the ~100 of a row."""
 
     def __init__(self, stream: CsvStream | None,
-                 on_time: Callable[[float], None] | None = None) -> None:
+                 on_time: Callable[[float], None] | None = None, sections: int = 1) -> None:
         self.stream = stream
         self.on_time = on_time  # told each row's time (s): the study's progress
+        self.columns = trace_columns(sections)
         self.trace: list[list[float]] = []
 
     def header(self, columns: list[str]) -> None:
         names = [*columns, "tip_error"]
         self._tip = [columns.index(n) for n in vector("plant.tip")]
         self._tip_d = [columns.index(n) for n in vector("trajectory.tip_d")]
-        self._keep = [names.index(n) for n in TRACE_COLUMNS]
+        self._keep = [names.index(n) for n in self.columns]
         if self.stream is not None:
             self.stream.header(names)
 
@@ -150,7 +165,8 @@ class _StudySink:
 class Task:
     """One run of a study, as a worker process receives it: the loop (study, controller,
     sigma variant, noise seed), the FMU folder, step and stop time (s), and the folder of its
-    CSV, or None for a run of the seeds (metrics only: no CSV, no trace kept for figures)."""
+    CSV, or None for a run of the seeds (metrics only: no CSV, no trace kept for figures),
+    and the arm's number of sections."""
 
     number: int
     controller: str
@@ -160,6 +176,7 @@ class Task:
     out: str | None
     variant: bool | None = None
     seed: int = DEFAULT_SEED
+    sections: int = 1
 
 
 @dataclass
@@ -182,21 +199,22 @@ def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float
             out: str | None, seed: int = DEFAULT_SEED, sigma_toward_initial: bool | None = None,
             keep_rows: bool = True,
             stop_requested: Callable[[], bool] | None = None,
-            on_time: Callable[[float], None] | None = None) -> tuple[Metrics, Result]:
-    """Run one closed loop (feedthrough ordering); streams its CSV into ``out`` when given
-    (``.part`` while running, renamed when it ends: completed, failed or interrupted);
-    ``seed`` is the sensor's noise seed (loops with noise); ``on_time`` is told the time (s)
-    of every row as it is computed.
+            on_time: Callable[[float], None] | None = None,
+            sections: int = 1) -> tuple[Metrics, Result]:
+    """Run one closed loop (feedthrough ordering) of an arm of ``sections``; streams its CSV
+    into ``out`` when given (``.part`` while running, renamed when it ends: completed,
+    failed or interrupted); ``seed`` is the sensor's noise seed (loops with noise);
+    ``on_time`` is told the time (s) of every row as it is computed.
 
     Returns the metrics and the Result: every row (with ``tip_error``) when ``keep_rows``,
-    else the :data:`TRACE_COLUMNS` only. On failure or interruption the partial CSV is kept
+    else the :func:`trace_columns` only. On failure or interruption the partial CSV is kept
     and CoSimulationError (Interrupted) re-raised, with ``csv`` set to the file's path.
     """
     system = scenarios.system(number, controller, step=step, seed=seed,
-                              sigma_toward_initial=sigma_toward_initial)
+                              sigma_toward_initial=sigma_toward_initial, sections=sections)
     master = Master(system, fmu_dir, progress=False)
     stream = CsvStream(Path(out) / f"study{number}_{controller}.csv") if out else None
-    sink = _StudySink(stream, on_time)
+    sink = _StudySink(stream, on_time, sections)
     try:
         result = master.run(stop_time=stop, sink=sink, keep_rows=keep_rows,
                             stop_requested=stop_requested)
@@ -213,16 +231,17 @@ def run_one(number: int, controller: str, fmu_dir: str, step: float, stop: float
     if keep_rows:
         result.columns.append("tip_error")
     else:
-        result.columns, result.rows = list(TRACE_COLUMNS), sink.trace
-    trace_result = Result(list(TRACE_COLUMNS), sink.trace, wall_time=result.wall_time)
+        result.columns, result.rows = list(sink.columns), sink.trace
+    trace_result = Result(list(sink.columns), sink.trace, wall_time=result.wall_time)
     return metrics(number, controller, trace_result), result
 
 
 def simulate(system: SystemSpec, fmu_dir: str | Path, stop: float | None) -> Result:
     """Run a study's loop (feedthrough ordering, stop time in s or the system's) and append
     the ``tip_error`` column (m) that :func:`metrics` reads; CoSimulationError on failure."""
+    N = sum(1 for c in system.connections if c.target == "plant" and c.input.startswith("tau["))
     result = Master(system, fmu_dir, progress=False).run(stop_time=stop,
-                                                         sink=_StudySink(None))
+                                                         sink=_StudySink(None, sections=N // 3))
     result.columns.append("tip_error")  # the sink appended it to every row, as in run_one
     return result
 
@@ -257,7 +276,8 @@ def _worker(args: tuple[int, Task],
     try:
         m, result = run_one(task.number, task.controller, task.fmu_dir, task.step, task.stop,
                             task.out, seed=task.seed, sigma_toward_initial=task.variant,
-                            keep_rows=False, stop_requested=stop_requested, on_time=on_time)
+                            keep_rows=False, stop_requested=stop_requested, on_time=on_time,
+                            sections=task.sections)
     except CoSimulationError as exc:
         path = exc.result.path
         return RunOutcome(task.controller, "interrupted" if isinstance(exc, Interrupted)
@@ -340,8 +360,11 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
               controllers: list[str] | None = None, fmu_dir: str | Path | None = None,
               stop: float | None = None, jobs: int | None = None,
               verbose: bool = True, sigma_toward_initial: bool | None = None,
-              quiet: bool = True, seed: int = DEFAULT_SEED, seeds: int = 1) -> list[Metrics]:
-    """Run the study's controllers (in parallel processes), write CSVs, metrics and figures.
+              quiet: bool = True, seed: int = DEFAULT_SEED, seeds: int = 1,
+              sections: int = 1) -> list[Metrics]:
+    """Run the study's controllers (in parallel processes), write CSVs, metrics and figures,
+    for an arm of ``sections`` sections (the FMU family ``<Name>_<n>s``; MODEL.md: the
+    study's settings per actuator, the task scaled to the arm).
 
     Everything is checked before the first run (controllers, step, stop time, ``jobs``, the
     seeds, a writable ``out``, the FMUs: ``fmu_dir`` as ``--fmus``, :func:`fmu_folder`).
@@ -369,7 +392,8 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     for c in chosen:
         scenarios.check_controller(s, c)
         if verbose:
-            for line in scenarios.unconnected_inputs(scenarios.system(number, c, step=step)):
+            for line in scenarios.unconnected_inputs(scenarios.system(number, c, step=step,
+                                                                      sections=sections)):
                 print(f"warning: {line}", file=sys.stderr)
     check_times(0.0, s.stop_time if stop is None else stop, step)
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
@@ -377,14 +401,15 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     seed_range = seeding.seed_list(seed, seeds)
     out = check_folder(out)
     systems = [scenarios.system(number, c, step=step, seed=seed,
-                                sigma_toward_initial=sigma_toward_initial) for c in chosen]
-    fmu_dir = fmu_folder(fmu_dir, models(*systems), quiet=quiet)
+                                sigma_toward_initial=sigma_toward_initial, sections=sections)
+               for c in chosen]
+    fmu_dir = fmu_folder(fmu_dir, models(*systems), quiet=quiet, sections=(sections,))
     noisy = [c for c, system in zip(chosen, systems) if scenarios.noise_seeded(system)]
     over_seeds = noisy if len(seed_range) > 1 else []  # the controllers run over the seeds
-    tasks = [Task(number, c, str(fmu_dir), step, stop, str(out), sigma_toward_initial, seed)
-             for c in chosen]
-    tasks += [Task(number, c, str(fmu_dir), step, stop, None, sigma_toward_initial, k)
-              for k in seed_range[1:] for c in over_seeds]
+    tasks = [Task(number, c, str(fmu_dir), step, stop, str(out), sigma_toward_initial, seed,
+                  sections) for c in chosen]
+    tasks += [Task(number, c, str(fmu_dir), step, stop, None, sigma_toward_initial, k,
+                   sections) for k in seed_range[1:] for c in over_seeds]
     jobs = jobs or min(len(tasks), os.cpu_count() or 1)
     generation = f"{time.strftime('%Y-%m-%dT%H:%M:%S')}-{os.getpid()}"
     record = read_json(out / RUNS_FILE)
@@ -399,6 +424,7 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
             seed_record[key] = {"generation": generation, "seeds": {
                 str(k): {"status": "running"} for k in seed_range}}
     record["generation"] = generation
+    record["sections"] = sections
     write_metrics(out / "metrics.csv", [], drop=[(number, c) for c in chosen])
     seeding.write_seed_metrics(out, [], drop=[(number, c) for c in chosen])
     write_json(out / RUNS_FILE, record)
@@ -446,7 +472,7 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
     if traces and not interrupted:
         from cosim.studies.figures import study_figures
 
-        study_figures(number, s.title, traces, out)
+        study_figures(number, s.title, traces, out, sections)
         record.setdefault("figures", {})[f"study{number}"] = {
             "generation": generation, "controllers": list(traces)}
     write_json(out / RUNS_FILE, record)
@@ -536,8 +562,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop", type=cliargs.positive, default=None,
                         help="stop time, s (default 10)")
     cliargs.add_fmus(parser, "the studies' FMUs")
+    cliargs.add_sections(parser)
     parser.add_argument("--jobs", type=cliargs.count, default=None, help="parallel processes")
     parser.add_argument("--no-report", action="store_true", help="skip the claims report")
+    parser.add_argument("--baseline", default=None, metavar="DIR",
+                        help="with --sections N > 1: a folder of the one-section arm's runs of "
+                             "the same studies to set beside (default: run them into "
+                             "OUT/one_section)")
     parser.add_argument("--sigma-toward-initial", action="store_true",
                         help="variant: sigma modification leaks toward the initial estimates "
                              "instead of toward 0 (the paper's)")
@@ -572,13 +603,24 @@ def run(args) -> int:
             unknown = [c for c in controllers if c not in known]
             if unknown:
                 raise ValueError(f"no study has the controller {unknown[0]!r}")
+        if args.baseline is not None:
+            if args.sections == 1:
+                raise ValueError("--baseline sets one-section runs beside those of an arm of "
+                                 "several sections: give --sections N > 1 with it")
+            if not (Path(args.baseline) / "metrics.csv").is_file():
+                raise ValueError(f"--baseline {args.baseline}: no metrics.csv there (the "
+                                 "folder of a 'softarm study' run of one section)")
         seeds = args.seeds or (ALL_SEEDS if args.number == "all" else 1)
         seed_list(args.seed, seeds)
         check_folder(args.out)
         # checked (or built) once, before any run
-        fmu_dir = fmu_folder(args.fmus, models(*(scenarios.system(n, c) for n in numbers
+        # the arm's family and, for the one-section runs set beside it, the paper's
+        families = (args.sections,) if args.sections == 1 or args.baseline else (
+            args.sections, 1)
+        fmu_dir = fmu_folder(args.fmus, models(*(scenarios.system(n, c, sections=k)
+                                                 for k in families for n in numbers
                                                  for c in scenarios.study(n).controllers)),
-                             quiet=args.quiet)
+                             quiet=args.quiet, sections=families)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -586,19 +628,27 @@ def run(args) -> int:
     runs = [(n, Path(args.out), [c for c in controllers
                                  if c in scenarios.study_controllers(scenarios.study(n))]
              if controllers else None, args.jobs,
-             True if args.sigma_toward_initial else None, seeds) for n in numbers]
+             True if args.sigma_toward_initial else None, seeds, args.sections)
+            for n in numbers]
+    if args.sections > 1 and args.baseline is None:
+        # the one-section arm's runs the report sets beside (one seed, no variant)
+        from cosim.studies.report import BASELINE_DIR
+
+        runs += [(n, Path(args.out) / BASELINE_DIR, chosen, jobs, variant, 1, 1)
+                 for n, _, chosen, jobs, variant, _, _ in list(runs)]
     if 4 in numbers and not args.sigma_toward_initial and (
             controllers is None or "adaptive_sigma" in controllers):
         # the documented variant of the claims report (MODEL.md: sigma toward theta_0), at
         # the seed of the study's runs (one seed: it is compared with the run at that seed)
-        runs.append((4, Path(args.out) / VARIANT_DIR, ["adaptive_sigma"], 1, True, 1))
-    for n, out, chosen, jobs, variant, k in runs:
+        runs.append((4, Path(args.out) / VARIANT_DIR, ["adaptive_sigma"], 1, True, 1,
+                     args.sections))
+    for n, out, chosen, jobs, variant, k, sections in runs:
         if chosen == []:
             continue
         try:
             run_study(n, out, step=args.step, controllers=chosen, fmu_dir=fmu_dir,
                       stop=args.stop, jobs=jobs, sigma_toward_initial=variant,
-                      quiet=args.quiet, seed=args.seed, seeds=k)
+                      quiet=args.quiet, seed=args.seed, seeds=k, sections=sections)
         except Interrupted as exc:
             print(str(exc), file=sys.stderr)
             status = 130
@@ -610,11 +660,21 @@ def run(args) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
     if not args.no_report and (Path(args.out) / "metrics.csv").is_file():
-        from cosim.studies.report import write_report
+        from cosim.studies.report import BASELINE_DIR, write_report
 
+        if args.baseline is not None:  # the folder named: its metrics beside these
+            _link_baseline(Path(args.baseline), Path(args.out) / BASELINE_DIR)
         path = write_report(Path(args.out))
         print(f"claims report: {path}")
     return status
+
+
+def _link_baseline(baseline: Path, target: Path) -> None:
+    """Copy the one-section metrics of ``--baseline`` where the report reads them."""
+    import shutil
+
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(baseline / "metrics.csv", target / "metrics.csv")
 
 
 def _study_number(text: str) -> int:

@@ -3,6 +3,11 @@
 ``write_report(out)`` reads ``out/metrics.csv`` (and the per-run CSVs for the overshoot) and
 writes ``out/claims.md``: each claim with the numbers and a verdict, holds / partly / does
 not hold. The verdict rules are stated in the report; the defaults are never tuned to pass.
+
+For an arm of n > 1 sections (runs.json's ``sections``) the same checks are new results, not
+the paper's; the report says so, quotes the largest stable communication step of the linear
+analysis for n sections, and sets the metrics beside those of the one-section arm
+(``out/one_section/``, which ``softarm study --sections n`` runs or ``--baseline`` names).
 """
 
 from __future__ import annotations
@@ -147,6 +152,11 @@ CLAIMS = (
 )
 
 
+def sections_of(out: Path) -> int:
+    """The number of sections the study folder's runs are of (runs.json; 1 if unrecorded)."""
+    return int(read_json(Path(out) / RUNS_FILE).get("sections", 1))
+
+
 def claims(out: Path) -> list[tuple[str, str, str | None, list[str]]]:
     """(claim, verdict, over seeds, evidence lines) for every study present in metrics.csv;
     "over seeds" (:func:`over_seeds_text`) says on how many of the seeds of metrics_seeds.csv
@@ -161,7 +171,8 @@ def claims(out: Path) -> list[tuple[str, str, str | None, list[str]]]:
         checks, evidence = claim.evaluate(
             m, lambda c, n=claim.study: _overshoot(out, n, c))
         if claim.study == 4:
-            evidence += _sampled_stability_line() + _variant_lines(out, m)
+            evidence += _sampled_stability_line(sections=sections_of(out)) + \
+                _variant_lines(out, m)
         over = claim_over_seeds(claim, seed_rows)
         found.append((claim.text, _verdict(list(checks.values())),
                       None if over is None else over_seeds_text(over), evidence))
@@ -241,16 +252,18 @@ def over_seeds_lines(entry: dict) -> list[str]:
             for over in entry["claims"]]
 
 
-def _sampled_stability_line(controller: str = "adaptive_sigma") -> list[str]:
-    """The linear analysis' largest stable communication step of a study-4 loop."""
+def _sampled_stability_line(controller: str = "adaptive_sigma", study: int = 4,
+                            sections: int = 1) -> list[str]:
+    """The linear analysis' largest stable communication step of a study's loop."""
+    arm = "" if sections == 1 else f" --sections {sections}"
     try:
         from cosim.analysis.stability import analyse
 
-        limit = analyse(4, controller).max_stable_step()
+        limit = analyse(study, controller, sections=sections).max_stable_step()
     except Exception as exc:  # the report still stands without this line
-        return [f"(sampled-data analysis of {controller} unavailable: {exc})"]
-    return [f"linear sampled-data analysis (`softarm stability --study 4 --controller "
-            f"{controller}`): largest stable communication step {1e3 * limit:.2f} ms under "
+        return [f"(sampled-data analysis of {controller}{arm} unavailable: {exc})"]
+    return [f"linear sampled-data analysis (`softarm stability --study {study} --controller "
+            f"{controller}{arm}`): largest stable communication step {1e3 * limit:.2f} ms under "
             "feedthrough ordering; the 1 ms run is "
             + ("beyond it: what chatters is a limit cycle bounded by the saturation"
                if limit < 1e-3 else "within it")]
@@ -340,9 +353,50 @@ def seed_statement(out: Path) -> list[str]:
     return [("Noise seed: " + "; ".join(parts) + ".")] if parts else []
 
 
+#: where ``softarm study --sections n`` puts the one-section arm's runs it compares with
+BASELINE_DIR = "one_section"
+#: the metrics set side by side for n sections and one
+COMPARED = (("rms_steady_m", "steady RMS (mm)", 1e3, 3), ("rms_transient_m",
+            "transient RMS (mm)", 1e3, 2), ("saturated_fraction", "saturated (%)", 100.0, 1),
+            ("chattering_N", "chattering (N)", 1.0, 3))
+
+
+def comparison_lines(out: Path, baseline: Path, sections: int) -> list[str]:
+    """The side-by-side table of the n-section runs (``out``) and the one-section runs
+    (``baseline``): per study and controller, each metric of :data:`COMPARED`."""
+    mine = read_metrics(Path(out) / "metrics.csv")
+    theirs = {(int(r["study"]), r["controller"]): r
+              for r in read_metrics(Path(baseline) / "metrics.csv")}
+    header = ["study", "controller"] + [f"{label}: 1 / {sections} sections"
+                                        for _, label, _, _ in COMPARED]
+    lines = [f"## One section and {sections} sections side by side", "",
+             f"The same studies, settings and seed on the paper's one-section arm (`{baseline}`)"
+             f" and on {sections} sections (the task scaled to the arm's length, MODEL.md). "
+             "Metrics of the true tip, in each arm's own task.", "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in mine:
+        one = theirs.get((int(r["study"]), r["controller"]))
+        cells = [r["study"], LABELS.get(r["controller"], r["controller"])]
+        for key, _, scale, decimals in COMPARED:
+            mine_value = float(r[key]) * scale
+            one_value = "-" if one is None else f"{float(one[key]) * scale:.{decimals}f}"
+            cells.append(f"{one_value} / {mine_value:.{decimals}f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def write_report(out: Path) -> Path:
     out = Path(out)
-    lines = ["# The paper's claims, checked", "",
+    sections = sections_of(out)
+    arm = ("" if sections == 1 else
+           f" on an arm of {sections} sections (new results, not the paper's)")
+    lines = [f"# The paper's claims, checked{arm}", "",
+             *([] if sections == 1 else [
+                 f"The paper studies one section; these are the same checks on {sections} "
+                 "chained sections (MODEL.md, \"Arms of several sections\": every section the "
+                 "paper's, the task scaled by the arm's length, the studies' settings per "
+                 "actuator). Nothing was tuned for them: where a verdict differs from the "
+                 "one-section arm's, it is what was measured.", ""]),
              "Measured by `softarm study` with the defaults of MODEL.md (1 ms communication "
              "step, feedthrough ordering, 10 s runs; steady state = 2-10 s; plant and "
              f"observer integrated by ROS34PW2 under error control at rtol {DEFAULT_RTOL:g}, "
@@ -364,6 +418,9 @@ def write_report(out: Path) -> Path:
                   "min and max over the seeds of every metric the noise drives.", "",
                   "| " + " | ".join(SPREAD_HEADER) + " |", "|" + "---|" * len(SPREAD_HEADER)]
         lines += ["| " + " | ".join(r) + " |" for r in spread_rows(entry)] + [""]
+    baseline = out / BASELINE_DIR
+    if sections > 1 and (baseline / "metrics.csv").is_file():
+        lines += comparison_lines(out, baseline, sections)
     with open(out / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     if rows:
