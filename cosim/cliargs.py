@@ -87,15 +87,16 @@ def add_fmus(parser: argparse.ArgumentParser, needed: str = "the FMUs it runs") 
     parser.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
 
 
-def fmus_or_exit(args: argparse.Namespace, needed: Iterable[str]) -> Path:
-    """The FMU folder of ``args.fmus`` (:func:`cosim.runtime.fmudir.fmu_folder`) for a
-    ``python -m`` tool's main: a missing folder or FMU ends it with one line and exit code 2,
-    a failed build with one line and exit code 1 (as ``softarm`` does)."""
+def fmus_or_exit(args: argparse.Namespace, needed: Iterable[str], sections: int = 1) -> Path:
+    """The FMU folder of ``args.fmus`` (:func:`cosim.runtime.fmudir.fmu_folder`; the
+    family for ``sections`` built on demand) for a ``python -m`` tool's main: a missing
+    folder or FMU ends it with one line and exit code 2, a failed build with one line and
+    exit code 1 (as ``softarm`` does)."""
     from cosim.runtime.build import BuildError, one_line
     from cosim.runtime.fmudir import FmuFolderError, fmu_folder
 
     try:
-        return fmu_folder(args.fmus, needed, quiet=args.quiet)
+        return fmu_folder(args.fmus, needed, quiet=args.quiet, sections=(sections,))
     except FmuFolderError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -105,4 +106,4 @@ def fmus_or_exit(args: argparse.Namespace, needed: Iterable[str]) -> Path:
 
 
 __all__ = ["Parser", "number", "positive", "finite", "count", "seed", "add_fmus",
-           "fmus_or_exit"]
+           "add_sections", "fmus_or_exit"]

@@ -47,11 +47,14 @@ def project_models(sections: int = 1) -> list[str]:
 def fmu_folder(value: str | os.PathLike | None, needed: Iterable[str] = (),
                quiet: bool = False, sections: Iterable[int] = (1,)) -> Path:
     """The folder of FMUs for ``--fmus value`` (None: the default, where the families for
-    ``sections`` are built on demand), as an absolute path; FmuFolderError when ``value`` is
-    no folder or lacks one of ``needed`` (model names, ``<name>.fmu``)."""
+    ``sections`` and for the ``needed`` models (``SoftArmPlant_2s``: two sections) are
+    built on demand), as an absolute path; FmuFolderError when ``value`` is no folder or
+    lacks one of ``needed`` (model names, ``<name>.fmu``)."""
     if value is None:
         folder = Path(DEFAULT).absolute()
-        for n in dict.fromkeys(sections):
+        needed = list(needed)
+        families = [*sections, *(build.family_of(Path(m).stem)[1] for m in needed)]
+        for n in dict.fromkeys(families):
             stale = build.stale_scripts(folder, registry.user_scripts(), n)  # users' too
             if stale:
                 family = "" if n == 1 else f" for {n} sections"

@@ -7,7 +7,10 @@ and observer FMUs (``scenarios.with_integration``): the old fixed ROS2 step, the
 both tolerances tightened tenfold. A cell is converged when tightening moves its steady RMS by
 less than ``TOLERANCE_CHANGE`` (0.5 %).
 
-    python -m cosim.studies.convergence [--fmus DIR] [--stop T] [--studies 1,2,3,4] [--json]
+    python -m cosim.studies.convergence [--fmus DIR] [--stop T] [--studies 1,2,3,4]
+                                        [--sections N] [--json]
+
+``--sections N``: the studies on an arm of N sections (the FMU family ``<Name>_<N>s``).
 """
 
 from __future__ import annotations
@@ -47,13 +50,16 @@ class Cell:
     setting: str
     rms_steady_m: float
     cpu_s: float
+    sections: int = 1
 
 
 def steady_rms(number: int, controller: str, fmu_dir: str, stop: float | None = None,
-               **settings: float | int) -> tuple[float, float]:
-    """(steady RMS tip error (m) of one study cell under the integration ``settings``,
-    CPU seconds); the steady window starts at ``studies.TRANSIENT_END``."""
-    system = scenarios.with_integration(scenarios.system(number, controller), **settings)
+               sections: int = 1, **settings: float | int) -> tuple[float, float]:
+    """(steady RMS tip error (m) of one study cell of an arm of ``sections`` under the
+    integration ``settings``, CPU seconds); the steady window starts at
+    ``studies.TRANSIENT_END``."""
+    system = scenarios.with_integration(scenarios.system(number, controller,
+                                                         sections=sections), **settings)
     start = time.process_time()
     result = Master(system, fmu_dir, progress=False).run(stop_time=stop)
     t = result.table(["time"])[:, 0]
@@ -74,9 +80,10 @@ def parse_setting(text: str) -> dict[str, float | int]:
 
 
 def _cell(args) -> Cell:
-    number, controller, setting, fmu_dir, stop = args
-    rms, cpu = steady_rms(number, controller, fmu_dir, stop, **parse_setting(setting))
-    return Cell(number, controller, setting, rms, cpu)
+    number, controller, setting, fmu_dir, stop, sections = args
+    rms, cpu = steady_rms(number, controller, fmu_dir, stop, sections,
+                          **parse_setting(setting))
+    return Cell(number, controller, setting, rms, cpu, sections)
 
 
 def cells(studies: Iterable[int]) -> list[tuple[int, str]]:
@@ -84,8 +91,8 @@ def cells(studies: Iterable[int]) -> list[tuple[int, str]]:
 
 
 def run(fmu_dir: str, studies: Iterable[int], stop: float | None, settings: Iterable[str],
-        workers: int = 2) -> list[Cell]:
-    jobs = [(n, c, s, fmu_dir, stop) for n, c in cells(studies) for s in settings]
+        workers: int = 2, sections: int = 1) -> list[Cell]:
+    jobs = [(n, c, s, fmu_dir, stop, sections) for n, c in cells(studies) for s in settings]
     with ProcessPoolExecutor(workers) as pool:
         return list(pool.map(_cell, jobs))
 
@@ -117,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m cosim.studies.convergence",
                                      description=__doc__)
     cliargs.add_fmus(parser, "every project FMU")
+    cliargs.add_sections(parser)
     parser.add_argument("--stop", type=float, default=None, help="horizon, s (study's: 10)")
     parser.add_argument("--studies", default="1,2,3,4")
     parser.add_argument("--settings", default=",".join(SETTINGS))
@@ -124,9 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     with contextlib.redirect_stdout(sys.stderr):  # build messages stay out of --json
-        fmu_dir = str(cliargs.fmus_or_exit(args, project_models()))
+        fmu_dir = str(cliargs.fmus_or_exit(args, project_models(args.sections),
+                                           sections=args.sections))
     results = run(fmu_dir, [int(s) for s in args.studies.split(",")], args.stop,
-                  args.settings.split(","), args.workers)
+                  args.settings.split(","), args.workers, args.sections)
     if args.json:
         json.dump([asdict(r) for r in results], sys.stdout, indent=1)
     else:

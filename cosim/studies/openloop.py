@@ -1,8 +1,11 @@
-"""Open-loop run of the plant FMU: ``softarm openloop [--out DIR]``.
+"""Open-loop run of the plant FMU: ``softarm openloop [--out DIR] [--sections N]``.
 
-The arm starts at rest at the paper's initial tip and receives a staircase of actuator
-forces (N); the FMU is stepped through fmpy at 1 ms. Writes ``openloop.csv`` (time, tau, q,
-qd, h, tip) and ``openloop.png``.
+The arm starts at rest at the paper's initial tip (for N sections, scaled to the arm's
+length) and receives a staircase of actuator forces (N), each section the one-section
+staircase; the FMU is stepped through fmpy at 1 ms. Writes ``openloop.csv`` (time, tau, q,
+qd, h, tip) and ``openloop.png``. MODEL.md: three default sections are statically unstable
+under gravity at their start, so that arm sags away from it open loop (the physics of the
+defaults, not a failure).
 """
 
 from __future__ import annotations
@@ -15,12 +18,21 @@ from pathlib import Path
 import numpy as np
 
 from cosim import cliargs
+from cosim.runtime.build import family_name
 from cosim.runtime.fmu import FmuInstance
 from cosim.runtime.fmudir import fmu_folder
 from cosim.runtime.outputs import OutputError, check_folder, save_figure, write_atomic
 
-SIGNALS = [f"{n}[{i}]" for n in ("q", "qd", "h", "tip") for i in (1, 2, 3)]
-TAU = ["tau[1]", "tau[2]", "tau[3]"]
+
+def signals(sections: int = 1) -> tuple[list[str], list[str]]:
+    """(the forces' names, the recorded outputs' names) of the plant of ``sections``."""
+    N = 3 * sections
+    actuators = [f"{n}[{i}]" for n in ("q", "qd", "h") for i in range(1, N + 1)]
+    return [f"tau[{i}]" for i in range(1, N + 1)], actuators + ["tip[1]", "tip[2]", "tip[3]"]
+
+
+SIGNALS = signals()[1]
+TAU = signals()[0]
 
 
 def force_profile(t: float) -> list[float]:
@@ -35,25 +47,27 @@ def force_profile(t: float) -> list[float]:
     return base
 
 
-def simulate(fmu_dir: Path, stop: float = 2.0, step: float = 1e-3) -> tuple[list[str], np.ndarray]:
-    plant = FmuInstance(fmu_dir / "SoftArmPlant.fmu", "plant")
+def simulate(fmu_dir: Path, stop: float = 2.0, step: float = 1e-3,
+             sections: int = 1) -> tuple[list[str], np.ndarray]:
+    tau_names, outputs = signals(sections)
+    plant = FmuInstance(fmu_dir / f"{family_name('SoftArmPlant', sections)}.fmu", "plant")
     try:
         plant.fmu.setupExperiment(startTime=0.0, stopTime=stop)
         plant.fmu.enterInitializationMode()
         plant.fmu.exitInitializationMode()
-        tau_refs, out_refs = plant.refs(TAU), plant.refs(SIGNALS)
+        tau_refs, out_refs = plant.refs(tau_names), plant.refs(outputs)
         rows = []
         n = int(round(stop / step))
         for k in range(n + 1):
             t = k * step
-            tau = force_profile(t)
+            tau = force_profile(t) * sections
             plant.fmu.setReal(tau_refs, tau)
             rows.append([t, *tau, *plant.fmu.getReal(out_refs)])
             if k < n:
                 plant.fmu.doStep(t, step)
     finally:
         plant.close()
-    return ["time", *[f"plant.{n}" for n in TAU + SIGNALS]], np.array(rows)
+    return ["time", *[f"plant.{n}" for n in tau_names + outputs]], np.array(rows)
 
 
 def plot(columns: list[str], data: np.ndarray, path: Path) -> None:
@@ -64,9 +78,11 @@ def plot(columns: list[str], data: np.ndarray, path: Path) -> None:
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     t = data[:, 0]
-    for i in (1, 2, 3):
+    N = sum(1 for c in columns if c.startswith("plant.tau["))
+    for i in range(1, N + 1):
         axes[0].plot(t, data[:, columns.index(f"plant.tau[{i}]")], label=f"tau[{i}]")
         axes[1].plot(t, 1e3 * data[:, columns.index(f"plant.q[{i}]")], label=f"q[{i}]")
+    for i in (1, 2, 3):
         axes[2].plot(t, 1e3 * data[:, columns.index(f"plant.tip[{i}]")],
                      label=f"tip[{i}] ({'xyz'[i - 1]})")
     for ax, label in zip(axes, ("force (N)", "actuator length change (mm)", "tip (mm)")):
@@ -74,7 +90,8 @@ def plot(columns: list[str], data: np.ndarray, path: Path) -> None:
         ax.legend(loc="best", fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
-    fig.suptitle("SoftArmPlant FMU, open loop (fmpy, 1 ms steps)")
+    arm = "" if N == 3 else f", {N // 3} sections"
+    fig.suptitle(f"SoftArmPlant FMU, open loop (fmpy, 1 ms steps{arm})")
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)
@@ -87,8 +104,9 @@ def run(args) -> int:
     except OutputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    fmu_dir = fmu_folder(args.fmus, ["SoftArmPlant"], quiet=args.quiet)
-    columns, data = simulate(fmu_dir, stop=args.stop)
+    model = family_name("SoftArmPlant", args.sections)
+    fmu_dir = fmu_folder(args.fmus, [model], quiet=args.quiet, sections=(args.sections,))
+    columns, data = simulate(fmu_dir, stop=args.stop, sections=args.sections)
 
     def write(f):
         writer = csv.writer(f)
@@ -103,5 +121,6 @@ def run(args) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out", help="output folder (default: out)")
-    cliargs.add_fmus(parser, "SoftArmPlant.fmu")
+    cliargs.add_fmus(parser, "SoftArmPlant.fmu (SoftArmPlant_<N>s.fmu with --sections N)")
+    cliargs.add_sections(parser)
     parser.add_argument("--stop", type=cliargs.positive, default=2.0, help="stop time, s")
