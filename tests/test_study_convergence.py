@@ -32,3 +32,24 @@ def test_the_old_fixed_step_was_not_converged(cells):
     for controller in ("pdfl", "passivity"):
         fixed, tight = cells[1, controller, "ros2_fixed_1ms"], cells[1, controller, "tight"]
         assert abs(fixed / tight - 1) > 0.10, (controller, fixed, tight)
+
+
+@pytest.fixture(scope="module")
+def two_section_cells(tmp_path_factory):
+    """The same check on an arm of two sections (issue #19: the 10 s table at the defaults
+    moved no steady RMS by more than 0.30 %)."""
+    from cosim.runtime.build import build_all
+
+    fmus = tmp_path_factory.mktemp("fmus_2s")
+    build_all(fmus, sections=2, verbose=False)
+    results = convergence.run(str(fmus), [1, 2, 3, 4], STOP, ["default", "tight"], workers=2,
+                              sections=2)
+    return {(r.study, r.controller, r.setting): r.rms_steady_m for r in results}
+
+
+@pytest.mark.parametrize("number, controller", convergence.cells([1, 2, 3, 4]))
+def test_two_section_steady_rms_is_converged_at_the_default_tolerances(
+        two_section_cells, number, controller):
+    default = two_section_cells[number, controller, "default"]
+    tight = two_section_cells[number, controller, "tight"]
+    assert abs(default / tight - 1) < convergence.TOLERANCE_CHANGE, (default, tight)
