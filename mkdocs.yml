@@ -60,6 +60,7 @@ nav:
   - Using the FMUs in other tools: hosts.md
   - The master and SSP: master.md
   - The studies and claims: studies.md
+  - Arms of several sections: sections.md
   - Stability: stability.md
   - Robustness campaigns: campaigns.md
   - Performance: performance.md
