@@ -73,20 +73,8 @@ class HighGainObserver:
                  max_step: float = 1e-3, q0=None, qd0=None, method: int = METHOD_ROS34PW2,
                  rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
                  kernels=None) -> None:
-        default_g1, default_g2 = gains_from_eps(DEFAULT_EPS)
-        self.g1 = default_g1 if g1 is None else float(g1)
-        self.g2 = default_g2 if g2 is None else float(g2)
-        for name in ("g1", "g2"):
-            BOUNDS[name].check(name, getattr(self, name))
-        check_integration_settings(method, rtol, atol, max_step)
+        self._settings(g1, g2, use_hysteresis, max_step, method, rtol, atol, q0, qd0, 3)
         self.model = ArmDynamics(model_params or ArmParameters(hysteresis=False))
-        self.use_hysteresis = bool(use_hysteresis)
-        self.max_step, self.method, self.rtol, self.atol = max_step, method, rtol, atol
-        self.h_next = max_step
-        self.steps_accepted = self.steps_rejected = 0  # diagnostics (not part of the state)
-        q0 = np.zeros(3) if q0 is None else np.asarray(q0, float)
-        qd0 = np.zeros(3) if qd0 is None else np.asarray(qd0, float)
-        self.x_hat = np.concatenate([q0, qd0])
         p = self.model.params
         self._K, self._D = p.K.tolist(), p.D.tolist()
         self.kernels = kernels
@@ -96,6 +84,24 @@ class HighGainObserver:
             self._inputs = np.zeros(12)
             self._inputs[9:] = self.g1, self.g2, 1.0 if self.use_hysteresis else 0.0
             self._x, self._stats = np.empty(6), np.empty(3)
+
+    def _settings(self, g1, g2, use_hysteresis, max_step, method, rtol, atol, q0, qd0,
+                  actuators: int) -> None:
+        """The gains (checked), the integration settings (checked) and the initial
+        estimate of ``actuators`` actuators: what every observer sets up alike."""
+        default_g1, default_g2 = gains_from_eps(DEFAULT_EPS)
+        self.g1 = default_g1 if g1 is None else float(g1)
+        self.g2 = default_g2 if g2 is None else float(g2)
+        for name in ("g1", "g2"):
+            BOUNDS[name].check(name, getattr(self, name))
+        check_integration_settings(method, rtol, atol, max_step)
+        self.use_hysteresis = bool(use_hysteresis)
+        self.max_step, self.method, self.rtol, self.atol = max_step, method, rtol, atol
+        self.h_next = max_step
+        self.steps_accepted = self.steps_rejected = 0  # diagnostics (not part of the state)
+        q0 = np.zeros(actuators) if q0 is None else np.asarray(q0, float)
+        qd0 = np.zeros(actuators) if qd0 is None else np.asarray(qd0, float)
+        self.x_hat = np.concatenate([q0, qd0])
 
     @property
     def q_hat(self) -> np.ndarray:
@@ -235,21 +241,9 @@ class SectionedObserver(HighGainObserver):
                  max_step: float = 1e-3, q0=None, qd0=None, method: int = METHOD_ROS34PW2,
                  rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
                  kernels=None) -> None:
-        default_g1, default_g2 = gains_from_eps(DEFAULT_EPS)
-        self.g1 = default_g1 if g1 is None else float(g1)
-        self.g2 = default_g2 if g2 is None else float(g2)
-        for name in ("g1", "g2"):
-            BOUNDS[name].check(name, getattr(self, name))
-        check_integration_settings(method, rtol, atol, max_step)
-        self.arm = model_params
         N = 3 * model_params.n
-        self.use_hysteresis = bool(use_hysteresis)
-        self.max_step, self.method, self.rtol, self.atol = max_step, method, rtol, atol
-        self.h_next = max_step
-        self.steps_accepted = self.steps_rejected = 0
-        q0 = np.zeros(N) if q0 is None else np.asarray(q0, float)
-        qd0 = np.zeros(N) if qd0 is None else np.asarray(qd0, float)
-        self.x_hat = np.concatenate([q0, qd0])
+        self._settings(g1, g2, use_hysteresis, max_step, method, rtol, atol, q0, qd0, N)
+        self.arm = model_params
         self.kernels = kernels
         self._module = kernels if kernels is not None else plain_kernels()
         self.model = ChainDynamics(model_params, self._module)
