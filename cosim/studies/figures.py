@@ -1,7 +1,8 @@
 """Figures of a study, mirroring the paper's: tracking, 3-D path, control effort, L2 error.
 
 ``traces[controller] = (columns, data)`` with the columns time, plant.tip[1..3],
-trajectory.tip_d[1..3], controller.tau[1..3], tip_error (signal names as everywhere else).
+trajectory.tip_d[1..3], controller.tau[1..3n], plant.q[1..3n], tip_error (signal names as
+everywhere else; :func:`cosim.studies.paper.trace_columns`).
 """
 
 from __future__ import annotations
@@ -70,30 +71,8 @@ def study_figures(number: int, title: str, traces: dict, out: Path,
     ax.set_title(f"Study {number}: tip paths")
     paths.append(_save(fig, out / f"study{number}_path3d.png", plt))
 
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharey="row")
-    # the most chattering force first, so that it stays behind the smooth ones
-    by_chatter = sorted(traces.items(), key=lambda kv: -float(np.std(np.diff(
-        np.column_stack([_get(kv[1], f"controller.tau[{i}]") for i in (1, 2, 3)]), axis=0))))
-    colours = {c: f"C{k}" for k, c in enumerate(traces)}
-    for i in range(3):
-        for col, (lo, hi) in enumerate(((0.0, 0.3), (t[0], t[-1]))):
-            ax = axes[i, col]
-            for controller, trace in by_chatter:
-                tt = _get(trace, "time")
-                keep = (tt >= lo) & (tt <= hi)
-                ax.plot(tt[keep], _get(trace, f"controller.tau[{i + 1}]")[keep], lw=0.8,
-                        color=colours[controller], label=LABELS.get(controller, controller))
-            ax.grid(alpha=0.3)
-            if col == 0:
-                ax.set_ylabel(f"tau[{i + 1}] (N)")
-    axes[0, 0].set_title("transient (0-0.3 s)")
-    axes[0, 1].set_title("whole run")
-    axes[0, 1].legend(fontsize=8, loc="upper right")
-    axes[-1, 0].set_xlabel("time (s)")
-    axes[-1, 1].set_xlabel("time (s)")
-    fig.suptitle(f"Study {number}: control effort")
-    fig.tight_layout()
-    paths.append(_save(fig, out / f"study{number}_effort.png", plt))
+    paths.append(_save(effort_figure(number, traces, sections), out / f"study{number}_effort.png",
+                       plt))
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for controller, trace in traces.items():
@@ -107,6 +86,44 @@ def study_figures(number: int, title: str, traces: dict, out: Path,
     fig.tight_layout()
     paths.append(_save(fig, out / f"study{number}_error.png", plt))
     return paths
+
+
+def effort_figure(number: int, traces: dict, sections: int = 1):
+    """The actuator forces of every controller: one row per actuator (section k's tau[j],
+    the 3 k actuators of the arm from the base up), the transient (0-0.3 s) on the left and
+    the whole run on the right; the most chattering controller drawn first, behind."""
+    plt = _plt()
+    N = 3 * sections
+    first = next(iter(traces.values()))
+    t = _get(first, "time")
+    fig, axes = plt.subplots(N, 2, figsize=(11, 8 if N == 3 else 2.1 * N + 1.2),
+                             sharey="row", sharex="col", squeeze=False)
+    # the most chattering force first, so that it stays behind the smooth ones
+    by_chatter = sorted(traces.items(), key=lambda kv: -float(np.std(np.diff(
+        np.column_stack([_get(kv[1], f"controller.tau[{i}]") for i in range(1, N + 1)]),
+        axis=0))))
+    colours = {c: f"C{k}" for k, c in enumerate(traces)}
+    for i in range(N):
+        for col, (lo, hi) in enumerate(((0.0, 0.3), (t[0], t[-1]))):
+            ax = axes[i, col]
+            for controller, trace in by_chatter:
+                tt = _get(trace, "time")
+                keep = (tt >= lo) & (tt <= hi)
+                ax.plot(tt[keep], _get(trace, f"controller.tau[{i + 1}]")[keep], lw=0.8,
+                        color=colours[controller], label=LABELS.get(controller, controller))
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(f"tau[{i + 1}] (N)" if sections == 1 else
+                              f"s{i // 3 + 1} tau[{i % 3 + 1}]\n= tau[{i + 1}] (N)")
+    axes[0, 0].set_title("transient (0-0.3 s)")
+    axes[0, 1].set_title("whole run")
+    axes[0, 1].legend(fontsize=8, loc="upper right")
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
+    arm = "" if sections == 1 else f" ({sections} sections, section 1 at the base)"
+    fig.suptitle(f"Study {number}: control effort{arm}")
+    fig.tight_layout()
+    return fig
 
 
 def _save(fig, path: Path, plt) -> Path:
