@@ -1,4 +1,6 @@
-"""Figures of a study, mirroring the paper's: tracking, 3-D path, control effort, L2 error.
+"""Figures of a study, mirroring the paper's: tracking, 3-D path, control effort, L2 error;
+and the pictures of the arm (:mod:`cosim.studies.pictures`): its backbone at a few instants
+and an animation of one run.
 
 ``traces[controller] = (columns, data)`` with the columns time, plant.tip[1..3],
 trajectory.tip_d[1..3], controller.tau[1..3n], plant.q[1..3n], tip_error (signal names as
@@ -12,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.runtime.outputs import save_figure
+from cosim.studies import pictures
 
 LABELS = {"kinematic": "kinematic", "pdfl": "PD+FL", "pdfl_hc": "PD+FL + hyst. comp.",
           "passivity": "passivity", "adaptive": "adaptive passivity",
@@ -85,6 +88,25 @@ def study_figures(number: int, title: str, traces: dict, out: Path,
     ax.set_title(f"Study {number}: time-varying L2 tip error")
     fig.tight_layout()
     paths.append(_save(fig, out / f"study{number}_error.png", plt))
+    return paths
+
+
+def study_pictures(number: int, title: str, traces: dict, out: Path, sections: int = 1,
+                   pictured: str | None = None,
+                   instants: tuple[float, ...] = pictures.DEFAULT_INSTANTS,
+                   fps: float = pictures.DEFAULT_FPS) -> list[Path]:
+    """The pictures of the arm into ``out``, of the run of ``pictured`` (default
+    :func:`pictures.pictured_controller`: the lowest steady RMS): its backbone at
+    ``instants`` (s), ``study<N>_backbone.png``, and the animation of the run at ``fps``
+    frames per simulated second, ``study<N>_<controller>.gif``; their paths."""
+    plt = _plt()
+    out = Path(out)
+    pictured = pictured or pictures.pictured_controller(traces)
+    fig, _ = pictures.backbone_figure(traces[pictured], number, title, pictured, sections,
+                                      instants)
+    paths = [_save(fig, out / f"study{number}_backbone.png", plt)]
+    animation = pictures.backbone_animation(traces[pictured], number, pictured, sections, fps)
+    paths.append(pictures.save_animation(animation, out / f"study{number}_{pictured}.gif"))
     return paths
 
 

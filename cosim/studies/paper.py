@@ -470,11 +470,21 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
 
     summary = write_seed_summary(out)
     if traces and not interrupted:
-        from cosim.studies.figures import study_figures
+        from cosim.studies.figures import study_figures, study_pictures
+        from cosim.studies.pictures import pictured_controller
 
+        drawing = time.perf_counter()
         study_figures(number, s.title, traces, out, sections)
+        picturing = time.perf_counter()
+        pictured = pictured_controller(traces)
+        study_pictures(number, s.title, traces, out, sections, pictured)
+        for c in scenarios.study_controllers(s):  # an earlier generation's animation
+            if c != pictured:
+                (out / f"study{number}_{c}.gif").unlink(missing_ok=True)
         record.setdefault("figures", {})[f"study{number}"] = {
-            "generation": generation, "controllers": list(traces)}
+            "generation": generation, "controllers": list(traces), "pictured": pictured,
+            "figures_s": round(picturing - drawing, 3),
+            "pictures_s": round(time.perf_counter() - picturing, 3)}
     write_json(out / RUNS_FILE, record)
     if interrupted:
         kept = [f"{o.controller} ({o.status}, {o.rows} rows)"
