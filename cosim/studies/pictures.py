@@ -164,6 +164,7 @@ def _equal_3d(ax, points: np.ndarray) -> None:
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_zlim(centre[2] - half, centre[2] + half)
     ax.set_box_aspect((1, 1, 1))
+    ax.locator_params(nbins=5)  # fewer ticks: a 3-D axes' tick labels are most of its drawing
 
 
 def _label(controller: str) -> str:
@@ -240,7 +241,8 @@ def backbone_figure(trace: Trace, number: int, title: str, controller: str,
     times = ", ".join(f"{t:g}" for t in drawn.times)
     fig.suptitle(f"Study {number}: {title} - backbone of {_label(controller)}, "
                  f"{_arm_text(sections)}\nat t = {times} s (light to dark)")
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    # fixed margins: tight_layout would draw the whole figure once more (0.4 of its cost)
+    fig.subplots_adjust(left=0.03, right=0.98, bottom=0.14, top=0.85, wspace=0.22)
     return fig, drawn
 
 
