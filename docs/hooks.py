@@ -17,7 +17,7 @@ from pathlib import Path
 from mkdocs.structure.files import File
 
 FIGURES_MARK = "<!-- study figures -->"
-FIGURE_KINDS = ("tracking", "path3d", "effort", "error")
+FIGURE_KINDS = ("tracking", "path3d", "effort", "error", "backbone")
 
 
 def _fmu_dir() -> Path:

@@ -87,7 +87,7 @@ def test_an_fmu_section_has_one_row_per_variable(built_fmus):
 
 def test_the_studies_page_shows_the_figures_of_the_given_output(site, study_out):
     html = (site / "studies" / "index.html").read_text()
-    for kind in ("tracking", "path3d", "effort", "error"):
+    for kind in ("tracking", "path3d", "effort", "error", "backbone"):
         assert (site / "figures" / f"study1_{kind}.png").read_bytes() == \
             (study_out / f"study1_{kind}.png").read_bytes()
         assert f'src="../figures/study1_{kind}.png"' in html

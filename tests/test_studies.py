@@ -1,6 +1,7 @@
 """The paper's four studies end to end (10 s each, through the FMUs and the master)."""
 
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from cosim.studies import scenarios
 from cosim.studies.paper import METRIC_COLUMNS, run_study
@@ -79,9 +81,14 @@ def test_each_run_csv_holds_every_output_at_every_sample(studies_out):
 
 @pytest.mark.parametrize("number", [1, 2, 3, 4])
 def test_figures_are_written(studies_out, number):
-    for kind in ("tracking", "path3d", "effort", "error"):
+    for kind in ("tracking", "path3d", "effort", "error", "backbone"):
         path = studies_out / f"study{number}_{kind}.png"
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
+    # the animation of the pictured run: 10 s at 10 frames per second, both ends
+    pictured = json.loads((studies_out / "runs.json").read_text())["figures"][
+        f"study{number}"]["pictured"]
+    with Image.open(studies_out / f"study{number}_{pictured}.gif") as gif:
+        assert gif.n_frames == 101
 
 
 def test_claims_report_gives_a_verdict_per_study(studies_out):

@@ -8,7 +8,12 @@ into DIR:
     study<N>_path3d.png         3-D tip paths
     study<N>_effort.png         actuator forces
     study<N>_error.png          time-varying L2 tip error
-    runs.json                   each run's status, generation and noise seed (null: no noise)
+    study<N>_backbone.png       the arm's backbone, every section, at t = 0, 0.25, 0.5, 1, 2, 5,
+                                10 s, with the tip's path (3-D, x-z, x-y), of the controller
+                                with the lowest steady RMS (:mod:`cosim.studies.pictures`)
+    study<N>_<controller>.gif   that run animated: 10 frames per simulated second
+    runs.json                   each run's status, generation and noise seed (null: no noise);
+                                the figures' controllers, the one pictured, the drawing times
 and, with ``--seeds K`` > 1 for a loop with noise, the runs over the seeds S .. S+K-1
 (:mod:`cosim.studies.seeds`): metrics_seeds.csv, metrics_seeds_summary.json.
 
