@@ -32,8 +32,11 @@ DEFAULT_INSTANTS: tuple[float, ...] = (0.0, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0)
 DEFAULT_FPS = 10.0
 #: resolution (dots per inch) of the animation's frames
 ANIMATION_DPI = 100
-#: slices drawn per section (xi = 0 .. 1)
-SLICES = 25
+#: slices drawn per section (xi = 0 .. 1) in the figure and in the animation's small frames
+SLICES, ANIMATION_SLICES = 25, 13
+#: at most this many points of the tip's trail are drawn per frame (the run's samples, thinned
+#: evenly: 10 s at 1 ms is 10001 of them, each projected again in every frame)
+TRAIL_POINTS = 1000
 #: the steady window's start (s) by which :func:`pictured_controller` chooses
 #: (paper.TRANSIENT_END: the metrics' rms_steady_m)
 STEADY_FROM = 2.0
@@ -271,8 +274,10 @@ def backbone_animation(trace: Trace, number: int, controller: str, sections: int
 
     plt = _plt()
     t = column(trace, "time")
-    frames = backbones(trace, frame_times(float(t[0]), float(t[-1]), fps), sections, arm)
+    frames = backbones(trace, frame_times(float(t[0]), float(t[-1]), fps), sections, arm,
+                       ANIMATION_SLICES)
     tip = 1e3 * _vector(trace, "plant.tip", 3)
+    thin = max(1, -(-t.size // TRAIL_POINTS))  # every thin-th sample of the trail
     target = 1e3 * _vector(trace, "trajectory.tip_d", 3)
     fig = plt.figure(figsize=size)
     ax = fig.add_subplot(projection="3d")
@@ -300,7 +305,7 @@ def backbone_animation(trace: Trace, number: int, controller: str, sections: int
             points = 1e3 * frames.positions[i, k]
             lines[k].set_data_3d(*points.T)
             joints[k].set_data_3d(*points[-1:].T)
-        trail.set_data_3d(*tip[:row + 1].T)
+        trail.set_data_3d(*np.vstack([tip[:row:thin], tip[row]]).T)
         goal.set_data_3d(*target[row:row + 1].T)
         stamp.set_text(f"t = {frames.times[i]:5.2f} s")
         return [trail, goal, *lines, *joints, stamp]
@@ -311,19 +316,24 @@ def backbone_animation(trace: Trace, number: int, controller: str, sections: int
 def _canvas_writer():
     """matplotlib's PillowWriter taking each frame from the canvas as it stands (drawn by
     blitting: the still background once, the moving artists per frame) instead of redrawing
-    the whole figure per frame (the 3-D axes' ticks and labels cost ten times the arm)."""
+    the whole figure per frame (the 3-D axes' ticks and labels cost ten times the arm), each
+    frame mapped onto one palette, ``palette`` (the GIF writer's default, a median cut per
+    frame, costs six times the drawing)."""
     from matplotlib.animation import PillowWriter
     from PIL import Image
 
     class CanvasPillowWriter(PillowWriter):
-        def grab_frame(self, **savefig_kwargs) -> None:
+        palette = None  # a "P" image whose palette every frame takes
+
+        def canvas_image(self):
             canvas = self.fig.canvas
             size = canvas.get_width_height(physical=True)
-            frame = Image.frombuffer("RGBA", size, canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
-            # each frame's own palette by the fast octree (the GIF writer's default median
-            # cut costs six times the drawing)
-            self._frames.append(frame.convert("RGB").quantize(
-                256, method=Image.Quantize.FASTOCTREE))
+            return Image.frombuffer("RGBA", size, canvas.buffer_rgba(), "raw", "RGBA", 0,
+                                    1).convert("RGB")
+
+        def grab_frame(self, **savefig_kwargs) -> None:
+            self._frames.append(self.canvas_image().quantize(palette=self.palette,
+                                                             dither=Image.Dither.NONE))
 
     return CanvasPillowWriter
 
@@ -334,6 +344,8 @@ def save_animation(animation: Animation, path: str | Path, dpi: int = ANIMATION_
     GIF); closes its figure."""
     import os
     import tempfile
+
+    from PIL.Image import Quantize
 
     from cosim.studies.figures import _plt
 
@@ -348,7 +360,12 @@ def save_animation(animation: Animation, path: str | Path, dpi: int = ANIMATION_
         with writer.saving(fig, tmp, dpi):
             canvas.draw()  # the still parts (the moving artists are empty until drawn)
             background = canvas.copy_from_bbox(fig.bbox)
-            for i in range(len(animation.frames.rows)):
+            count = len(animation.frames.rows)
+            # the palette of the last frame (every colour there: the whole trail, the arm)
+            for artist in animation.draw(count - 1):
+                fig.draw_artist(artist)
+            writer.palette = writer.canvas_image().quantize(256, method=Quantize.FASTOCTREE)
+            for i in range(count):
                 canvas.restore_region(background)
                 for artist in animation.draw(i):
                     fig.draw_artist(artist)
