@@ -116,7 +116,7 @@ def test_a_study_writes_the_backbone_figure_and_the_animation(two_sections, one_
         first = np.asarray(gif.convert("RGB"))
         gif.seek(FRAMES - 1)
         assert (np.asarray(gif.convert("RGB")) != first).any()
-    assert record["pictures_s"] > 0
+    assert record["pictures_s"] > 0 and record["pictures_error"] is None
 
 
 def test_the_pictured_controller_is_the_lowest_rms_of_the_run(two_sections):

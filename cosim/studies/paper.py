@@ -481,15 +481,21 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
         drawing = time.perf_counter()
         study_figures(number, s.title, traces, out, sections)
         picturing = time.perf_counter()
-        pictured = pictured_controller(traces)
-        study_pictures(number, s.title, traces, out, sections, pictured)
+        pictured, why = pictured_controller(traces), None
+        try:
+            study_pictures(number, s.title, traces, out, sections, pictured)
+        except ValueError as exc:  # an arm outside the model: the runs and figures stand
+            why = str(exc)
+            (out / f"study{number}_backbone.png").unlink(missing_ok=True)
+            print(f"warning: study {number}: no pictures of the arm ({pictured}): {why}",
+                  file=sys.stderr)
         for c in scenarios.study_controllers(s):  # an earlier generation's animation
-            if c != pictured:
+            if c != pictured or why:
                 (out / f"study{number}_{c}.gif").unlink(missing_ok=True)
         record.setdefault("figures", {})[f"study{number}"] = {
             "generation": generation, "controllers": list(traces), "pictured": pictured,
             "figures_s": round(picturing - drawing, 3),
-            "pictures_s": round(time.perf_counter() - picturing, 3)}
+            "pictures_s": round(time.perf_counter() - picturing, 3), "pictures_error": why}
     write_json(out / RUNS_FILE, record)
     if interrupted:
         kept = [f"{o.controller} ({o.status}, {o.rows} rows)"
