@@ -23,7 +23,7 @@ from mkdocs.structure.files import File
 FIGURES_MARK = "<!-- study figures -->"
 RULE_MARK = "<!-- uniform curvature figure -->"
 SECTIONS_MARK = "<!-- sections results -->"
-FIGURE_KINDS = ("tracking", "path3d", "effort", "error")
+FIGURE_KINDS = ("tracking", "path3d", "effort", "error", "backbone")
 
 
 def _fmu_dir() -> Path:

@@ -8,7 +8,12 @@ into DIR:
     study<N>_path3d.png         3-D tip paths
     study<N>_effort.png         actuator forces
     study<N>_error.png          time-varying L2 tip error
-    runs.json                   each run's status, generation and noise seed (null: no noise)
+    study<N>_backbone.png       the arm's backbone, every section, at t = 0, 0.25, 0.5, 1, 2, 5,
+                                10 s, with the tip's path (3-D, x-z, x-y), of the controller
+                                with the lowest steady RMS (:mod:`cosim.studies.pictures`)
+    study<N>_<controller>.gif   that run animated: 10 frames per simulated second
+    runs.json                   each run's status, generation and noise seed (null: no noise);
+                                the figures' controllers, the one pictured, the drawing times
 and, with ``--seeds K`` > 1 for a loop with noise, the runs over the seeds S .. S+K-1
 (:mod:`cosim.studies.seeds`): metrics_seeds.csv, metrics_seeds_summary.json.
 
@@ -470,11 +475,27 @@ def run_study(number: int, out: str | Path, step: float = 1e-3,
 
     summary = write_seed_summary(out)
     if traces and not interrupted:
-        from cosim.studies.figures import study_figures
+        from cosim.studies.figures import study_figures, study_pictures
+        from cosim.studies.pictures import pictured_controller
 
+        drawing = time.perf_counter()
         study_figures(number, s.title, traces, out, sections)
+        picturing = time.perf_counter()
+        pictured, why = pictured_controller(traces), None
+        try:
+            study_pictures(number, s.title, traces, out, sections, pictured)
+        except ValueError as exc:  # an arm outside the model: the runs and figures stand
+            why = str(exc)
+            (out / f"study{number}_backbone.png").unlink(missing_ok=True)
+            print(f"warning: study {number}: no pictures of the arm ({pictured}): {why}",
+                  file=sys.stderr)
+        for c in scenarios.study_controllers(s):  # an earlier generation's animation
+            if c != pictured or why:
+                (out / f"study{number}_{c}.gif").unlink(missing_ok=True)
         record.setdefault("figures", {})[f"study{number}"] = {
-            "generation": generation, "controllers": list(traces)}
+            "generation": generation, "controllers": list(traces), "pictured": pictured,
+            "figures_s": round(picturing - drawing, 3),
+            "pictures_s": round(time.perf_counter() - picturing, 3), "pictures_error": why}
     write_json(out / RUNS_FILE, record)
     if interrupted:
         kept = [f"{o.controller} ({o.status}, {o.rows} rows)"
