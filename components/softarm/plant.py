@@ -315,7 +315,10 @@ class SectionedArmModel:
 
     Args:
         arm: the sections' parameters.
-        max_step, method, rtol, atol: as ``SoftArmModel``.
+        max_step: largest internal step, s (as ``SoftArmModel``).
+        method: ``integrator.METHOD_ROS34PW2`` (default) or ``METHOD_ROS2``.
+        rtol: relative tolerance of the local error per step, dimensionless.
+        atol: absolute tolerance of the local error per step, in each state's own unit.
         kernels: ``softarm.kernels.load()``'s compiled module, or None: ``kernels.plain()``
             runs (``kernels`` stays None, so the FMU attaches no compiled step path).
     """
