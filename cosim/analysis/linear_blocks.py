@@ -9,13 +9,19 @@ objects). The nlsys then calls back into that instance:
     outputs   the slave's ``compute_outputs()`` after its inputs (and state) are written: the
               exact code that answers ``fmi2GetReal`` in the FMU, saturation included;
     states    the right-hand side of the model code the FMU integrates:
-              SoftArmPlant        ``SoftArmModel.derivative`` (q, qd and, with hysteresis, h)
-              HighGainObserver    ``HighGainObserver.derivative``
+              SoftArmPlant        ``SoftArmModel.derivative`` (q, qd and, with hysteresis, h;
+                                  ``SectionedArmModel.derivative`` for n sections)
+              HighGainObserver    ``HighGainObserver.derivative`` (``SectionedObserver``)
               AdaptivePassivity   the generator of the FMU step ``controller.advance``, which is
                                   the exact flow of ``theta' = -sigma theta + c(inputs)`` with the
                                   inputs held; the rate is recovered from one step (see
                                   :func:`_adaptive_rate`), nothing of the law is re-typed
               the others          no state (static laws; the trajectory in hold mode is constant)
+
+Arms of n sections. A family's FMU (``SoftArmPlant_2s``, ...) is the same block with
+``sections = n``: blocks are chosen by block name (``registry.block_name``) and size every
+vector from the slave's ``actuators`` (3n): plant states q, qd, h of 3n actuators, observer
+q_hat, qd_hat, the adaptive estimates theta_hat (6n). One code path serves every n.
 
 Signal names. python-control names are the FMI names with ``[i]`` written ``_i``:
 ``q[1] -> q_1``, ``theta_hat[6] -> theta_hat_6``, scalars unchanged (:func:`pc_name`);
@@ -52,7 +58,7 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from cosim.runtime.registry import model_name, slave_class
+from cosim.runtime.registry import block_name, model_name, slave_class
 from cosim.runtime.system import ComponentSpec
 from softarm.hysteresis import bouc_wen_rate, bouc_wen_slopes
 from softarm.registry import variants
@@ -84,8 +90,15 @@ def name_map(fmi_names: list[str], where: str) -> dict[str, str]:
 
 # ---------------------------------------------------------------------------- FMU slaves
 def fmu_model(comp: ComponentSpec) -> str:
-    """The FMU model name of a component (``SoftArmPlant`` for ``fmus/SoftArmPlant.fmu``)."""
+    """The FMU model name of a component (``SoftArmPlant`` for ``fmus/SoftArmPlant.fmu``,
+    ``SoftArmPlant_2s`` for the two-section family's)."""
     return model_name(comp.fmu)
+
+
+def fmu_block(comp: ComponentSpec) -> str:
+    """The block a component is, whatever its family (``SoftArmPlant`` for
+    ``SoftArmPlant_2s``): the linear models are chosen by it."""
+    return block_name(comp.fmu)
 
 
 def make_slave(model: str, instance: str, parameters: dict):
@@ -118,7 +131,8 @@ class Block:
     """One component as a continuous-time python-control system.
 
     Attributes:
-        name, fmu: instance and FMU model names.
+        name, fmu: instance and FMU model names (``fmu`` with its family: ``SoftArmPlant_2s``;
+            :attr:`kind` is the block, ``SoftArmPlant``).
         slave: the FMU slave instance the callbacks run.
         inputs, outputs, states: FMI names (python-control names via :func:`pc_name`).
         system: the ``control.nlsys`` (name = instance name).
@@ -137,6 +151,16 @@ class Block:
     x0: np.ndarray
     fixed: dict[int, float] = field(default_factory=dict)
     notes: str = ""
+
+    @property
+    def kind(self) -> str:
+        """The block this FMU is, for any number of sections (``SoftArmPlant``)."""
+        return block_name(self.fmu)
+
+    @property
+    def actuators(self) -> int:
+        """The number of actuators of the arm the block serves (3 per section)."""
+        return int(getattr(self.slave, "actuators", 3))
 
 
 class _Adapter:
@@ -197,7 +221,7 @@ def path_hysteresis(q_from, q_to, alpha, beta, gamma, n: int = 2000) -> np.ndarr
     q_from, q_to = np.asarray(q_from, float), np.asarray(q_to, float)
     stroke = np.abs(q_to - q_from)
     speed = np.sign(q_to - q_from).tolist()
-    h = np.zeros(3)
+    h = np.zeros(q_from.size)
     dt = stroke / n
 
     def f(hv):
@@ -212,37 +236,52 @@ def path_hysteresis(q_from, q_to, alpha, beta, gamma, n: int = 2000) -> np.ndarr
     return h
 
 
+def vector_names(name: str, size: int) -> list[str]:
+    """FMI names ``name[1] .. name[size]``."""
+    return [f"{name}[{i}]" for i in range(1, size + 1)]
+
+
+def bouc_wen_constants(model) -> tuple[list[float], list[float], list[float]]:
+    """(alpha, beta, gamma) per actuator of a plant model: ``SoftArmModel``'s ArmParameters
+    (3 actuators) or ``SectionedArmModel``'s SectionedArm (3 per section)."""
+    p = model.params
+    if hasattr(p, "per_actuator"):  # a SectionedArm
+        return tuple(p.per_actuator(n).tolist() for n in ("alpha_h", "beta_h", "gamma_h"))
+    return p.alpha_h.tolist(), p.beta_h.tolist(), p.gamma_h.tolist()
+
+
 def plant_block(comp: ComponentSpec, hysteresis: str = LOADING, h_star=None) -> Block:
-    """SoftArmPlant: states q, qd (and h with hysteresis on, unless frozen)."""
+    """SoftArmPlant (any family): states q, qd (and h with hysteresis on, unless frozen), each
+    as wide as the slave's actuators (3 per section)."""
     if hysteresis not in HYSTERESIS_MODES:
         raise ValueError(f"hysteresis = {hysteresis!r} must be one of {HYSTERESIS_MODES}")
     slave = make_slave(fmu_model(comp), comp.name, comp.parameters)
     model = slave.model
-    p = model.params
+    N = int(slave.actuators)
     inputs, outputs = _variables(slave, "input"), _variables(slave, "output")
     adapter = _Adapter(slave, inputs, outputs)
-    with_h = bool(p.hysteresis) and hysteresis != FROZEN
-    h_fix = np.array(slave.h0 if h_star is None else h_star, float)
-    state_names = ([f"q[{i}]" for i in (1, 2, 3)] + [f"qd[{i}]" for i in (1, 2, 3)]
-                   + ([f"h[{i}]" for i in (1, 2, 3)] if with_h else []))
-    bw = (p.alpha_h.tolist(), p.beta_h.tolist(), p.gamma_h.tolist())
+    with_h = bool(model.params.hysteresis) and hysteresis != FROZEN
+    h_fix = np.array(slave.h0 if h_star is None else h_star, float).reshape(N)
+    state_names = (vector_names("q", N) + vector_names("qd", N)
+                   + (vector_names("h", N) if with_h else []))
+    bw = bouc_wen_constants(model)
 
     def write_state(t, x):
-        slave.q[:], slave.qd[:] = x[0:3], x[3:6]
-        slave.h[:] = x[6:9] if with_h else h_fix
+        slave.q[:], slave.qd[:] = x[0:N], x[N:2 * N]
+        slave.h[:] = x[2 * N:3 * N] if with_h else h_fix
 
     def rate(t, x):
-        full = np.concatenate([x[0:6], x[6:9] if with_h else h_fix])
+        full = np.concatenate([x[0:2 * N], x[2 * N:3 * N] if with_h else h_fix])
         dx = model.derivative(full, slave.tau.copy())
         if not with_h:
-            return dx[:6]
-        return [*dx[:6], *branch_rate(full[3:6], full[6:9], *bw, hysteresis)]
+            return dx[:2 * N]
+        return [*dx[:2 * N], *branch_rate(full[N:2 * N], full[2 * N:3 * N], *bw, hysteresis)]
 
     x0 = np.concatenate([slave.q0, slave.qd0] + ([h_fix] if with_h else []))
     system = _nlsys(comp.name, adapter, state_names, [v.name for v in inputs],
                     [v.name for v in outputs], write_state, rate)
-    fixed = {6 + i: float(h_fix[i]) for i in range(3)} if with_h else {}
-    if not p.hysteresis:
+    fixed = {2 * N + i: float(h_fix[i]) for i in range(N)} if with_h else {}
+    if not model.params.hysteresis:
         notes = "hysteresis off: no h states (h = h0)"
     elif hysteresis == FROZEN:
         notes = f"hysteresis frozen at h = {h_fix.round(4).tolist()} N (no h states)"
@@ -319,7 +358,8 @@ def observer_block(comp: ComponentSpec) -> Block:
     inputs, outputs = _variables(slave, "input"), _variables(slave, "output")
     adapter = _Adapter(slave, inputs, outputs)
     obs = slave.observer
-    state_names = [f"q_hat[{i}]" for i in (1, 2, 3)] + [f"qd_hat[{i}]" for i in (1, 2, 3)]
+    N = int(slave.actuators)
+    state_names = vector_names("q_hat", N) + vector_names("qd_hat", N)
 
     def write_state(t, x):
         obs.set_state(np.array(x, float))
@@ -351,22 +391,23 @@ def static_block(comp: ComponentSpec, overrides: dict | None = None, notes: str 
 
 
 def make_block(comp: ComponentSpec, hysteresis: str = LOADING, h_star=None) -> Block:
-    """The python-control system of one component, by its FMU model."""
-    model = fmu_model(comp)
-    if model == "SoftArmPlant":
+    """The python-control system of one component, by its FMU's block (any family: the
+    blocks size themselves from the slave's ``actuators``)."""
+    model, kind = fmu_model(comp), fmu_block(comp)
+    if kind == "SoftArmPlant":
         return plant_block(comp, hysteresis, h_star)
-    if variants(slave_class(model)):  # a registered controller (softarm.registry)
+    if variants(slave_class(kind)):  # a registered controller (softarm.registry), any family
         return controller_block(comp)
-    if model == "HighGainObserver":
+    if kind == "HighGainObserver":
         return observer_block(comp)
-    if model == "Sensor":
+    if kind == "Sensor":
         return static_block(comp, {"noise_std": 0.0},
                             "noise is an exogenous input, 0 at the operating point")
-    if model == "TrajectoryGenerator":
+    if kind == "TrajectoryGenerator":
         return static_block(comp, notes="reference (constant in hold mode)")
     raise ValueError(f"{comp.name}: no linear model for the FMU {model!r}")
 
 
-__all__ = ["Block", "make_block", "make_slave", "slave_class", "pc_name",
-           "name_map", "branch_rate", "path_hysteresis", "LOADING", "UNLOADING", "FROZEN",
-           "HYSTERESIS_MODES"]
+__all__ = ["Block", "make_block", "make_slave", "slave_class", "pc_name", "fmu_block",
+           "fmu_model", "vector_names", "bouc_wen_constants", "name_map", "branch_rate",
+           "path_hysteresis", "LOADING", "UNLOADING", "FROZEN", "HYSTERESIS_MODES"]

@@ -1,14 +1,22 @@
 """Linear stability analysis of the studies' closed loops with python-control.
 
-``softarm stability --study N --controller C [--step H] [--out DIR] [--json]``, or in Python::
+``softarm stability --study N --controller C [--sections K] [--step H] [--out DIR] [--json]``,
+or in Python::
 
     from cosim.analysis.stability import analyse
     a = analyse(1, "kinematic")      # a StabilityAnalysis: python-control objects throughout
+    b = analyse(2, "adaptive", sections=2)   # the same for an arm of two sections
     a.closed_loop                    # control.InterconnectedSystem (nonlinear, continuous)
     a.operating_point                # control.OperatingPoint (find_operating_point)
     a.linear                         # control.StateSpace, closed loop at the operating point
     a.loop                           # control.StateSpace L(s), loop broken at the plant input
     a.discrete_loop(1e-3, "jacobi")  # control.StateSpace (dt = step), sampled closed loop
+
+Arms of K sections (``sections=K``): the study's loop of the FMU family ``<Name>_<K>s``
+(``scenarios.system(..., sections=K)``), every vector 3K wide (plant q, qd, h; the observer's
+q_hat, qd_hat; the adaptive estimates 6K), the hold tip the family trajectory's own (the
+paper's scaled by the arm's length), and the loop broken at all 3K plant inputs. K = 1 is
+today's analysis exactly (the one-section FMUs).
 
 Method
  1. Blocks (``cosim.analysis.linear_blocks``): every component of the study's :class:`SystemSpec`
@@ -29,9 +37,9 @@ Method
     exact zero poles (z = 1 sampled) whatever the loop does, so they are reported with the
     poles but removed (block by block, by projection) before margins, spectral radii and step
     limits are computed.
- 4. Margins: the three connections into the plant input ``tau`` are cut; L = -(plant.tau ->
+ 4. Margins: the 3K connections into the plant input ``tau`` are cut; L = -(plant.tau ->
     controller.tau) in the negative-feedback convention. Loop-at-a-time margins per channel
-    (``control.stability_margins`` on channel i with the other two closed), the MIMO disk
+    (``control.stability_margins`` on channel i with the others closed), the MIMO disk
     margin (``control.disk_margins``, balanced skew 0, slycot's mu upper bound) and the peak of
     the largest singular value of S = (I + L)^-1.
  5. Sampled data: every block's linearisation is discretised with zero-order hold at the
@@ -75,14 +83,18 @@ from cosim.analysis.linear_blocks import (
     LOADING,
     UNLOADING,
     Block,
+    bouc_wen_constants,
+    fmu_block,
     fmu_model,
     make_block,
     path_hysteresis,
     pc_name,
 )
 from cosim.runtime.master import FEEDTHROUGH, JACOBI
+from cosim.runtime.registry import slave_class
 from cosim.runtime.system import Connection, SystemSpec, vector
 from cosim.studies import scenarios
+from softarm.plant import PlantStateError
 from softarm.trajectory import TipPath
 
 ORDERINGS = (FEEDTHROUGH, JACOBI)
@@ -98,39 +110,55 @@ OMEGA = np.geomspace(1e-2, 1e6, 800)  # rad/s, for disk margin, sensitivity and 
 
 
 # ---------------------------------------------------------------------------- system set-up
-def analysis_system(study: int, controller: str, tip=None, step: float = 1e-3) -> SystemSpec:
-    """The study's closed loop (``scenarios.system``) with the trajectory in hold mode at
-    ``tip`` (m; default :data:`DEFAULT_TIP`)."""
-    system = scenarios.system(study, controller, step=step)
-    return hold_at(system, DEFAULT_TIP if tip is None else tip)
+def analysis_system(study: int, controller: str, tip=None, step: float = 1e-3,
+                    sections: int = 1) -> SystemSpec:
+    """The study's closed loop for an arm of ``sections`` (``scenarios.system``) with the
+    trajectory in hold mode at ``tip`` (m; default: the trajectory's own held tip, the
+    paper's circle at t = 0 scaled to the arm, :data:`DEFAULT_TIP` for one section)."""
+    system = scenarios.system(study, controller, step=step, sections=sections)
+    return hold_at(system, tip)
 
 
-def hold_at(system: SystemSpec, tip) -> SystemSpec:
-    """A copy of ``system`` whose TrajectoryGenerator components hold the tip ``tip``."""
+def default_tip(comp) -> list[float]:
+    """The held tip a TrajectoryGenerator component declares by default (m): the paper's
+    circle at t = 0, scaled by the arm's length for a family of n sections."""
+    slave = slave_class(fmu_model(comp))(instance_name="default_tip")
+    return [float(v) for v in slave.tip_hold]
+
+
+def hold_at(system: SystemSpec, tip=None) -> SystemSpec:
+    """A copy of ``system`` whose TrajectoryGenerator components hold the tip ``tip`` (m;
+    None: each component's default, :func:`default_tip`)."""
     system = copy.deepcopy(system)
-    tip = [float(v) for v in tip]
     for comp in system.components:
-        if fmu_model(comp) == "TrajectoryGenerator":
+        if fmu_block(comp) == "TrajectoryGenerator":
+            held = default_tip(comp) if tip is None else [float(v) for v in tip]
             comp.parameters["hold"] = True
-            comp.parameters.update(dict(zip(vector("tip_hold"), tip)))
+            comp.parameters.update(dict(zip(vector("tip_hold"), held)))
     return system
 
 
 def plant_component(system: SystemSpec):
-    plants = [c for c in system.components if fmu_model(c) == PLANT_MODEL]
+    plants = [c for c in system.components if fmu_block(c) == PLANT_MODEL]
     if len(plants) != 1:
         raise ValueError(f"system {system.name!r} must have exactly one {PLANT_MODEL}")
     return plants[0]
 
 
+def plant_actuators(system: SystemSpec) -> int:
+    """The number of actuators of the system's plant: 3 per section of its family."""
+    return 3 * int(slave_class(fmu_model(plant_component(system))).sections)
+
+
 def plant_input_connections(system: SystemSpec) -> list[Connection]:
-    """The connections into the plant's tau[1..3] (where the loop is broken), in order."""
+    """The connections into the plant's tau[1..3n] (where the loop is broken), in order."""
     plant = plant_component(system).name
+    names = vector("tau", plant_actuators(system))
     found = {c.input: c for c in system.connections if c.target == plant}
-    missing = [n for n in vector("tau") if n not in found]
+    missing = [n for n in names if n not in found]
     if missing:
         raise ValueError(f"{system.name}: plant inputs {missing} are not connected")
-    return [found[n] for n in vector("tau")]
+    return [found[n] for n in names]
 
 
 def pc_connections(system: SystemSpec, skip=()) -> list[list[str]]:
@@ -213,10 +241,27 @@ def finite(x):
     return x if math.isfinite(x) else None
 
 
+def advance_at_cap(model, y, tau, step: float) -> np.ndarray:
+    """The plant model's state after ``step`` s with tau held, in equal internal steps of
+    its method at the cap ``max_step``: ``SoftArmModel.advance_at_cap``; for the n-section
+    ``SectionedArmModel`` its kernels started at the cap (``h_start = max_step``), which take
+    those equal steps wherever the error estimate is negligible, as near an equilibrium (a
+    rejected step there is a RuntimeError: the map would not be the cap's)."""
+    if hasattr(model, "advance_at_cap"):
+        return np.array(model.advance_at_cap(list(map(float, y)), list(map(float, tau)),
+                                             step))
+    x = np.array(y, float)
+    _, _, rejected = model.advance_array(x, np.asarray(tau, float), step, model.max_step)
+    if rejected:
+        raise RuntimeError(f"the plant's step of {step} s near the operating point rejected "
+                           f"{rejected} internal steps: not the map at the cap")
+    return x
+
+
 # ---------------------------------------------------------------------------- the analysis
 @dataclass
 class Margins:
-    """Loop-at-a-time margins of one actuator channel (the other two closed)."""
+    """Loop-at-a-time margins of one actuator channel (the others closed)."""
 
     channel: int
     gain_margin: float  # upward gain factor to instability (inf: none)
@@ -292,13 +337,22 @@ class StabilityAnalysis:
         return plant_component(self.system).name
 
     @property
+    def actuators(self) -> int:
+        """The plant's number of actuators, 3 per section."""
+        return next(b for b in self.blocks if b.name == self.plant).actuators
+
+    @property
+    def sections(self) -> int:
+        return self.actuators // 3
+
+    @property
     def q_star(self) -> np.ndarray:
         """The plant's actuator lengths at the operating point, m."""
-        return self.block_states[self.plant][:3].copy()
+        return self.block_states[self.plant][:self.actuators].copy()
 
     @property
     def tau_star(self) -> np.ndarray:
-        return self.block_inputs[self.plant][:3].copy()
+        return self.block_inputs[self.plant][:self.actuators].copy()
 
     def saturated_channels(self) -> list[str]:
         """Plant inputs at a force bound of their controller at the operating point."""
@@ -379,7 +433,7 @@ class StabilityAnalysis:
         out = []
         for b, lin in zip(self.blocks, lins):
             d = zoh(lin, step)
-            if plant_map == INTEGRATOR and b.fmu == PLANT_MODEL:
+            if plant_map == INTEGRATOR and b.kind == PLANT_MODEL:
                 Phi, Gam = self.plant_integrator_map(step)
                 N = self.block_neutral[b.name]
                 if N.shape[1]:
@@ -395,40 +449,43 @@ class StabilityAnalysis:
                              eps_h: float = 1e-5, eps_tau: float = 1e-3):
         """(Phi, Gamma): the plant's one-step map as its FMU integrates it near the operating
         point, differentiated there by central differences: ``SoftArmModel.advance_at_cap``
-        over ``step`` with tau held, i.e. equal steps of at most ``max_step`` of the FMU's
-        method. For ROS2 that is its fixed substeps; for the error-controlled ROS34PW2 it is
-        what the step-size controller does where its error estimate vanishes, as at an
-        equilibrium and on the small excursions that decide stability: its steps grow to the
-        cap. With Bouc-Wen states the qd columns are one-sided, on the analysed branch (the
-        step crosses qd = 0)."""
+        over ``step`` with tau held (n sections: :func:`advance_at_cap`), i.e. equal steps of
+        at most ``max_step`` of the FMU's method. For ROS2 that is its fixed substeps; for the
+        error-controlled ROS34PW2 it is what the step-size controller does where its error
+        estimate vanishes, as at an equilibrium and on the small excursions that decide
+        stability: its steps grow to the cap. With Bouc-Wen states the qd columns are
+        one-sided, on the analysed branch (the step crosses qd = 0)."""
         key = ("integrator", step)
         if key in self._cache:
             return self._cache[key]
-        b = next(b for b in self.blocks if b.fmu == PLANT_MODEL)
+        b = next(b for b in self.blocks if b.kind == PLANT_MODEL)
         model = b.slave.model
+        N = b.actuators
         xs = self.block_states[b.name]
         n = xs.size
-        h0 = xs[6:9] if n == 9 else (self.h_star if self.h_star is not None else b.slave.h0)
-        x_full = np.concatenate([xs[:6], h0])
+        with_h = n == 3 * N
+        h0 = xs[2 * N:] if with_h else (self.h_star if self.h_star is not None
+                                        else b.slave.h0)
+        x_full = np.concatenate([xs[:2 * N], h0])
         tau = self.tau_star
 
         def F(dx, dtau):
             y = np.concatenate([x_full[:n] + dx, x_full[n:]])
-            return np.array(model.advance_at_cap(y.tolist(), (tau + dtau).tolist(), step)[:n])
+            return np.array(advance_at_cap(model, y, tau + dtau, step)[:n])
 
-        eps = ([eps_q] * 3 + [eps_v] * 3 + [eps_h] * 3)[:n]
-        Phi, Gam = np.zeros((n, n)), np.zeros((n, 3))
+        eps = ([eps_q] * N + [eps_v] * N + [eps_h] * N)[:n]
+        Phi, Gam = np.zeros((n, n)), np.zeros((n, N))
         for j in range(n):
             d = np.zeros(n)
             d[j] = eps[j]
-            if n == 9 and 3 <= j < 6:
+            if with_h and N <= j < 2 * N:
                 sign = 1.0 if self.hysteresis == LOADING else -1.0
-                d[j] *= sign * (np.sign(h0[j - 3]) or 1.0)
+                d[j] *= sign * (np.sign(h0[j - N]) or 1.0)
                 Phi[:, j] = (F(d, 0.0) - F(0 * d, 0.0)) / d[j]
             else:
                 Phi[:, j] = (F(d, 0.0) - F(-d, 0.0)) / (2 * eps[j])
-        for j in range(3):
-            dt_ = np.zeros(3)
+        for j in range(N):
+            dt_ = np.zeros(N)
             dt_[j] = eps_tau
             Gam[:, j] = (F(np.zeros(n), dt_) - F(np.zeros(n), -dt_)) / (2 * eps_tau)
         self._cache[key] = (Phi, Gam)
@@ -494,9 +551,10 @@ class StabilityAnalysis:
                 outlist=[f"{c.source}.{pc_name(c.output)}" for c in cut],
                 check_unused=False)
             dt = 0 if discrete_step is None else discrete_step
+            channels = range(1, len(cut) + 1)
             self._cache[key] = control.ss(
-                G.A, G.B, -G.C, -G.D, inputs=[f"u_{i}" for i in (1, 2, 3)],
-                outputs=[f"tau_{i}" for i in (1, 2, 3)], states=G.state_labels, dt=dt,
+                G.A, G.B, -G.C, -G.D, inputs=[f"u_{i}" for i in channels],
+                outputs=[f"tau_{i}" for i in channels], states=G.state_labels, dt=dt,
                 name=f"{self.system.name}_L")
         return self._cache[key]
 
@@ -555,6 +613,7 @@ class StabilityAnalysis:
         out = {
             "study": self.study,
             "controller": self.controller,
+            "sections": self.sections,
             "system": self.system.name,
             "step_s": step,
             "hold_tip": self._hold_tip(),
@@ -584,7 +643,7 @@ class StabilityAnalysis:
 
     def _hold_tip(self):
         for c in self.system.components:
-            if fmu_model(c) == "TrajectoryGenerator":
+            if fmu_block(c) == "TrajectoryGenerator":
                 return [c.parameters.get(n) for n in vector("tip_hold")]
         return None
 
@@ -627,7 +686,7 @@ def _nearest_estimates(closed, blocks, system, xs, slices, residual, scale):
     states = {b.name: xs[slices[b.name]] for b in blocks}
     inputs = _signals(blocks, system, states)
     for b in blocks:
-        if b.fmu != "AdaptivePassivityController" or not b.states:
+        if b.kind != "AdaptivePassivityController" or not b.states:
             continue
         lin = central_linearize(b.system, states[b.name], inputs[b.name])
         N = neutral_basis(lin.A, lin.B)
@@ -648,7 +707,8 @@ def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
     """Linear analysis of a system whose trajectory holds a tip (see :func:`hold_at`).
 
     ``h_star``: the plant's hysteresis force at the operating point, N: "path" (reached by
-    driving from the plant's q0 to the set-point, see module doc), "zero", or 3 numbers.
+    driving from the plant's q0 to the set-point, see module doc), "zero", or 3n numbers (one
+    per actuator of an arm of n sections).
     """
     if hysteresis not in HYSTERESIS_MODES:
         raise ValueError(f"hysteresis = {hysteresis!r} must be one of {HYSTERESIS_MODES}")
@@ -656,24 +716,26 @@ def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
     # first pass: blocks without h, to find the set-point q_d
     trial = [make_block(c, FROZEN) for c in system.components]
     plant_trial = next(b for b in trial if b.name == plant_comp.name)
-    p = plant_trial.slave.model.params
-    if not p.hysteresis:
+    N = plant_trial.actuators
+    if not plant_trial.slave.model.params.hysteresis:
         h = None
         blocks = trial
     else:
-        traj = next((b for b in trial if b.fmu == "TrajectoryGenerator"), None)
-        q_d = (np.asarray(traj.system.output(0.0, [], [])[:3]) if traj is not None
+        traj = next((b for b in trial if b.kind == "TrajectoryGenerator"), None)
+        q_d = (np.asarray(traj.system.output(0.0, [], [])[:N]) if traj is not None
                else plant_trial.slave.q0)
         if isinstance(h_star, str):
             if h_star == "path":
-                h = path_hysteresis(plant_trial.slave.q0, q_d, p.alpha_h.tolist(),
-                                    p.beta_h.tolist(), p.gamma_h.tolist())
+                h = path_hysteresis(plant_trial.slave.q0, q_d,
+                                    *bouc_wen_constants(plant_trial.slave.model))
             elif h_star == "zero":
-                h = np.zeros(3)
+                h = np.zeros(N)
             else:
-                raise ValueError(f"h_star = {h_star!r} must be 'path', 'zero' or 3 numbers")
+                raise ValueError(f"h_star = {h_star!r} must be 'path', 'zero' or {N} numbers")
         else:
-            h = np.asarray(h_star, float).reshape(3)
+            h = np.asarray(h_star, float).ravel()
+            if h.size != N:
+                raise ValueError(f"h_star has {h.size} numbers: the plant has {N} actuators")
         blocks = [make_block(c, hysteresis, h) for c in system.components]
     syslist = [b.system for b in blocks]
     closed = control.interconnect(syslist, connections=pc_connections(system), inplist=[],
@@ -684,11 +746,11 @@ def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
     for b in blocks:
         x0 = np.array(b.x0, float)
         if b.name == plant_comp.name:
-            traj = next((t for t in blocks if t.fmu == "TrajectoryGenerator"), None)
+            traj = next((t for t in blocks if t.kind == "TrajectoryGenerator"), None)
             if traj is not None:
-                x0[:3] = np.asarray(traj.system.output(0.0, [], []))[:3]
-            x0[3:6] = 0.0
-        if b.fmu == "HighGainObserver":
+                x0[:N] = np.asarray(traj.system.output(0.0, [], []))[:N]
+            x0[N:2 * N] = 0.0
+        if b.kind == "HighGainObserver":
             x0[:] = 0.0  # filled below from the plant guess
         guess.append(x0)
         fixed.update({offset + i: v for i, v in b.fixed.items()})
@@ -697,8 +759,8 @@ def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
     x_guess = np.concatenate(guess) if guess else np.zeros(0)
     plant_x = x_guess[slices[plant_comp.name]]
     for b in blocks:
-        if b.fmu == "HighGainObserver":
-            x_guess[slices[b.name]] = np.concatenate([plant_x[:3], plant_x[3:6]])
+        if b.kind == "HighGainObserver":
+            x_guess[slices[b.name]] = plant_x[:2 * N]
     n = x_guess.size
     ix = sorted(fixed)
     for i, v in fixed.items():
@@ -708,11 +770,15 @@ def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
         kwargs = {"state_indices": ix, "deriv_indices": [i for i in range(n) if i not in fixed]}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        op = control.find_operating_point(closed, x_guess, [], return_result=True,
-                                          root_method="lm",
-                                          root_kwargs={"options": {"xtol": 1e-14,
-                                                                   "ftol": 1e-14}},
-                                          **kwargs)
+        try:
+            op = control.find_operating_point(closed, x_guess, [], return_result=True,
+                                              root_method="lm",
+                                              root_kwargs={"options": {"xtol": 1e-14,
+                                                                       "ftol": 1e-14}},
+                                              **kwargs)
+        except (ValueError, PlantStateError) as exc:  # a trial state the model refuses
+            raise RuntimeError(f"{system.name}: no operating point found (the search left "
+                               f"the model's domain: {exc})") from None
     xs = np.asarray(op.states, float)
     residual = np.abs(closed._rhs(0.0, xs, np.zeros(0)))
     scale = np.abs(closed._rhs(0.0, x_guess, np.zeros(0))).max() + 1.0
@@ -746,10 +812,11 @@ def analyse_ssp(path, tip=None, hysteresis: str = LOADING, h_star="path") -> Sta
 
 
 def analyse(study: int, controller: str, tip=None, step: float = 1e-3,
-            hysteresis: str = LOADING, h_star="path") -> StabilityAnalysis:
-    """Analysis of ``controller`` in ``study`` about the hold point ``tip`` (default: the
-    paper's circle at t = 0); returns the python-control objects (see module doc)."""
-    system = analysis_system(study, controller, tip, step)
+            hysteresis: str = LOADING, h_star="path", sections: int = 1) -> StabilityAnalysis:
+    """Analysis of ``controller`` in ``study`` for an arm of ``sections`` about the hold point
+    ``tip`` (default: the paper's circle at t = 0, scaled to the arm); returns the
+    python-control objects (see module doc)."""
+    system = analysis_system(study, controller, tip, step, sections)
     return analyse_system(system, hysteresis, h_star, study, controller)
 
 
@@ -758,4 +825,4 @@ __all__ = ["analyse", "analyse_ssp", "analyse_system", "analysis_system", "hold_
            "central_linearize", "neutral_basis", "reduce_block", "zoh", "jacobi_block",
            "pole_table", "finite", "pc_connections", "plant_component", "plant_input_connections",
            "ORDERINGS", "PLANT_MAPS", "ZOH", "INTEGRATOR", "DEFAULT_TIP", "FROZEN", "LOADING",
-           "UNLOADING", "PLANT_MODEL"]
+           "UNLOADING", "PLANT_MODEL", "advance_at_cap", "default_tip", "plant_actuators"]

@@ -31,32 +31,41 @@ DECAYED = 1e-3
 OFFSET_DIRECTION = np.array([1.0, -0.6, 0.8]) / np.linalg.norm([1.0, -0.6, 0.8])
 
 
+def offset_direction(actuators: int) -> np.ndarray:
+    """The unit offset of q for an arm of ``actuators`` (3 per section): section k's three
+    entries are :data:`OFFSET_DIRECTION` times 1 + k/2 (k = 0 at the base), so the sections'
+    shares differ and every mode is excited; :data:`OFFSET_DIRECTION` for one section."""
+    d = np.concatenate([OFFSET_DIRECTION * (1.0 + 0.5 * k) for k in range(actuators // 3)])
+    return d / np.linalg.norm(d)
+
+
 def hold_run_system(a: StabilityAnalysis, offset: float = 1e-5) -> SystemSpec:
     """The analysed system started at its operating point, with the plant's q moved by
     ``offset`` (m) along :data:`OFFSET_DIRECTION`: observer and adaptive estimates start at
     their operating values (the adaptive law's initial estimates are its K_hat, D_hat), and
     the sensor is noise-free (as in the linear model)."""
     system = copy.deepcopy(a.system)
+    N = a.actuators
     for comp in system.components:
         b = next(b for b in a.blocks if b.name == comp.name)
         x = a.block_states[comp.name]
-        if b.fmu == PLANT_MODEL:
-            q0 = a.q_star + offset * OFFSET_DIRECTION
+        if b.kind == PLANT_MODEL:
+            q0 = a.q_star + offset * offset_direction(N)
             h0 = a.h_star if a.h_star is not None else b.slave.h0
-            comp.parameters.update(dict(zip(vector("q0"), q0)))
-            comp.parameters.update(dict(zip(vector("qd0"), x[3:6])))
-            comp.parameters.update(dict(zip(vector("h0"), h0)))
-        elif b.fmu == "Sensor":
+            comp.parameters.update(dict(zip(vector("q0", N), q0)))
+            comp.parameters.update(dict(zip(vector("qd0", N), x[N:2 * N])))
+            comp.parameters.update(dict(zip(vector("h0", N), h0)))
+        elif b.kind == "Sensor":
             comp.parameters["noise_std"] = 0.0  # noise is exogenous: zero at the operating point
-        elif b.fmu == "HighGainObserver":
-            comp.parameters.update(dict(zip(vector("q_hat0"), x[:3])))
-            comp.parameters.update(dict(zip(vector("qd_hat0"), x[3:6])))
-        elif b.fmu == "AdaptivePassivityController" and x.size == 6:
+        elif b.kind == "HighGainObserver":
+            comp.parameters.update(dict(zip(vector("q_hat0", N), x[:N])))
+            comp.parameters.update(dict(zip(vector("qd_hat0", N), x[N:2 * N])))
+        elif b.kind == "AdaptivePassivityController" and x.size == 2 * N:
             law = b.slave.controller
             if np.any(law.sigma) and law.sigma_mode != "zero" or np.any(x < 0):
                 continue  # theta_0 is also the leak target / K_hat, D_hat must be >= 0
-            comp.parameters.update(dict(zip(vector("K_hat"), x[:3])))
-            comp.parameters.update(dict(zip(vector("D_hat"), x[3:])))
+            comp.parameters.update(dict(zip(vector("K_hat", N), x[:N])))
+            comp.parameters.update(dict(zip(vector("D_hat", N), x[N:])))
     return system
 
 
@@ -106,7 +115,8 @@ def run_check(a: StabilityAnalysis, step: float, ordering: str, fmu_dir, steps: 
     # The error measure is the change of q per step, which vanishes at every equilibrium:
     # with hysteresis the perturbed loop settles at a neighbouring equilibrium (h - s q is
     # conserved), so |q - q*| need not go to zero.
-    q = result.signal(a.plant, "q", 3) if len(result.rows) > 2 else np.full((3, 3), np.inf)
+    N = a.actuators
+    q = result.signal(a.plant, "q", N) if len(result.rows) > 2 else np.full((3, N), np.inf)
     with np.errstate(invalid="ignore", over="ignore"):
         e = np.linalg.norm(np.diff(q, axis=0), axis=1)
     if not np.all(np.isfinite(e)):
@@ -175,13 +185,14 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
 
     comp = plant_component(a.system)
     plant_block = next(b for b in a.blocks if b.name == comp.name)
-    with_h = len(plant_block.states) == 9
+    N = plant_block.actuators
+    with_h = len(plant_block.states) == 3 * N
     params = dict(comp.parameters)
     x_star = a.block_states[comp.name]
-    params.update(dict(zip(vector("q0"), x_star[:3])))
-    params.update(dict(zip(vector("qd0"), x_star[3:6])))
-    h0 = x_star[6:9] if with_h else (a.h_star if a.h_star is not None else np.zeros(3))
-    params.update(dict(zip(vector("h0"), h0)))
+    params.update(dict(zip(vector("q0", N), x_star[:N])))
+    params.update(dict(zip(vector("qd0", N), x_star[N:2 * N])))
+    h0 = x_star[2 * N:] if with_h else (a.h_star if a.h_star is not None else np.zeros(N))
+    params.update(dict(zip(vector("h0", N), h0)))
     if max_step is not None:
         params["max_step"] = max_step
     if method is not None:
@@ -193,13 +204,13 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
         fmu.enterInitializationMode()
         inst.set(params)
         fmu.exitInitializationMode()
-        tau_names = vector("tau")
+        tau_names = vector("tau", N)
         inst.set(dict(zip(tau_names, a.tau_star)))
-        names = vector("q") + vector("qd") + (vector("h") if with_h else [])
+        names = vector("q", N) + vector("qd", N) + (vector("h", N) if with_h else [])
         saved = fmu.getFMUState()
         snapshot = fmustate.decode(bytes(fmu.serializeFMUstate(saved)))
-        attrs = [("q", i) for i in range(3)] + [("qd", i) for i in range(3)] + (
-            [("h", i) for i in range(3)] if with_h else [])
+        attrs = [("q", i) for i in range(N)] + [("qd", i) for i in range(N)] + (
+            [("h", i) for i in range(N)] if with_h else [])
 
         def step_from(dx, dtau):
             payload = fmustate.freeze(snapshot.payload)  # a private copy
@@ -214,8 +225,8 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
             return inst.get(names)
 
         n = len(attrs)
-        eps = [eps_q] * 3 + [eps_qd] * 3 + [eps_h] * 3
-        Phi, Gam = np.zeros((n, n)), np.zeros((n, 3))
+        eps = [eps_q] * N + [eps_qd] * N + [eps_h] * N
+        Phi, Gam = np.zeros((n, n)), np.zeros((n, N))
 
         def diff(dx, dtau, e):
             return (step_from(dx, dtau) - step_from(-dx, -dtau)) / (2 * e)
@@ -223,9 +234,9 @@ def fmu_plant_step_jacobian(a: StabilityAnalysis, step: float, fmu_dir,
         for j in range(n):
             dx = np.zeros(n)
             dx[j] = eps[j]
-            Phi[:, j] = diff(dx, np.zeros(3), eps[j])
-        for j in range(3):
-            dtau = np.zeros(3)
+            Phi[:, j] = diff(dx, np.zeros(N), eps[j])
+        for j in range(N):
+            dtau = np.zeros(N)
             dtau[j] = eps_tau
             Gam[:, j] = diff(np.zeros(n), dtau, eps_tau)
         fmu.setFMUState(saved)
@@ -252,7 +263,8 @@ def fmu_check(a: StabilityAnalysis, step: float, fmu_dir, max_step: float | None
     Ad, Bd = model_plant_step(a, step)
     fmu_m, mod_m = np.hstack([Phi, Gam]), np.hstack([Ad, Bd])
     rel = []
-    for rows in (slice(0, 3), slice(3, 6), slice(6, 9)):
+    N = a.actuators
+    for rows in (slice(0, N), slice(N, 2 * N), slice(2 * N, 3 * N)):
         if rows.start >= fmu_m.shape[0]:
             continue
         ref = np.max(np.abs(mod_m[rows]))
@@ -272,4 +284,5 @@ def fmu_check(a: StabilityAnalysis, step: float, fmu_dir, max_step: float | None
 
 
 __all__ = ["hold_run_system", "RunCheck", "run_check", "run_length", "observed_max_step",
-           "fmu_plant_step_jacobian", "model_plant_step", "fmu_check", "OFFSET_DIRECTION"]
+           "fmu_plant_step_jacobian", "model_plant_step", "fmu_check", "OFFSET_DIRECTION",
+           "offset_direction"]

@@ -1,10 +1,12 @@
 """Tables, plots and the command line of the stability analysis (``cosim.analysis.stability``).
 
-    softarm stability --study N --controller C [--step H] [--out DIR] [--json]
-        [--tip X Y Z] [--hysteresis loading|unloading|frozen] [--h-star path|zero|h1,h2,h3]
+    softarm stability --study N --controller C [--sections K] [--step H] [--out DIR] [--json]
+        [--tip X Y Z] [--hysteresis loading|unloading|frozen] [--h-star path|zero|h1,h2,...]
         [--no-plots] [--fmu-check] [--observe] [--fmus DIR]
 
-N and C may be ``all``. Prints the tables (operating point, poles with damping ratios and time
+N and C may be ``all``. ``--sections K`` analyses the loop of an arm of K sections (the FMU
+family ``<Name>_<K>s``: every signal 3K wide, the hold tip scaled to the arm; file names
+``study<N>_<C>_<K>s...``). Prints the tables (operating point, poles with damping ratios and time
 constants, loop-at-a-time margins, disk margin, sensitivity peak, sampled-data spectral radius
 and largest stable step per ordering, and with plant hysteresis the comparison of the Bouc-Wen
 treatments) and writes ``DIR/study<N>_<C>_{bode,nyquist,poles}.png`` and
@@ -57,7 +59,8 @@ def _fmt(x, spec=".3g", unit_scale=1.0):
 def text_report(a: StabilityAnalysis, summary: dict, hysteresis_rows=None) -> str:
     """The tables ``softarm stability`` prints."""
     lines = []
-    title = (f"Study {a.study}, controller {a.controller}" if a.study is not None
+    arm = "" if a.sections == 1 else f", {a.sections} sections"
+    title = (f"Study {a.study}, controller {a.controller}{arm}" if a.study is not None
              else a.system.name)
     tip = summary["hold_tip"]
     lines.append(f"{title}: hold tip {tip} m; {a.system.description}")
@@ -159,7 +162,8 @@ def plots(a: StabilityAnalysis, out: Path, step: float, prefix: str) -> list[Pat
         ax1.semilogx(w, _db(r), label=f"L{i + 1} (tau[{i + 1}], others closed)")
         ax2.semilogx(w, np.rad2deg(np.unwrap(np.angle(r))), label=f"L{i + 1}")
     resp = L(1j * w)
-    smax = [np.linalg.svd(np.linalg.inv(np.eye(3) + resp[:, :, k]), compute_uv=False)[0]
+    smax = [np.linalg.svd(np.linalg.inv(np.eye(L.noutputs) + resp[:, :, k]),
+                          compute_uv=False)[0]
             for k in range(w.size)]
     ax1.semilogx(w, _db(np.array(smax)), "k--", label="sigma_max(S), MIMO")
     ax1.axhline(0, color="grey", lw=0.5)
@@ -227,6 +231,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a registered controller (built in: kinematic, pdfl, pdfl_hc, passivity, "
                         "adaptive, adaptive_sigma), or 'all'"
                         " (the study's controllers)")
+    cliargs.add_sections(p)
     p.add_argument("--step", type=cliargs.positive, default=1e-3,
                    help="communication step, s")
     p.add_argument("--out", default="out/stability", help="folder for the PNGs and JSON")
@@ -236,7 +241,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hysteresis", choices=HYSTERESIS_MODES, default=LOADING,
                    help="Bouc-Wen linearisation when the plant has hysteresis")
     p.add_argument("--h-star", default="path",
-                   help="hysteresis force at the operating point: path, zero or h1,h2,h3 (N)")
+                   help="hysteresis force at the operating point: path, zero or h1,h2,... "
+                        "(N, one per actuator: 3 per section)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     p.add_argument("--fmu-check", action="store_true",
                    help="also linearise the plant FMU by finite differences of one step")
@@ -265,17 +271,20 @@ def _pairs(study: str, controller: str) -> list[tuple[int, str]]:
 def run(args) -> int:
     try:
         pairs = _pairs(args.study, args.controller)
+        sections = args.sections
         h_star = args.h_star
         if h_star not in ("path", "zero"):
             h_star = [cliargs.finite(v) for v in h_star.split(",")]
-            if len(h_star) != 3:
-                raise ValueError(f"--h-star {args.h_star!r}: give path, zero or h1,h2,h3")
-        systems = [scenarios.system(n, c) for n, c in pairs]  # ValueError names the choices
+            if len(h_star) != 3 * sections:
+                raise ValueError(f"--h-star {args.h_star!r}: give path, zero or "
+                                 f"{3 * sections} forces h1,h2,... (one per actuator)")
+        # ValueError names the choices
+        systems = [scenarios.system(n, c, sections=sections) for n, c in pairs]
         for system in systems:
             for line in scenarios.unconnected_inputs(system):
                 print(f"warning: {line}", file=sys.stderr)
-        if args.fmus is not None or args.fmu_check or args.observe:
-            fmu_folder(args.fmus, models(*systems), quiet=args.quiet)  # before any analysis
+        if args.fmus is not None or args.fmu_check or args.observe:  # before any analysis
+            fmu_folder(args.fmus, models(*systems), quiet=args.quiet, sections=(sections,))
         out = check_folder(args.out)
     except argparse.ArgumentTypeError as exc:
         print(f"error: --h-star {args.h_star!r}: {exc}", file=sys.stderr)
@@ -286,7 +295,7 @@ def run(args) -> int:
     results = []
     for n, c in pairs:
         a = analyse(n, c, tip=args.tip, step=args.step, hysteresis=args.hysteresis,
-                    h_star=h_star)
+                    h_star=h_star, sections=sections)
         summary = a.summary(args.step)
         rows = None
         if a.h_star is not None:
@@ -295,7 +304,8 @@ def run(args) -> int:
                 {k: (finite(v) if isinstance(v, float) else v) for k, v in r.items()}
                 for r in rows]
         if args.fmu_check or args.observe:
-            fmu_dir = fmu_folder(args.fmus, models(a.system), quiet=args.quiet)
+            fmu_dir = fmu_folder(args.fmus, models(a.system), quiet=args.quiet,
+                                 sections=(sections,))
         if args.fmu_check:
             checks = {}
             for label, ms in (("default", None), ("max_step_h/16", args.step / 16)):
@@ -312,7 +322,7 @@ def run(args) -> int:
                     continue
                 observed[o] = finite(observed_max_step(a, o, fmu_dir, 0.7 * hp, 1.4 * hp))
             summary["observed_max_step_s"] = observed
-        prefix = f"study{n}_{c}"
+        prefix = f"study{n}_{c}" + ("" if sections == 1 else f"_{sections}s")
         if not args.no_plots:
             summary["plots"] = [str(p) for p in plots(a, out, args.step, prefix)]
         out.mkdir(parents=True, exist_ok=True)
