@@ -39,7 +39,10 @@ Method
     limits are computed.
  4. Margins: the 3K connections into the plant input ``tau`` are cut; L = -(plant.tau ->
     controller.tau) in the negative-feedback convention. Loop-at-a-time margins per channel
-    (``control.stability_margins`` on channel i with the others closed), the MIMO disk
+    (``control.stability_margins`` on channel i with the others closed: its polynomial
+    method, each crossover it reports checked on the state-space frequency response, and its
+    frequency-response method on a 4000-point grid where that check fails or the polynomials
+    overflow, as for the long loops of several sections; ``Margins.method``), the MIMO disk
     margin (``control.disk_margins``, balanced skew 0, slycot's mu upper bound) and the peak of
     the largest singular value of S = (I + L)^-1.
  5. Sampled data: every block's linearisation is discretised with zero-order hold at the
@@ -259,6 +262,16 @@ def advance_at_cap(model, y, tau, step: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- the analysis
+#: the frequency grid (rad/s) of the frequency-response margins (``method="frd"``): 4000
+#: points, on which the one-section loops' margins agree with the polynomial method's to
+#: five digits
+MARGIN_OMEGA = np.geomspace(1e-2, 1e6, 4000)
+MARGIN_METHODS = ("auto", "poly", "frd")
+#: a polynomial-method crossover is accepted when L_i there is within this of where it
+#: should be (|L| = 1 at a gain crossover, L real and negative at a phase crossover)
+POLY_CHECK_RTOL = 1e-3
+
+
 @dataclass
 class Margins:
     """Loop-at-a-time margins of one actuator channel (the others closed)."""
@@ -271,6 +284,7 @@ class Margins:
     delay_margin_s: float  # smallest pm/wc over the gain crossovers
     crossover_rad_s: float  # gain crossover with the smallest delay margin
     stability_margin: float  # smallest distance of L_i(jw) to -1
+    method: str = "poly"  # how the crossings were found: "poly" or "frd" (channel_margins)
 
     def as_dict(self) -> dict:
         return {"gain_margin": finite(self.gain_margin),
@@ -279,14 +293,73 @@ class Margins:
                 "phase_margin_deg": finite(self.phase_margin_deg),
                 "delay_margin_s": finite(self.delay_margin_s),
                 "crossover_rad_s": finite(self.crossover_rad_s),
-                "stability_margin": finite(self.stability_margin)}
+                "stability_margin": finite(self.stability_margin),
+                "method": self.method}
 
 
-def channel_margins(L: control.StateSpace, i: int) -> Margins:
+def _response(Li: control.StateSpace, w) -> np.ndarray:
+    """L_i at the frequencies w (rad/s): s = jw, or z = e^{jw dt} for a sampled loop."""
+    w = np.atleast_1d(np.asarray(w, float))
+    if w.size == 0:
+        return np.zeros(0, complex)
+    x = np.exp(1j * w * Li.dt) if Li.isdtime(strict=True) else 1j * w
+    return np.asarray(Li(x, warn_infinite=False)).reshape(-1)
+
+
+def _poly_margins(Li: control.StateSpace):
+    """``control.stability_margins`` by its default method ("best": the polynomial one, and
+    for a sampled loop its own frequency-response fallback where it expects the polynomials
+    to be inaccurate), or None where that fails: it converts L_i to a transfer function,
+    whose coefficients overflow or lose the crossings for the long loops of several sections
+    (study 4 at two sections: 42 states, poles up to 3e4 1/s). Each crossover it reports is
+    checked on the state-space frequency response."""
+    try:
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            r = control.stability_margins(Li, returnall=True)  # "best": poly, as always
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError, OverflowError):
+        return None
+    gm, pm, sm, wpc, wgc, wms = (np.atleast_1d(np.asarray(v)) for v in r)
+    if not all(np.all(np.isfinite(v)) for v in (pm, sm, wpc, wgc, wms)):
+        return None
+    gain = np.abs(_response(Li, wgc))
+    if np.any(np.abs(gain - 1.0) > POLY_CHECK_RTOL):
+        return None
+    phase = _response(Li, wpc[wpc > 0])
+    if np.any(np.abs(phase.imag) > POLY_CHECK_RTOL * np.abs(phase)) or np.any(phase.real > 0):
+        return None
+    return r
+
+
+def _frd_margins(Li: control.StateSpace, omega=MARGIN_OMEGA):
+    """``control.stability_margins`` on L_i's frequency response over ``omega`` (below the
+    Nyquist frequency of a sampled loop): crossings on the grid, refined by root finding on
+    its spline; crossings outside the grid are not found."""
+    omega = np.asarray(omega, float)
+    if Li.isdtime(strict=True):
+        omega = omega[omega < math.pi / Li.dt]
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        return control.stability_margins(control.frd(Li, omega), returnall=True)
+
+
+def channel_margins(L: control.StateSpace, i: int, method: str = "auto") -> Margins:
     """Margins of channel i of the MIMO loop L with the other channels closed (unit negative
-    feedback)."""
+    feedback). ``method``: "poly" (python-control's polynomial method, exact crossings),
+    "frd" (its frequency-response method on :data:`MARGIN_OMEGA`), "auto" (poly, and frd
+    where poly fails or a crossing it reports does not check out on the state-space
+    response: the loops of several sections)."""
+    if method not in MARGIN_METHODS:
+        raise ValueError(f"method = {method!r} must be one of {MARGIN_METHODS}")
     Li = channel_loop(L, i)
-    gm, pm, sm, wpc, wgc, wms = control.stability_margins(Li, returnall=True)
+    found = None if method == "frd" else _poly_margins(Li)
+    if found is None and method == "poly":
+        raise ValueError(f"channel {i + 1}: the polynomial margin method fails on this loop "
+                         f"({Li.nstates} states): use method='frd'")
+    used = "poly" if found is not None else "frd"
+    if found is None:
+        found = _frd_margins(Li)
+    gm, pm, sm, wpc, wgc, wms = found
     gm, pm, wgc = np.atleast_1d(gm), np.atleast_1d(pm), np.atleast_1d(wgc)
     gm = gm[np.isfinite(gm) & (gm > 0)]
     gain = float(np.min(gm[gm > 1])) if np.any(gm > 1) else math.inf
@@ -300,7 +373,7 @@ def channel_margins(L: control.StateSpace, i: int) -> Margins:
         delay = phase = wc = math.inf
     smin = float(np.min(sm)) if np.size(sm) else math.inf
     return Margins(i + 1, gain, 20 * math.log10(gain) if gain < math.inf else math.inf,
-                   lower, phase, delay, wc, smin)
+                   lower, phase, delay, wc, smin, used)
 
 
 def channel_loop(L: control.StateSpace, i: int) -> control.StateSpace:
@@ -821,7 +894,7 @@ def analyse(study: int, controller: str, tip=None, step: float = 1e-3,
 
 
 __all__ = ["analyse", "analyse_ssp", "analyse_system", "analysis_system", "hold_at",
-           "StabilityAnalysis", "Margins", "channel_margins", "channel_loop",
+           "StabilityAnalysis", "Margins", "channel_margins", "channel_loop", "MARGIN_OMEGA",
            "central_linearize", "neutral_basis", "reduce_block", "zoh", "jacobi_block",
            "pole_table", "finite", "pc_connections", "plant_component", "plant_input_connections",
            "ORDERINGS", "PLANT_MAPS", "ZOH", "INTEGRATOR", "DEFAULT_TIP", "FROZEN", "LOADING",

@@ -91,6 +91,10 @@ def text_report(a: StabilityAnalysis, summary: dict, hysteresis_rows=None) -> st
                      f"{_fmt(m['lower_gain_margin']):>7} {_fmt(m['phase_margin_deg']):>7} "
                      f"{_fmt(m['delay_margin_s'], '.3g', 1e3):>9} "
                      f"{_fmt(m['crossover_rad_s']):>9}")
+    by_frd = [name for name, m in summary["margins"].items() if m.get("method") == "frd"]
+    if by_frd:
+        lines.append(f"  ({', '.join(by_frd)}: crossings from the frequency response on a "
+                     "grid, the polynomial method fails on this loop)")
     d = summary["disk_margin"]
     lines.append(f"  MIMO disk margin alpha = {d['alpha']:.3g} (gain +/- {_fmt(d['gain_db'])} dB,"
                  f" phase +/- {_fmt(d['phase_deg'])} deg); peak sigma_max(S) = "
