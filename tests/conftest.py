@@ -14,3 +14,11 @@ def built_fmus(tmp_path_factory):
     build_all(out, verbose=False)
     build_all(out, script_dir=TEST_FMU_SCRIPTS, verbose=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def built_fmus_2s(tmp_path_factory):
+    """Folder holding the two-section family ``<Name>_2s.fmu`` of every project FMU script."""
+    out = tmp_path_factory.mktemp("fmus_2s")
+    build_all(out, verbose=False, sections=2)
+    return out

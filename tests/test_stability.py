@@ -1,6 +1,7 @@
 """Linear stability analysis (cosim.analysis.stability, cosim.analysis.linear_blocks): the analytic
 poles, the
-sampled-data step limit against the real co-simulation, and the FMU-level linearisation."""
+sampled-data step limit against the real co-simulation, and the FMU-level linearisation; arms
+of two and three sections (MODEL.md's measurements of the open-loop plant, the issue's pair)."""
 
 import json
 import math
@@ -25,7 +26,10 @@ from cosim.analysis.stability import (
     analyse_ssp,
     analyse_system,
     analysis_system,
+    channel_loop,
+    channel_margins,
     pc_connections,
+    plant_at_rest,
     zoh,
 )
 from cosim.analysis.stability_checks import fmu_check, run_check
@@ -39,6 +43,7 @@ from softarm.hysteresis import bouc_wen_rate
 from softarm.integrator import METHOD_ROS2
 from softarm.parameters import ArmParameters
 from softarm.plant import SoftArmModel
+from softarm.sections import ChainDynamics, SectionedArm
 
 PAIRS = [(n, c) for n in sorted(scenarios.STUDIES) for c in scenarios.STUDIES[n].controllers]
 
@@ -341,3 +346,181 @@ def test_cli_table_and_errors(capsys, tmp_path):
         assert phrase in text
     assert main(["stability", "--study", "1", "--controller", "adaptive"]) == 2
     assert "no controller" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- n sections
+#: MODEL.md, "Arms of several sections", measured on an independent implementation (the
+#: numbers as printed there; the tolerances below are half a unit of their last digit)
+MODEL_3S_UNSTABLE_POLES = (1.25, 2.83)  # 1/s, the open-loop plant at the scaled start
+MODEL_3S_NEGATIVE_STIFFNESS = (-839.0, -263.0)  # N/m, eigenvalues of K + dG/dq there
+MODEL_2S_FASTEST = -2.1e4  # 1/s
+
+
+@pytest.fixture(scope="module")
+def two_sections():
+    """The issue's pair: study 2, adaptive passivity, an arm of two sections."""
+    return analyse(2, "adaptive", sections=2)
+
+
+def test_three_sections_sag_at_the_scaled_start_as_model_md_measured():
+    """The open-loop plant of three default sections at rest at the scaled start (held by
+    its static force), linearised by the analysis' plant block (the FMU's slave class):
+    two unstable real poles and two negative eigenvalues of K + dG/dq, MODEL.md's numbers
+    to half a unit of their last printed digit (measured here: +1.2457, +2.8288 1/s and
+    -839.48, -262.75 N/m). Hysteresis off and frozen (at h0 = 0) give one linear model."""
+    rest = plant_at_rest(3)
+    assert rest.linear.nstates == 18 and rest.actuators == 9
+    np.testing.assert_allclose(rest.block.system.dynamics(0.0, rest.x, rest.tau), 0.0,
+                               atol=1e-9)  # the static force holds the arm
+    poles = rest.poles()
+    unstable = np.sort(poles[poles.real > 0])
+    assert unstable.size == 2 and np.all(np.abs(unstable.imag) < 1e-9)
+    np.testing.assert_allclose(unstable.real, MODEL_3S_UNSTABLE_POLES, rtol=0, atol=0.005)
+    S = rest.static_stiffness()
+    assert np.abs(S - S.T).max() < 1e-6 * np.abs(S).max()  # a Hessian (plus diagonal K)
+    ev = np.linalg.eigvalsh((S + S.T) / 2)
+    assert np.sum(ev < 0) == 2
+    np.testing.assert_allclose(ev[:2], MODEL_3S_NEGATIVE_STIFFNESS, rtol=0, atol=0.5)
+    # the same stiffness from the chain's own gravity, differentiated here
+    arm = SectionedArm.uniform(3, hysteresis=False)
+    chain, q0, d = ChainDynamics(arm), rest.x[:9], 1e-7
+    dG = np.column_stack([(chain.gravity(q0 + d * e) - chain.gravity(q0 - d * e)) / (2 * d)
+                          for e in np.eye(9)])
+    np.testing.assert_allclose(S, np.diag(arm.K) + dG, rtol=0, atol=1e-5 * np.abs(S).max())
+    frozen = plant_at_rest(3, parameters={"hysteresis": True}, hysteresis=FROZEN)
+    assert frozen.linear.nstates == 18
+    np.testing.assert_allclose(np.sort_complex(frozen.poles()), np.sort_complex(poles),
+                               rtol=1e-9, atol=1e-9)
+
+
+def test_two_sections_are_stiffer_and_stable_at_their_start():
+    """Two default sections at the scaled start: every open-loop pole stable (the slowest
+    at -3.6 1/s), K + dG/dq positive definite, the fastest (axial) mode at about
+    -2.1e4 1/s as MODEL.md says (measured -2.133e4; tolerance half a unit of its last
+    digit), stiffer than the one section's -8.83e3 1/s (PITFALLS: about -9e3)."""
+    one, two = plant_at_rest(1), plant_at_rest(2)
+    assert one.linear.nstates == 6 and two.linear.nstates == 12
+    assert math.isclose(one.poles()[0].real, -8.83e3, rel_tol=1e-3)
+    fastest = two.poles()[0]
+    assert abs(fastest.imag) < 1e-9 and abs(fastest.real - MODEL_2S_FASTEST) <= 0.05e4
+    assert np.all(two.poles().real < -3.0)
+    assert np.all(np.linalg.eigvalsh(two.static_stiffness()) > 900.0)  # measured 978 N/m
+
+
+def test_two_section_loop_is_sized_by_the_family(two_sections):
+    a = two_sections
+    assert (a.sections, a.actuators) == (2, 6)
+    assert {b.name: (b.fmu, len(b.states)) for b in a.blocks} == {
+        "trajectory": ("TrajectoryGenerator_2s", 0),
+        "controller": ("AdaptivePassivityController_2s", 12),  # K_hat[1..6], D_hat[1..6]
+        "plant": ("SoftArmPlant_2s", 12)}  # q, qd of six actuators (no hysteresis)
+    assert a.loop.ninputs == a.loop.noutputs == 6 and len(a.margins()) == 6
+    # the held tip: the paper's circle at t = 0 scaled by the arm's length (0.3 / 0.15 m),
+    # reached exactly (adaptation ends with r = 0), both equal sections bent alike
+    tip = a._hold_tip()
+    assert tip == pytest.approx([0.0, 0.2, 0.294], abs=1e-12)
+    model = block(a, "plant").slave.model
+    np.testing.assert_allclose(model.tip(np.r_[a.q_star, np.zeros(12)]), tip, atol=1e-9)
+    np.testing.assert_allclose(a.q_star[:3], a.q_star[3:], rtol=1e-9)
+    poles = a.poles()
+    assert poles.size == 24 and a.neutral_count == 6  # D_hat at rest: neutral
+    assert np.sum(np.abs(poles) < 1e-6) == 6 and a.is_stable()
+
+
+def test_two_section_numbers(two_sections):
+    """The issue's pair at two sections, numbers measured here (the step limits are
+    bisections to 1e-3; the rest are eigenvalues and margins of one linearisation):
+    fastest pole -2.282e4 1/s (the one section's loop: -9.17e3), slowest -1.212 1/s,
+    largest stable step 19.88 ms (feedthrough) and 9.988 ms (jacobi) against 20.39 and
+    12.11 ms at one section."""
+    a = two_sections
+    stable = np.sort_complex(a.stable_poles())
+    assert math.isclose(stable[0].real, -2.282e4, rel_tol=1e-3)
+    assert math.isclose(stable.real.max(), -1.212, rel_tol=1e-3)
+    assert math.isclose(a.max_stable_step("feedthrough"), 19.88e-3, rel_tol=2e-3)
+    assert math.isclose(a.max_stable_step("jacobi"), 9.988e-3, rel_tol=2e-3)
+    for m in a.margins():
+        assert m.gain_margin == math.inf and 95 < m.phase_margin_deg < 112, m
+    d = a.disk_margin()
+    assert d["alpha"] == pytest.approx(2.0, abs=1e-6)  # sigma_max(S) <= 1: the largest
+
+
+def test_passivity_exact_model_poles_two_sections():
+    """Exact model, two sections: M r' + (D + K_G) r = 0 and q~' = -Lambda q~ + r, so the 12
+    poles are -Lambda (x6) and the roots of det(M s + D + K_G) = 0 with the chain's M at the
+    set-point (ChainDynamics, not the analysis' blocks)."""
+    a = analyse(1, "passivity", sections=2)
+    arm = SectionedArm.uniform(2, hysteresis=False)
+    M = ChainDynamics(arm).mass_matrix(a.q_star)
+    roots = np.linalg.eigvals(-np.linalg.solve(M, np.eye(6) * (110.0 + 10.0)))
+    expected = np.sort_complex(np.r_[[-100.0] * 6, roots].astype(complex))
+    assert a.neutral_count == 0 and a.poles().size == 12
+    np.testing.assert_allclose(a.poles(), expected, rtol=1e-7, atol=1e-6)
+
+
+def test_margins_fall_back_to_the_frequency_response_where_the_polynomials_fail():
+    """Study 4's adaptive_sigma at two sections (a 42-state loop per channel): python-
+    control's polynomial margins overflow, the frequency-response method finds them; on a
+    one-section loop both methods agree (to 1e-5)."""
+    a = analyse(4, "adaptive_sigma", sections=2)
+    L = a.loop
+    with pytest.raises(ValueError, match="polynomial margin method fails"):
+        channel_margins(L, 0, method="poly")
+    m = channel_margins(L, 0)
+    assert m.method == "frd" and 0 < m.phase_margin_deg < 180 and m.gain_margin > 1
+    one = analyse(1, "kinematic").loop
+    for i in range(3):
+        p, f = channel_margins(one, i, "poly"), channel_margins(one, i, "frd")
+        assert p.method == "poly" and f.method == "frd"
+        for key in ("phase_margin_deg", "crossover_rad_s", "stability_margin"):
+            assert math.isclose(getattr(p, key), getattr(f, key), rel_tol=1e-5), key
+
+
+def test_sampled_margins_cross_where_the_response_says(study1):
+    """Each reported gain crossover of the sampled loops has |L(e^{jwh})| = 1 (the
+    polynomial method's did not: study 2's adaptive, jacobi, 1 ms, reported PM 22 deg at
+    783 rad/s, where |L| = 0.14; a 200000-point scan of the response crosses once, at
+    77.45 rad/s with phase -75.87 deg)."""
+    a = analyse(2, "adaptive")
+    for ordering in ORDERINGS:
+        L = a.loop_transfer(1e-3, ordering)
+        for m in a.margins(1e-3, ordering):
+            Li = channel_loop(L, m.channel - 1)
+            gain = abs(complex(Li(np.exp(1j * m.crossover_rad_s * 1e-3))))
+            assert abs(gain - 1.0) < 1e-3, (ordering, m)
+    m = a.margins(1e-3, "jacobi")[0]
+    assert math.isclose(m.crossover_rad_s, 77.45, rel_tol=1e-3)
+    assert math.isclose(m.phase_margin_deg, 180 - 75.87, rel_tol=1e-3)
+
+
+def test_two_section_step_limit_against_the_real_cosimulation(built_fmus_2s):
+    """Study 1's passivity loop at two sections: just below the predicted largest stable
+    step the real co-simulation of the two-section FMUs converges, just above it diverges
+    (feedthrough; the prediction's margin as for one section)."""
+    a = analyse(1, "passivity", sections=2)
+    h_pred = a.max_stable_step("feedthrough")
+    assert 0.01 < h_pred < 0.03
+    for factor, should_converge in ((0.95, True), (1.05, False)):
+        h = factor * h_pred
+        steps, rho = _steps(a, h, "feedthrough", "zoh")
+        run = run_check(a, h, "feedthrough", built_fmus_2s, steps=steps)
+        assert run.converged == should_converge, (h, rho, run)
+
+
+def test_cli_two_sections(capsys, tmp_path):
+    """The issue's "done when": poles, margins and the largest stable step printed."""
+    assert main(["stability", "--study", "2", "--controller", "adaptive", "--sections", "2",
+                 "--no-plots", "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert "Study 2, controller adaptive, 2 sections: hold tip [0.0, 0.2, 0.294] m" in text
+    for phrase in ("SoftArmPlant_2s", "closed-loop poles", "tau[6]", "MIMO disk margin",
+                   "max stable step", "19.88 ms"):
+        assert phrase in text, phrase
+    out = json.loads((tmp_path / "study2_adaptive_2s.json").read_text())
+    assert out["sections"] == 2 and len(out["operating_point_q"]) == 6
+    assert len(out["poles"]) == 24 and out["neutral_poles"] == 6
+    assert set(out["margins"]) == {f"tau[{i}]" for i in range(1, 7)}
+    assert out["max_stable_step_s"]["jacobi"] < out["max_stable_step_s"]["feedthrough"]
+    assert main(["stability", "--study", "2", "--controller", "adaptive", "--sections", "2",
+                 "--h-star", "1,2,3", "--out", str(tmp_path)]) == 2
+    assert "give path, zero or 6 forces" in capsys.readouterr().err

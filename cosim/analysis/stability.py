@@ -874,6 +874,72 @@ def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
                              reduced, states, inputs, hysteresis, h, study, controller)
 
 
+@dataclass
+class RestPoint:
+    """The open-loop plant linearised at rest: the arm held at q by the static force tau.
+
+    Attributes:
+        block: the plant block (``linear_blocks.plant_block``: the FMU's slave class).
+        x: the state (q, qd = 0 and, with Bouc-Wen states, h).
+        tau: the actuator forces that hold the arm there (N): K q + G(q) + H.
+        linear: the plant's linearisation there (central differences), inputs tau.
+    """
+
+    block: Block
+    x: np.ndarray
+    tau: np.ndarray
+    linear: control.StateSpace
+
+    @property
+    def actuators(self) -> int:
+        return self.block.actuators
+
+    def poles(self) -> np.ndarray:
+        """The open-loop eigenvalues (1/s), sorted by real part."""
+        ev = np.linalg.eigvals(self.linear.A)
+        return ev[np.argsort(ev.real, kind="stable")]
+
+    def static_stiffness(self) -> np.ndarray:
+        """K + dG/dq at the rest point (N/m), from the linearisation alone: the qd rows are
+        qdd = M^-1 (dtau - (K + dG/dq) dq - ...), so B_qd = M^-1 and
+        K + dG/dq = -B_qd^-1 A_qd,q (symmetric: dG/dq is the Hessian of the potential)."""
+        N = self.actuators
+        rows = slice(N, 2 * N)
+        return -np.linalg.solve(self.linear.B[rows, :], self.linear.A[rows, :N])
+
+
+def plant_at_rest(sections: int = 1, q=None, parameters: dict | None = None,
+                  hysteresis: str = FROZEN) -> RestPoint:
+    """The open-loop plant of ``sections`` (its FMU family's slave class) at rest at ``q``
+    (m; default the plant's q0: the paper's start, scaled to the arm for n sections), held
+    there by the static force: the plant with hysteresis off (``parameters`` override the
+    plant's, e.g. ``{"hysteresis": True}``, then ``hysteresis`` chooses its model, h at its
+    start value h0 = 0). MODEL.md: three default sections are statically unstable at the
+    scaled start (two eigenvalues of K + dG/dq below 0, two open-loop poles above 0)."""
+    from cosim.runtime.build import check_sections, family_name
+    from cosim.runtime.system import ComponentSpec
+
+    fmu = family_name(PLANT_MODEL, check_sections(sections))
+    params = {"hysteresis": False, **(parameters or {})}
+    probe = make_block(ComponentSpec("plant", fmu, params), hysteresis)
+    N = probe.actuators
+    if q is not None:
+        params.update(dict(zip(vector("q0", N), np.asarray(q, float).reshape(N))))
+        probe = make_block(ComponentSpec("plant", fmu, params), hysteresis)
+    x = np.array(probe.x0, float)
+    x[N:2 * N] = 0.0
+
+    def qdd(tau):
+        return np.asarray(probe.system.dynamics(0.0, x, tau), float)[N:2 * N]
+
+    # qdd is affine in tau (M^-1 tau - M^-1 (K q + C qd + G + H)): solve qdd(tau) = 0
+    zero = np.zeros(N)
+    base = qdd(zero)
+    Minv = np.column_stack([qdd(e) - base for e in np.eye(N)])
+    tau = np.linalg.solve(Minv, -base)
+    return RestPoint(probe, x, tau, central_linearize(probe.system, x, tau))
+
+
 def analyse_ssp(path, tip=None, hysteresis: str = LOADING, h_star="path") -> StabilityAnalysis:
     """Analysis of the closed loop in an SSP file (``softarm export-ssp``), its connections
     and parameter bindings as read by ``cosim.runtime.ssp.read_system``."""
@@ -898,4 +964,5 @@ __all__ = ["analyse", "analyse_ssp", "analyse_system", "analysis_system", "hold_
            "central_linearize", "neutral_basis", "reduce_block", "zoh", "jacobi_block",
            "pole_table", "finite", "pc_connections", "plant_component", "plant_input_connections",
            "ORDERINGS", "PLANT_MAPS", "ZOH", "INTEGRATOR", "DEFAULT_TIP", "FROZEN", "LOADING",
-           "UNLOADING", "PLANT_MODEL", "advance_at_cap", "default_tip", "plant_actuators"]
+           "UNLOADING", "PLANT_MODEL", "advance_at_cap", "default_tip", "plant_actuators",
+           "RestPoint", "plant_at_rest"]
