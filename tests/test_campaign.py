@@ -3,6 +3,7 @@ real FMUs, short horizons: rows, columns and statuses; reproducibility across wo
 a worker killed mid-campaign and a campaign killed and resumed, each losing nothing; a Sobol
 design on the Ishigami function (a tiny test FMU) recovering its known indices."""
 
+import json
 import math
 import os
 import re
@@ -470,3 +471,119 @@ def test_a_quiet_campaign_keeps_its_progress_in_the_log_only(built_fmus, tmp_pat
     assert capsys.readouterr().err == ""
     log = (out / "campaign.log").read_text()
     assert "dashboard: " in log and "campaign: 6/6 runs" in log
+
+
+# -- arms of several sections (sections = n) --------------------------------------------------
+TWO_SECTIONS = ROOT / "campaigns" / "study2_two_sections.toml"
+TWO_SECTION_FACTORS = ["plant.K", "plant.m[1]", "plant.m[2]"]
+#: the example's horizon here: 0.5 s, transient metrics only (the steady window starts at 2 s)
+SHORT_STOP = 0.5
+
+
+@pytest.fixture(scope="module")
+def two_sections(built_fmus_2s, tmp_path_factory):
+    """The example two-section spec through ``softarm campaign`` (2 workers, in process), its
+    horizon cut to 0.5 s."""
+    text = TWO_SECTIONS.read_text().replace("sections = 2\n",
+                                            f"sections = 2\nstop = {SHORT_STOP}\n")
+    spec_file = write_spec(tmp_path_factory.mktemp("spec_2s"), text, "two_sections.toml")
+    out = tmp_path_factory.mktemp("two_sections")
+    assert main(["campaign", str(spec_file), "--out", str(out), "--workers", "2",
+                 "--fmus", str(built_fmus_2s), "--quiet"]) == 0
+    return load_spec(spec_file), out
+
+
+def test_sections_in_the_spec(tmp_path):
+    spec = load_spec(TWO_SECTIONS)
+    assert (spec.study, spec.sections, spec.controllers) == (2, 2, ("passivity", "adaptive"))
+    assert [p.name for p in spec.factors] == TWO_SECTION_FACTORS
+    assert load_spec(write_spec(tmp_path, STATUS_SPEC)).sections == 1  # the default
+    for value, message in (("0", "sections = 0 must be a finite number > 0"),
+                           ("1.5", "sections = 1.5 must be an integer"),
+                           ('"two"', "sections = 'two' must be a number")):
+        path = write_spec(tmp_path, f"sections = {value}\n" + STATUS_SPEC, f"s{value}.toml")
+        with pytest.raises(SpecError, match=re.escape(message)):
+            load_spec(path)
+
+
+def test_a_spec_names_the_familys_variables(built_fmus, built_fmus_2s):
+    """``plant.K`` is one factor over all six stiffnesses of two sections, ``plant.m[2]`` the
+    upper section's mass; the one-section plant has no m[2]."""
+    spec = load_spec(TWO_SECTIONS)
+    loop = study_loop(2, spec.controllers, sections=2)
+    assert loop.label == "study 2, 2 sections"
+    assert {c: s.component("plant").fmu for c, s in loop.systems.items()} == {
+        "passivity": "SoftArmPlant_2s", "adaptive": "SoftArmPlant_2s"}
+    targets = check_parameters(spec, loop, built_fmus_2s)
+    assert targets["plant.K"] == ("plant", tuple(f"K[{i}]" for i in range(1, 7)))
+    assert targets["plant.m[2]"] == ("plant", ("m[2]",))
+    with pytest.raises(SpecError, match=re.escape(
+            "parameter 'plant.m[1]': the FMU SoftArmPlant (instance 'plant', controller "
+            "'passivity') has no variable 'm[1]'")):
+        check_parameters(spec, study_loop(2, spec.controllers), built_fmus)
+
+
+def test_a_two_section_campaign_runs_two_section_loops(two_sections, built_fmus,
+                                                       built_fmus_2s):
+    """Every row is a two-section run: one of them recomputed here on the two-section loop
+    with its drawn values gives the same metrics (bit for bit, but the wall time); the
+    one-section loop with the same K and m gives others (the arm is twice as long: the
+    scaled circle's transient error over 0.5 s is larger: measured 0.0771 against 0.0240 m
+    for this draw's adaptive run). The manifest, summary and report say sections = 2."""
+    spec, out = two_sections
+    runs = rows(out)
+    assert runs["run_id"].tolist() == [f"{d:06d}-{c}" for d in range(4)
+                                       for c in ("passivity", "adaptive")]
+    assert list(runs.columns) == ["run_id", "draw", "controller", "status", "error",
+                                  *TWO_SECTION_FACTORS, *STUDY_METRICS, "worker"]
+    assert (runs["status"] == "ok").all() and runs["rms_steady_m"].isna().all()
+    assert (runs["max_abs_tau_N"] > 0).all() and (runs["rms_transient_m"] < 1.0).all()
+    row = runs[runs["run_id"] == "000001-adaptive"].iloc[0]
+    values = {f"K[{i}]": row["plant.K"] for i in range(1, 7)}
+    values |= {"m[1]": row["plant.m[1]"], "m[2]": row["plant.m[2]"]}
+    again = _metrics_of(2, "adaptive", 2, values, built_fmus_2s)
+    for m in COMPARED:
+        assert again[m] == row[m] or (math.isnan(again[m]) and math.isnan(row[m])), m
+    one = _metrics_of(2, "adaptive", 1, {**{f"K[{i}]": row["plant.K"] for i in (1, 2, 3)},
+                                         "m": row["plant.m[1]"]}, built_fmus)
+    assert one["rms_transient_m"] < 0.5 * row["rms_transient_m"]
+    assert json.loads((out / "spec.json").read_text())["sections"] == 2
+    table = pd.read_csv(out / "summary.csv")
+    assert table["sections"].tolist() == [2, 2] and table["n"].tolist() == [4, 4]
+    report = (out / "report.md").read_text()
+    assert "study 2's loop on an arm of 2 sections (sections = 2" in report
+    assert "For 2 sections the claims below are new results" in report
+
+
+def _metrics_of(study: int, controller: str, sections: int, plant: dict, fmu_dir) -> dict:
+    """The campaign metrics of one run of the study's loop with the plant parameters set."""
+    from dataclasses import replace
+
+    from cosim.campaign.runner import study_metrics
+    from cosim.studies import paper, scenarios
+
+    system = scenarios.system(study, controller, sections=sections)
+    system = replace(system, components=[
+        replace(c, parameters={**c.parameters, **plant}) if c.name == "plant" else c
+        for c in system.components])
+    return study_metrics(study, system, paper.simulate(system, fmu_dir, SHORT_STOP))
+
+
+def test_resume_of_a_campaign_recorded_before_sections(tmp_path):
+    """A spec.json written before campaigns had sections is a one-section campaign's."""
+    from cosim.campaign.driver import SPEC_RECORD, _check_resume, fingerprint
+    from cosim.campaign.store import Store, schema
+
+    spec = load_spec(write_spec(tmp_path, STATUS_SPEC))
+    record = fingerprint(spec)
+    record.pop("sections")
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / SPEC_RECORD).write_text(json.dumps(record))
+    store = Store(out, schema([(n, False) for n in FACTORS], list(STUDY_METRICS)),
+                  list(spec.controllers))
+    _check_resume(spec, store, resume=True)  # accepted: the same campaign
+    from dataclasses import replace
+
+    with pytest.raises(SpecError, match="keys: sections"):
+        _check_resume(replace(spec, sections=2), store, resume=True)

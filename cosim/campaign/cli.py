@@ -52,7 +52,7 @@ def write_outputs(out: Path, spec, metric_names: list[str], wall_s: float | None
     runs = pq.read_table(out / "runs.parquet").to_pandas()
     controllers = list(spec.controllers)
     paths = {}
-    table = summary.summary(runs, controllers, metric_names)
+    table = summary.summary(runs, controllers, metric_names, spec.sections)
     table.to_csv(out / "summary.csv", index=False)
     paths["summary"] = out / "summary.csv"
     sobol = None
@@ -82,9 +82,10 @@ def run(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    loop = study_loop(spec.study, spec.controllers, spec.step, spec.stop)
+    loop = study_loop(spec.study, spec.controllers, spec.step, spec.stop, spec.sections)
     try:
-        fmu_dir = fmu_folder(args.fmus, models(*loop.systems.values()), quiet=args.quiet)
+        fmu_dir = fmu_folder(args.fmus, models(*loop.systems.values()), quiet=args.quiet,
+                             sections=(spec.sections,))
         outcome = run_campaign(spec, loop, fmu_dir, out, workers=args.workers,
                                scheduler=args.scheduler, resume=args.resume,
                                log_every_s=args.log_every, quiet=args.quiet)

@@ -92,6 +92,7 @@ def _check_resume(spec: CampaignSpec, store: Store, resume: bool) -> None:
                         "complete them, or choose another --out")
     if resume and record.is_file():  # (written by run_campaign once everything is checked)
         saved = json.loads(record.read_text())
+        saved.setdefault("sections", 1)  # recorded before campaigns had sections: one
         if saved != fingerprint(spec):
             changed = sorted(k for k in saved.keys() | fingerprint(spec).keys()
                              if saved.get(k) != fingerprint(spec).get(k))

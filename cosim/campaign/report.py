@@ -122,9 +122,12 @@ def write_report(out: Path, spec: CampaignSpec, runs: pd.DataFrame, summary: pd.
     """Write DIR/report.md; returns its path."""
     statuses = runs["status"].value_counts().to_dict()
     horizon = "10 s (the study's)" if spec.stop is None else f"{spec.stop:g} s"
+    arm = ("the paper's one-section arm" if spec.sections == 1 else
+           f"an arm of {spec.sections} sections (sections = {spec.sections}: the FMU family "
+           f"`<Name>_{spec.sections}s`, the task scaled to the arm)")
     lines = [
         "# Robustness campaign: the paper's claims over uncertain plants", "",
-        f"Spec `{spec.source}`: study {spec.study}'s loop, controllers "
+        f"Spec `{spec.source}`: study {spec.study}'s loop on {arm}, controllers "
         f"{', '.join(spec.controllers)}; design `{spec.design}` with samples = {spec.samples}, "
         f"seed {spec.seed}: {runs['draw'].nunique()} plant draws, every controller on every "
         f"draw (common random numbers); horizon {horizon}, step {spec.step:g} s; "
@@ -136,6 +139,9 @@ def write_report(out: Path, spec: CampaignSpec, runs: pd.DataFrame, summary: pd.
         "A comparison *holds over the campaign* when its 95 % Wilson interval lies above 50 %, "
         "*fails* when below, *undecided* otherwise. A run that is not ok loses to one that is.",
         ""]
+    if spec.sections > 1:
+        lines += [f"For {spec.sections} sections the claims below are new results, not the "
+                  "paper's (it simulates one section): they are checked as for one.", ""]
     if spec.stop is not None and spec.stop < 10.0:
         lines += [f"Note: runs stop at {spec.stop:g} s, not the paper's 10 s; the steady "
                   "window is 2-10 s (`cosim.studies.paper`), so rms_steady_m covers less of it "

@@ -88,10 +88,12 @@ def study_metrics(number: int, system: SystemSpec, result: Result) -> dict[str, 
     """The ``softarm study`` metrics of one run (``cosim.studies.paper.metrics``), the saturated
     fraction counted at the controller's own bounds as set in ``system``."""
     params = system.component("controller").parameters
-    default = Saturation()
+    N = plant_actuators(system)
+    default = Saturation(actuators=N)
     bounds = Saturation(
-        tau_min=[params.get(n, d) for n, d in zip(vector("tau_min"), default.tau_min)],
-        tau_max=[params.get(n, d) for n, d in zip(vector("tau_max"), default.tau_max)])
+        tau_min=[params.get(n, d) for n, d in zip(vector("tau_min", N), default.tau_min)],
+        tau_max=[params.get(n, d) for n, d in zip(vector("tau_max", N), default.tau_max)],
+        actuators=N)
     m = studies.metrics(number, system.name, result, bounds)
     return {name: getattr(m, name) for name in STUDY_METRICS}
 
@@ -103,11 +105,21 @@ def final_values(columns: tuple[str, ...], system: SystemSpec, result: Result
     return {c: float(result.column(c)[-1]) for c in columns}
 
 
+def plant_actuators(system: SystemSpec) -> int:
+    """The number of actuators of a study loop's plant (3 per section): its connected
+    ``tau`` inputs."""
+    return sum(1 for c in system.connections
+               if c.target == "plant" and c.input.startswith("tau["))
+
+
 def study_loop(number: int, controllers: tuple[str, ...], step: float = 1e-3,
-               stop: float | None = None) -> Loop:
-    """The loop of study ``number`` (``cosim.studies.scenarios``) for each controller."""
-    systems = {c: scenarios.system(number, c, step=step) for c in controllers}
-    return Loop(f"study {number}", systems, STUDY_METRICS, partial(study_metrics, number),
+               stop: float | None = None, sections: int = 1) -> Loop:
+    """The loop of study ``number`` (``cosim.studies.scenarios``) for each controller, for an
+    arm of ``sections`` (the FMU family ``<Name>_<n>s``)."""
+    systems = {c: scenarios.system(number, c, step=step, sections=sections)
+               for c in controllers}
+    label = f"study {number}" + ("" if sections == 1 else f", {sections} sections")
+    return Loop(label, systems, STUDY_METRICS, partial(study_metrics, number),
                 simulate=studies.simulate, stop=stop, bounds=dict(DIVERGENCE_BOUNDS))
 
 

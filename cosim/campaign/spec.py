@@ -3,6 +3,7 @@
 Keys (issue #14)::
 
     study = 2                          # the base loop: a study's system with its parameters
+    sections = 1                       # optional: the arm's sections (the FMU family <Name>_<n>s)
     controllers = ["pdfl", "passivity", "adaptive"]
     stop = 10.0                        # s, optional (the study's horizon by default)
     step = 1e-3                        # s, optional
@@ -17,7 +18,10 @@ Keys (issue #14)::
     "plant.hysteresis" = { value = true }                            # a fixed override
 
 A name without an index that the FMU declares as a vector (``plant.D`` for ``D[1..3]``) is ONE
-factor that sets every element to the same drawn value. ``{ value = x }`` fixes a parameter for
+factor that sets every element to the same drawn value. With ``sections = n`` the loop is the
+study's for an arm of n sections (``scenarios.system(..., sections=n)``) and names are the
+family's variables: ``plant.K`` is all 3n stiffnesses, ``plant.m[2]`` the second section's mass,
+``plant.m`` every section's. ``{ value = x }`` fixes a parameter for
 every run (not a factor). Every problem is a :class:`SpecError` with a one-line message naming
 the key and the spec file.
 """
@@ -39,7 +43,8 @@ else:  # pragma: no cover - Python 3.10
 DESIGNS = ("monte-carlo", "latin-hypercube", "sobol")
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
                  "integers": ("low", "high")}
-TOP_KEYS = {"study", "controllers", "stop", "step", "samples", "design", "seed", "parameters"}
+TOP_KEYS = {"study", "sections", "controllers", "stop", "step", "samples", "design", "seed",
+            "parameters"}
 
 
 class SpecError(ValueError):
@@ -86,6 +91,7 @@ class CampaignSpec:
     stop: float | None = None
     step: float = 1e-3
     source: str = "<spec>"
+    sections: int = 1  # the arm's sections: the loop of the FMU family <Name>_<n>s
 
     @property
     def factors(self) -> tuple[Parameter, ...]:
@@ -185,12 +191,13 @@ def parse_spec(data: dict, source: str = "<spec>") -> CampaignSpec:
     stop = data.get("stop")
     stop = None if stop is None else _number(where, "stop", stop, float, positive=True)
     step = _number(where, "step", data.get("step", 1e-3), float, positive=True)
+    sections = _number(where, "sections", data.get("sections", 1), int, positive=True)
     table = data["parameters"]
     if not isinstance(table, dict):
         raise SpecError(f"{where}: [parameters] must be a table of instance.variable entries")
     parameters = tuple(_parameter(where, name, entry) for name, entry in table.items())
     spec = CampaignSpec(number, tuple(controllers), samples, design, seed, parameters,
-                        stop=stop, step=step, source=source)
+                        stop=stop, step=step, source=source, sections=sections)
     if not spec.factors:
         raise SpecError(f"{where}: [parameters] has no distribution to draw from")
     if design == "sobol" and len(spec.factors) < 2:

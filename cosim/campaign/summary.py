@@ -1,7 +1,8 @@
 """summary.csv and sobol.csv of a campaign.
 
 summary.csv, one row per controller:
-    n, n_failed (runs not ok: failed or diverged), n_diverged;
+    sections (the arm's: the campaign's ``sections``), n, n_failed (runs not ok: failed or
+    diverged), n_diverged;
     per metric M: M_mean, M_q05, M_q50, M_q95 over the ok runs;
     per other controller O: p_beats_O, p_beats_O_low, p_beats_O_high: the fraction of draws in
     which this controller's rms_steady_m is lower than O's, with a 95 % Wilson score interval.
@@ -67,13 +68,15 @@ def all_best(runs: pd.DataFrame, order: list[str], metric: str = RANKED) -> tupl
     return int(ranked.sum()), len(table)
 
 
-def summary(runs: pd.DataFrame, controllers: list[str], metrics: list[str]) -> pd.DataFrame:
-    """The summary.csv table (module docstring)."""
+def summary(runs: pd.DataFrame, controllers: list[str], metrics: list[str],
+            sections: int = 1) -> pd.DataFrame:
+    """The summary.csv table (module docstring) of a campaign on an arm of ``sections``."""
     out = []
     for c in controllers:
         mine = runs[runs["controller"] == c]
         ok = mine[mine["status"] == OK]
-        row = {"controller": c, "n": len(mine), "n_failed": int((mine["status"] != OK).sum()),
+        row = {"controller": c, "sections": int(sections), "n": len(mine),
+               "n_failed": int((mine["status"] != OK).sum()),
                "n_diverged": int((mine["status"] == "diverged").sum())}
         for m in metrics:
             values = ok[m].to_numpy(dtype=float)
