@@ -46,7 +46,7 @@
  * With compiled kernels, the shim also serves the stepping calls itself, without Python: see
  * "the compiled step path" below (softarm_fast, softarm_fast_attach).
  *
- * Two more repairs of pythonfmu's layer, for every host:
+ * More repairs of pythonfmu's layer, for every host:
  *  - Logging. pythonfmu hands every message (the slave's log lines, exception texts) to the
  *    host's fmi2CallbackLogger as the printf *format*, so a '%' in an instance name, a path or
  *    a value crashes or leaks the host's stack. Each instance gets callbacks of its own whose
@@ -58,6 +58,10 @@
  *    file://localhost/p, or a plain path; percent-encoded or not; on Windows file:///C:/p,
  *    file://server/share/p) and gives pythonfmu the plain path of a folder that holds
  *    slavemodule.txt, or fails fmi2Instantiate with a logged message.
+ *  - The GUID. pythonfmu ignores fmuGUID. The shim compares it with the guid of the FMU's
+ *    modelDescription.xml (beside the resource folder, so a copy whose XML was rewritten with
+ *    a GUID of its own, softarm export-ssp --embed-parameters, checks its own) and fails
+ *    fmi2Instantiate naming both when they differ, as the Reference-FMUs do ("Wrong GUID").
  */
 #ifdef _WIN32
 #define WIN32_LEAN_AND_MEAN
@@ -1199,6 +1203,92 @@ static int pythonfmu_accepts(const char *folder, char *why, size_t n)
     return 1;
 }
 
+/* ================================================================ the GUID */
+
+/* The XML text value[0:n] with the five predefined entities decoded, into out (size size). */
+static void xml_text(const char *value, size_t n, char *out, size_t size)
+{
+    static const char *const entities[][2] = {{"&amp;", "&"}, {"&lt;", "<"}, {"&gt;", ">"},
+                                              {"&quot;", "\""}, {"&apos;", "'"}};
+    size_t o = 0;
+    for (size_t i = 0; i < n && o + 1 < size; i++) {
+        char c = value[i];
+        for (size_t e = 0; c == '&' && e < sizeof entities / sizeof *entities; e++) {
+            size_t len = strlen(entities[e][0]);
+            if (i + len <= n && strncmp(value + i, entities[e][0], len) == 0) {
+                c = entities[e][1][0];
+                i += len - 1;
+                break;
+            }
+        }
+        out[o++] = c;
+    }
+    out[o] = '\0';
+}
+
+/* The guid attribute of the fmiModelDescription element in the modelDescription.xml beside
+ * the resource folder (the root element opens the file: its first 64 kB are read), in
+ * `guid`; else 0 and why in `why`. */
+static int own_guid(const char *folder, char *guid, size_t n, char *why, size_t nwhy)
+{
+    char path[4200];
+    snprintf(path, sizeof path, "%s/../modelDescription.xml", folder);
+    FILE *file = open_text(path);
+    if (!file) {
+        snprintf(why, nwhy, "cannot check fmuGUID: %s cannot be read", path);
+        return 0;
+    }
+    static const size_t size = 65536;
+    char *text = malloc(size + 1);
+    size_t got = text ? fread(text, 1, size, file) : 0;
+    fclose(file);
+    if (!text) {
+        snprintf(why, nwhy, "cannot check fmuGUID: out of memory");
+        return 0;
+    }
+    text[got] = '\0';
+    const char *p = strstr(text, "<fmiModelDescription");
+    int found = 0;
+    for (p = p ? p + strlen("<fmiModelDescription") : ""; *p && !found;) {
+        /* the attributes: name = "value" or name = 'value', up to the end of the tag */
+        while (isspace((unsigned char)*p)) p++;
+        const char *name = p;
+        while (*p && !isspace((unsigned char)*p) && !strchr("=>/", *p)) p++;
+        size_t name_length = (size_t)(p - name);
+        while (isspace((unsigned char)*p)) p++;
+        if (!name_length || *p != '=') break;
+        for (p++; isspace((unsigned char)*p); p++) {}
+        char quote = *p;
+        const char *end = quote == '"' || quote == '\'' ? strchr(p + 1, quote) : NULL;
+        if (!end) break;
+        if (name_length == 4 && strncmp(name, "guid", 4) == 0) {
+            xml_text(p + 1, (size_t)(end - p - 1), guid, n);
+            found = 1;
+        }
+        p = end + 1;
+    }
+    free(text);
+    if (!found) snprintf(why, nwhy, "cannot check fmuGUID: %s has no fmiModelDescription "
+                         "element with a guid", path);
+    return found;
+}
+
+/* 1 when the host's fmuGUID is this FMU's; else 0 and why (the Reference-FMUs' "Wrong
+ * GUID", naming both). */
+static int guid_matches(const char *given, const char *folder, char *why, size_t n)
+{
+    char own[512];
+    if (!own_guid(folder, own, sizeof own, why, n)) return 0;
+    if (given && strcmp(given, own) == 0) return 1;
+    if (given)
+        snprintf(why, n, "wrong GUID: the host passed fmuGUID '%s', this FMU's "
+                 "modelDescription.xml has guid '%s'; nothing instantiated", given, own);
+    else
+        snprintf(why, n, "wrong GUID: the host passed no fmuGUID (NULL), this FMU's "
+                 "modelDescription.xml has guid '%s'; nothing instantiated", own);
+    return 0;
+}
+
 /* ================================================================ instances */
 
 /* The host's logger gets the error; so does stderr when the host has no logger or no Python
@@ -1228,7 +1318,8 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     unlock(&load_lock);
     char folder[4096], why[4096 + 1600];
     if (!resource_folder(resources, folder, sizeof folder, why, sizeof why) ||
-        !pythonfmu_accepts(folder, why, sizeof why)) {
+        !pythonfmu_accepts(folder, why, sizeof why) ||
+        !guid_matches(guid, folder, why, sizeof why)) {
         log_error(f, name, why);
         return NULL;
     }

@@ -36,7 +36,7 @@ for _p in (ROOT, ROOT / "components"):  # this checkout, also in a subprocess
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
-from cosim.runtime.fmu import FmuInstance  # noqa: E402
+from cosim.runtime.fmu import FmuInstance, load_description  # noqa: E402
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 MODELS = ("AdaptivePassivityController", "Gain", "HighGainObserver", "KinematicController",
@@ -126,6 +126,50 @@ def _raw_logger(records: list):
     def log(env, instance, status, category, message):
         records.append([status, message.decode("utf-8", "replace") if message else ""])
     return fmi2CallbackLoggerTYPE(log)
+
+
+def _recording_logger(records: list):
+    """As :func:`_raw_logger`, recording (status, category, text)."""
+    def log(env, instance, status, category, message):
+        records.append((status, category.decode() if category else None,
+                        message.decode("utf-8", "replace") if message else ""))
+    return fmi2CallbackLoggerTYPE(log)
+
+
+class LowLevel:
+    """The FMU ``fmu`` instantiated through fmpy's low-level API with ``guid`` (default: its
+    own) and ``logging_on``, and a host logger that records ``(status, category, text)``
+    without formatting (a '%' arrives doubled). ``instantiated`` is False when
+    fmi2Instantiate returned NULL."""
+
+    def __init__(self, fmu: Path, guid: str | None = None, logging_on: bool = False,
+                 name: str = "low") -> None:
+        self.description, unzip = load_description(fmu)
+        md = self.description
+        self.records: list[tuple[int, str | None, str]] = []
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = _recording_logger(self.records)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.fmu = FMU2Slave(guid=md.guid if guid is None else guid, unzipDirectory=unzip,
+                             modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        try:
+            self.fmu.instantiate(callbacks=self.callbacks, loggingOn=logging_on)
+            self.instantiated = True
+        except Exception:  # fmpy: "Failed to instantiate model"
+            self.instantiated = False
+
+    def close(self) -> None:
+        if self.instantiated:
+            try:
+                self.fmu.terminate()
+            except FMICallException:
+                pass
+            self.fmu.freeInstance()
+        else:
+            self.fmu.freeLibrary()
+        self.instantiated = False
 
 
 def case_instance_name(fmu_dir: str, model: str, name: str) -> dict:
