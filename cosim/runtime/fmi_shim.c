@@ -55,9 +55,10 @@
  *  - The resource location. pythonfmu only decodes "%20" and strips "file://", and crashes
  *    when the folder it gets does not exist (a path with '+' or non-ASCII characters, which
  *    hosts percent-encode). The shim decodes the URI completely (file:///p, file:/p,
- *    file://localhost/p, or a plain path; percent-encoded or not; on Windows file:///C:/p,
- *    file://server/share/p) and gives pythonfmu the plain path of a folder that holds
- *    slavemodule.txt, or fails fmi2Instantiate with a logged message.
+ *    file://localhost/p, or a plain path; percent-encoded or not, a '%' not followed by two
+ *    hex digits standing for itself; on Windows file:///C:/p, file://server/share/p) and
+ *    gives pythonfmu the plain path of a folder that holds slavemodule.txt, or fails
+ *    fmi2Instantiate with a logged message.
  *  - The GUID. pythonfmu ignores fmuGUID. The shim compares it with the guid of the FMU's
  *    modelDescription.xml (beside the resource folder, so a copy whose XML was rewritten with
  *    a GUID of its own, softarm export-ssp --embed-parameters, checks its own) and fails
@@ -91,6 +92,17 @@
 #define MAX_MODULES 16
 
 #include "fmi2_types.h"
+
+/* The path rules of fmuResourceLocation (resource_folder): Windows' (drive letters, UNC
+ * paths) in the win64 binary, Linux's in the linux64 one. tests/test_shim_uri.py compiles
+ * this file for Linux with SOFTARM_WINDOWS_PATHS=1 to test the Windows rules here. */
+#ifndef SOFTARM_WINDOWS_PATHS
+#ifdef _WIN32
+#define SOFTARM_WINDOWS_PATHS 1
+#else
+#define SOFTARM_WINDOWS_PATHS 0
+#endif
+#endif
 
 typedef struct {
     void (*logger)(void *env, fmi2String instance, fmi2Status status, fmi2String category,
@@ -1113,15 +1125,18 @@ static int hex_value(char c)
     return -1;
 }
 
-/* Percent-decode src into dst (size n); 0 if src has a malformed escape or does not fit. */
-static int percent_decode(const char *src, char *dst, size_t n)
+/* The plain path that `src` (a resource location without its scheme) names, in dst (size n):
+ * with `decode`, "%XY" with two hex digits is the byte XY and a '%' not followed by two hex
+ * digits stands for itself (a host that passed a path unencoded, "100%"); then, with the
+ * Windows rules, "/C:/p" (from file:///C:/p) is "C:/p". 0 if it does not fit or decodes to a
+ * NUL byte. */
+static int plain_path(const char *src, int decode, char *dst, size_t n)
 {
     size_t o = 0;
     for (const char *p = src; *p; p++) {
         int c = (unsigned char)*p;
-        if (c == '%') {
-            int hi = hex_value(p[1]), lo = hi < 0 ? -1 : hex_value(p[2]);
-            if (hi < 0 || lo < 0) return 0;
+        int hi = c == '%' && decode ? hex_value(p[1]) : -1, lo = hi < 0 ? -1 : hex_value(p[2]);
+        if (hi >= 0 && lo >= 0) {
             c = hi * 16 + lo;
             if (c == 0) return 0;
             p += 2;
@@ -1130,8 +1145,7 @@ static int percent_decode(const char *src, char *dst, size_t n)
         dst[o++] = (char)c;
     }
     dst[o] = '\0';
-#ifdef _WIN32
-    /* "/C:/p" (from file:///C:/p) is "C:/p" */
+#if SOFTARM_WINDOWS_PATHS
     if (dst[0] == '/' && isalpha((unsigned char)dst[1]) && dst[2] == ':')
         memmove(dst, dst + 1, o);
 #endif
@@ -1157,7 +1171,7 @@ static int resource_folder(const char *location, char *out, size_t n, char *why,
     if (strncmp(path, "file://", 7) == 0) {
         path += 7;
         if (strncmp(path, "localhost/", 10) == 0) path += 9;
-#ifdef _WIN32
+#if SOFTARM_WINDOWS_PATHS
         else if (*path != '/') path -= 2; /* file://server/share/p: the UNC path //server/... */
 #else
         else if (*path != '/') path = strchr(path, '/'); /* file://host/path: the path */
@@ -1169,15 +1183,12 @@ static int resource_folder(const char *location, char *out, size_t n, char *why,
         snprintf(why, nwhy, "fmuResourceLocation '%s' names no folder", location);
         return 0;
     }
-    /* percent-encoded (what a URI should be) first, then the text as it is (a host that
-     * passed an unencoded path with a literal '%') */
-    if (percent_decode(path, out, n) && holds_slave(out)) return 1;
-    if (strlen(path) < n && holds_slave(path)) {
-        snprintf(out, n, "%s", path);
-        return 1;
-    }
+    /* decoded (what a URI should be) first, then the text as it is (a host that passed an
+     * unencoded path holding what reads as an escape, a folder named "%41") */
+    if (plain_path(path, 1, out, n) && holds_slave(out)) return 1;
+    if (plain_path(path, 0, out, n) && holds_slave(out)) return 1;
     snprintf(why, nwhy, "fmuResourceLocation '%s' is not a folder holding the FMU's resources"
-             " (no slavemodule.txt in '%s')", location, percent_decode(path, out, n) ? out : path);
+             " (no slavemodule.txt in '%s')", location, plain_path(path, 1, out, n) ? out : path);
     return 0;
 }
 
