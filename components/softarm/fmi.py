@@ -65,8 +65,10 @@ Errors (never an exception out of an FMI entry point: pythonfmu turns those into
     reports the status to it with ctypes (see cosim/runtime/fmi_shim.c; linux64 and
     win64). Without the shim (an FMU built without a compiler for its platform, or the class
     used directly) errors are only logged; doStep still returns fmi2Discard.
-    Log lines appear only if the master instantiates with loggingOn. The worst status of the
-    last failing call is also kept in ``self.last_error = (status, message)``.
+    With the shim every line of status fmi2Warning or worse reaches the host's logger
+    whatever loggingOn and fmi2SetDebugLogging say (fmi2OK lines only with logging on);
+    without it pythonfmu shows nothing unless the host instantiated with loggingOn. The worst
+    status of the last failing call is also kept in ``self.last_error = (status, message)``.
 
 FMI calling sequence (FMI 2.0 co-simulation state machine, as the Modelica Reference-FMUs)
     A call the state machine does not allow in the current phase (instantiated,

@@ -52,6 +52,12 @@
  *    a value crashes or leaks the host's stack. Each instance gets callbacks of its own whose
  *    logger doubles every '%' before calling the host's logger: a formatting host prints the
  *    text unchanged, a host that does not format sees "%%".
+ *    pythonfmu also drops every message, errors included, unless the host instantiated with
+ *    loggingOn (fmpy's default is off; CoFmuPy cannot turn it on) and, after
+ *    fmi2SetDebugLogging with categories, every message of another category. The shim keeps
+ *    pythonfmu's logging on and filters itself, as the Reference-FMUs do: every message of
+ *    status fmi2Warning or worse reaches the host whatever loggingOn and the categories say;
+ *    fmi2OK lines only with logging on and, if categories were given, in one of them.
  *  - The resource location. pythonfmu only decodes "%20" and strips "file://", and crashes
  *    when the folder it gets does not exist (a path with '+' or non-ASCII characters, which
  *    hosts percent-encode). The shim decodes the URI completely (file:///p, file:/p,
@@ -317,6 +323,10 @@ typedef struct Wrapper {
     fmi2CallbackFunctions own;
     fmi2Component component;
     softarm_fast *fast;
+    char *name;               /* the instance name, for the shim's own log lines */
+    fmi2Boolean logging_on;   /* the host's loggingOn / fmi2SetDebugLogging (see wanted) */
+    char **categories;        /* fmi2SetDebugLogging's categories (none: all) */
+    size_t n_categories;
     struct Wrapper *next;
 } Wrapper;
 
@@ -415,10 +425,9 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
 
 /* ================================================================ forwarding */
 
-/* X(name, parameter list, argument list) for every FMI function returning fmi2Status. */
+/* X(name, parameter list, argument list) for every FMI function returning fmi2Status that
+ * the shim forwards to pythonfmu (fmi2SetDebugLogging is the shim's alone: see wanted). */
 #define STATUS_FUNCTIONS(X)                                                                      \
-    X(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String k[]),   \
-      (c, on, n, k))                                                                             \
     X(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0,         \
                             fmi2Boolean sd, fmi2Real t1), (c, td, tol, t0, sd, t1))              \
     X(fmi2EnterInitializationMode, (fmi2Component c), (c))                                       \
@@ -489,7 +498,6 @@ static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], si
 /* The calls the compiled step path may serve (see softarm_fast); the others have none. */
 #define FAST_fmi2SetReal if (w_->fast && fast_set(w_->fast, r, n, v)) return fmi2OK;
 #define FAST_fmi2DoStep if (w_->fast && fast_step(w_->fast, t, h)) return fmi2OK;
-#define FAST_fmi2SetDebugLogging
 #define FAST_fmi2SetupExperiment
 #define FAST_fmi2EnterInitializationMode
 #define FAST_fmi2ExitInitializationMode
@@ -1107,12 +1115,65 @@ static void log_plain(const fmi2CallbackFunctions *f, fmi2String instance, fmi2S
     if (buf != small) free(buf);
 }
 
+/* Whether a message of the slave (or of pythonfmu, whose own logging the shim keeps on) goes
+ * to the host: every warning and error, whatever the host asked (as the Reference-FMUs do);
+ * an fmi2OK line with logging on, and in one of fmi2SetDebugLogging's categories if it named
+ * any (pythonfmu files fmi2OK lines under "logAll"). */
+static int wanted(const Wrapper *w, fmi2Status status, fmi2String category)
+{
+    if (status >= fmi2Warning) return 1;
+    if (!w->logging_on) return 0;
+    if (!w->n_categories) return 1;
+    for (size_t i = 0; category && i < w->n_categories; i++)
+        if (strcmp(w->categories[i], category) == 0) return 1;
+    return 0;
+}
+
 /* pythonfmu never passes format arguments: the "format" is the message itself. */
 static void escape_logger(void *env, fmi2String instance, fmi2Status status, fmi2String category,
                           fmi2String message, ...)
 {
     const Wrapper *w = env;
-    log_plain(&w->host, instance, status, category, message);
+    if (wanted(w, status, category)) log_plain(&w->host, instance, status, category, message);
+}
+
+static char *duplicate(const char *text)
+{
+    size_t n = strlen(text) + 1;
+    char *copy = malloc(n);
+    return copy ? memcpy(copy, text, n) : NULL;
+}
+
+static void free_categories(char **categories, size_t n)
+{
+    for (size_t i = 0; categories && i < n; i++) free(categories[i]);
+    free(categories);
+}
+
+/* The shim's alone (see wanted): pythonfmu keeps logging everything to escape_logger. */
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                                      const fmi2String k[])
+{
+    Wrapper *w = (Wrapper *)c;
+    if (!w) return fmi2Error;
+    char **copy = n ? calloc(n, sizeof *copy) : NULL;
+    const char *problem = n && !copy ? "out of memory" : NULL;
+    for (size_t i = 0; !problem && i < n; i++) {
+        if (!k || !k[i]) problem = "a category is NULL";
+        else if (!(copy[i] = duplicate(k[i]))) problem = "out of memory";
+    }
+    if (problem) {
+        free_categories(copy, n);
+        char message[200];
+        snprintf(message, sizeof message, "fmi2SetDebugLogging: %s; nothing changed", problem);
+        log_plain(&w->host, w->name, fmi2Error, "logStatusError", message);
+        return fmi2Error;
+    }
+    free_categories(w->categories, w->n_categories);
+    w->categories = copy;
+    w->n_categories = n;
+    w->logging_on = on;
+    return fmi2OK;
 }
 
 /* ================================================================ resource location */
@@ -1342,13 +1403,20 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         return NULL;
     }
     Wrapper *w = calloc(1, sizeof *w);
-    if (!w) return NULL;
+    if (!w || !(w->name = duplicate(name))) {
+        free(w);
+        log_error(f, name, "out of memory");
+        return NULL;
+    }
     if (f) w->host = *f;
     w->own = w->host;
     w->own.logger = escape_logger;
     w->own.componentEnvironment = w;
-    fmi2Component c = p_fmi2Instantiate(name, type, guid, folder, &w->own, visible, logging);
+    w->logging_on = logging;
+    /* pythonfmu's logging on for good: the shim filters (wanted) */
+    fmi2Component c = p_fmi2Instantiate(name, type, guid, folder, &w->own, visible, 1);
     if (!c) {
+        free(w->name);
         free(w);
         return NULL;
     }
@@ -1374,5 +1442,8 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     unlock(&wrappers_lock);
     w->fast = NULL; /* the slave that owns it is freed now: no more pull() or push() */
     if (p_fmi2FreeInstance) p_fmi2FreeInstance(w->component);
-    free(w); /* after pythonfmu, which may still log while freeing */
+    /* after pythonfmu, which may still log while freeing */
+    free_categories(w->categories, w->n_categories);
+    free(w->name);
+    free(w);
 }

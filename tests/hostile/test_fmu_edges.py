@@ -9,15 +9,23 @@ status and log line.
 
 from __future__ import annotations
 
+import math
+import re
+
 import pytest
 from fmu_cases import (
+    DISCARD,
     ERROR,
     MODELS,
+    OK,
     LowLevel,
+    call,
+    names,
 )
 
-from cosim.runtime.fmu import load_description
+from cosim.runtime.fmu import FmuInstance, load_description
 from cosim.runtime.startvalues import with_start_values
+from softarm.fastpath import DISABLE_ENV
 
 WRONG = "{00000000-0000-0000-0000-000000000000}"
 
@@ -85,3 +93,90 @@ def test_a_copy_with_embedded_parameters_is_refused_the_original_guid(built_fmus
     accepted.fmu.doStep(0.0, 1e-3)
     # noise_std = 0 from the copy's own start values: y = q = 0
     assert accepted.fmu.getReal([0, 1, 2]) == [0.0, 0.0, 0.0]
+
+
+# ---------------------------------------------------------------- 4: errors with loggingOn off
+
+def _quiet(built_fmus, closing, model, name):
+    """An instance made with loggingOn = fmi2False (fmpy's default, CoFmuPy's only)."""
+    inst = FmuInstance(built_fmus / f"{model}.fmu", name, logging=False)
+    closing.append(inst)
+    return inst
+
+
+def _vr(inst, name):
+    return inst.refs([name])[0]
+
+
+def test_errors_reach_the_logger_with_logging_off_and_ok_lines_do_not(built_fmus, closing):
+    inst = _quiet(built_fmus, closing, "SoftArmPlant", "quiet_plant")
+    inst.fmu.setupExperiment(startTime=0.0)  # logs which module it runs at fmi2OK: not shown
+    inst.fmu.enterInitializationMode()
+    hysteresis = _vr(inst, "hysteresis")
+    assert call(inst, inst.fmu.setReal, [hysteresis], [1.0]) == (ERROR, [
+        f"fmi2SetReal: hysteresis (value reference {hysteresis}) is a Boolean, not a Real"])
+    assert call(inst, inst.set, {"tau[1]": math.nan}) == (ERROR, [
+        "fmi2SetReal: tau[1] = nan is not finite"])
+    inst.set({"m": -1.0})
+    assert call(inst, inst.fmu.exitInitializationMode) == (ERROR, [
+        "fmi2ExitInitializationMode: invalid parameters: m = -1.0 must be > 0"])
+    assert [s for s, _ in inst.messages] == [ERROR, ERROR, ERROR]  # nothing at fmi2OK
+
+
+def test_a_discard_reaches_the_logger_with_logging_off(built_fmus, closing):
+    inst = _quiet(built_fmus, closing, "SoftArmPlant", "quiet_discard")
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    status, lines = call(inst, inst.fmu.doStep, 0.0, 1e6)
+    assert status == DISCARD
+    assert lines == ["fmi2DoStep: t = 0, h = 1e+06: step rejected: it needs 1e+09 internal "
+                     "steps (h / max_step, max_step = 0.001 s), more than the limit of 10000 "
+                     "per fmi2DoStep; use communication steps of at most 10 s"]
+
+
+def test_set_debug_logging_switches_ok_lines_only(built_fmus, closing):
+    inst = FmuInstance(built_fmus / "SoftArmPlant.fmu", "debug_switch", logging=True)
+    closing.append(inst)
+    inst.fmu.setDebugLogging(False, [])
+    inst.fmu.setupExperiment(startTime=0.0)  # its fmi2OK line: not shown
+    inst.fmu.enterInitializationMode()
+    assert call(inst, inst.set, {"tau[1]": math.inf}) == (ERROR, [
+        "fmi2SetReal: tau[1] = inf is not finite"])
+    # categories: pythonfmu files fmi2OK lines under "logAll"; errors come whatever is asked
+    inst.fmu.setDebugLogging(True, ["logStatusError"])
+    inst.fmu.reset()
+    inst.fmu.setupExperiment(startTime=0.0)
+    assert [s for s, _ in inst.messages] == [ERROR]
+    inst.fmu.setDebugLogging(True, ["logAll"])
+    inst.fmu.reset()
+    inst.fmu.setupExperiment(startTime=0.0)
+    assert [s for s, _ in inst.messages] == [ERROR, OK]
+    assert inst.messages[1][1].startswith("SoftArmPlant 'debug_switch': module ")
+
+
+def test_an_error_on_the_compiled_step_path_is_logged_with_logging_off(built_fmus, closing,
+                                                                       monkeypatch):
+    """The binary serves fmi2SetReal/DoStep/GetReal while armed; a call it declines goes to
+    the slave, whose error must still reach the host."""
+    monkeypatch.delenv(DISABLE_ENV, raising=False)
+    inst = _quiet(built_fmus, closing, "SoftArmPlant", "quiet_fast")
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    tau, out = inst.refs(["tau[1]", "tau[2]", "tau[3]"]), inst.refs(names(inst, "output"))
+    for k in range(10):
+        inst.fmu.setReal(tau, [5.0, 6.0, 7.0])
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+        inst.fmu.getReal(out)
+    assert call(inst, inst.fmu.setReal, tau[1:2], [math.nan]) == (ERROR, [
+        "fmi2SetReal: tau[2] = nan is not finite"])
+    assert call(inst, inst.fmu.doStep, 0.5, 1e-3) == (ERROR, [
+        "fmi2DoStep: calling sequence: expected currentCommunicationPoint = "
+        f"{9 * 1e-3 + 1e-3:.17g} (the end of the previous step) but was 0.5; nothing "
+        "changed"])
+    inst.fmu.setDebugLogging(True, [])  # to see the step path's count at fmi2Terminate
+    inst.fmu.terminate()
+    fast, python = map(int, re.search(r"compiled step path: (\d+) calls served by the binary, "
+                                      r"(\d+) by Python", inst.log_text()).groups())
+    assert fast == 30 and python <= 6, (fast, python)
