@@ -113,6 +113,8 @@ FMU state (no pickle: see softarm/fmustate.py)
     only then is anything applied (arrays in place, ``restore_internal_state(copy)``), and if
     ``restore_internal_state`` still raises, the snapshot is put back. Anything refused gives
     fmi2Error and leaves the state unchanged. Serialization is the typed JSON of fmustate.
+    A state the host hands back to fmi2GetFMUstate for re-use (FMI 2.0) is refilled in place,
+    so the host keeps its pointer (the shim's ``softarm_reusable_state``).
 """
 
 from __future__ import annotations
@@ -1133,12 +1135,30 @@ class BlockSlave(Fmi2Slave):
         self._time = payload["base"]["time"]
         self._dirty = payload["base"]["outputs_stale"]
 
+    def _reusable_state(self) -> FmuState | None:
+        """During fmi2GetFMUstate and fmi2DeSerializeFMUstate, the state the host handed back
+        for re-use (the shim knows it is a live state of this instance: its pointer is the
+        Python object pythonfmu handed out), else None."""
+        fn = _shim_function(self.resources, self.modelName, "softarm_reusable_state", [],
+                            ctypes.c_void_p)
+        address = fn() if fn is not None else None
+        if not address:
+            return None
+        state = ctypes.cast(address, ctypes.py_object).value
+        return state if isinstance(state, FmuState) else None
+
     def _get_fmu_state(self):
         try:
-            return FmuState(model=self.modelName, guid=self._guid, payload=self._payload())
+            payload = self._payload()
         except Exception as exc:
             self._fail(ERROR, f"fmi2GetFMUstate: {_describe(exc)}")
             return _BadState(f"fmi2GetFMUstate failed: {exc}", b"")
+        state = self._reusable_state()
+        if state is None:
+            return FmuState(model=self.modelName, guid=self._guid, payload=payload)
+        state.refill(self.modelName, self._guid, payload)  # FMI 2.0: the same pointer back
+        return state
+
 
     def _set_fmu_state(self, state):
         where = "fmi2SetFMUstate: state refused, nothing changed"

@@ -40,7 +40,7 @@ class StateFormatError(ValueError):
     """A state that is not a valid state of this FMU; the message names what is wrong."""
 
 
-@dataclass(frozen=True)
+@dataclass
 class FmuState:
     """An FMU state: identity plus a payload of supported values (see module doc)."""
 
@@ -48,6 +48,12 @@ class FmuState:
     guid: str
     payload: dict
     version: int = VERSION
+
+    def refill(self, model: str, guid: str, payload: dict) -> None:
+        """Hold another state in this object: fmi2GetFMUstate and fmi2DeSerializeFMUstate
+        re-use a state the host hands back (FMI 2.0), so the host keeps its pointer."""
+        self.model, self.guid, self.payload, self.version = model, guid, payload, VERSION
+
 
 
 # ---------------------------------------------------------------- copying (typed)

@@ -69,6 +69,9 @@
  *    modelDescription.xml (beside the resource folder, so a copy whose XML was rewritten with
  *    a GUID of its own, softarm export-ssp --embed-parameters, checks its own) and fails
  *    fmi2Instantiate naming both when they differ, as the Reference-FMUs do ("Wrong GUID").
+ *  - FMU states. pythonfmu's fmi2GetFMUstate makes a new state even when the host hands back
+ *    one it got before for re-use, and leaks the old one; fmi2FreeFMUstate does not set the
+ *    host's pointer to NULL. See "FMU states" below.
  */
 #ifdef _WIN32
 #define WIN32_LEAN_AND_MEAN
@@ -327,10 +330,15 @@ typedef struct Wrapper {
     fmi2Boolean logging_on;   /* the host's loggingOn / fmi2SetDebugLogging (see wanted) */
     char **categories;        /* fmi2SetDebugLogging's categories (none: all) */
     size_t n_categories;
+    fmi2FMUstate *states;     /* the FMU states this instance returned and that are not freed */
+    size_t n_states, room_states;
     struct Wrapper *next;
 } Wrapper;
 
 static __thread Wrapper *calling = NULL; /* the instance whose call pythonfmu is running */
+
+static void log_plain(const fmi2CallbackFunctions *f, fmi2String instance, fmi2Status status,
+                      fmi2String category, fmi2String text);
 
 /* The Python slave of the instance being called attaches its context; 0 when there is none
  * (called outside an FMI call) or the version differs. */
@@ -426,7 +434,8 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
 /* ================================================================ forwarding */
 
 /* X(name, parameter list, argument list) for every FMI function returning fmi2Status that
- * the shim forwards to pythonfmu (fmi2SetDebugLogging is the shim's alone: see wanted). */
+ * the shim forwards to pythonfmu (FORWARD below; fmi2SetDebugLogging is the shim's alone: see
+ * wanted). */
 #define STATUS_FUNCTIONS(X)                                                                      \
     X(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0,         \
                             fmi2Boolean sd, fmi2Real t1), (c, td, tol, t0, sd, t1))              \
@@ -448,14 +457,10 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
                        const fmi2Boolean v[]), (c, r, n, v))                                     \
     X(fmi2SetString, (fmi2Component c, const fmi2ValueReference r[], size_t n,                   \
                       const fmi2String v[]), (c, r, n, v))                                       \
-    X(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                               \
     X(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))                                \
-    X(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                              \
     X(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *n), (c, s, n))      \
     X(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n),         \
       (c, s, b, n))                                                                              \
-    X(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t n,                   \
-                                fmi2FMUstate *s), (c, b, n, s))                                  \
     X(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu, \
                                      const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], \
                                      fmi2Real dz[]), (c, u, nu, z, nz, dv, dz))                  \
@@ -471,12 +476,39 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
     X(fmi2GetBooleanStatus, (fmi2Component c, fmi2StatusKind k, fmi2Boolean *v), (c, k, v))      \
     X(fmi2GetStringStatus, (fmi2Component c, fmi2StatusKind k, fmi2String *v), (c, k, v))
 
+/* pythonfmu's functions that the shim calls from functions of its own ("FMU states" below;
+ * fmi2GetReal). */
+#define OWN_FUNCTIONS(X)                                                                         \
+    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference r[], size_t n, fmi2Real v[]),    \
+      (c, r, n, v))                                                                              \
+    X(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                               \
+    X(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                              \
+    X(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t n,                   \
+                                fmi2FMUstate *s), (c, b, n, s))
+
 #define DECLARE(name, params, args) static fmi2Status(*p_##name) params;
 STATUS_FUNCTIONS(DECLARE)
+OWN_FUNCTIONS(DECLARE)
 static fmi2Component (*p_fmi2Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
                                           const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
 static void (*p_fmi2FreeInstance)(fmi2Component);
-static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]);
+
+/* Around every call into pythonfmu: the step path hands its state over (before_python,
+ * after_python), and the status the slave reported during the call is folded into
+ * pythonfmu's (fmi2Error, which pythonfmu cannot return itself; never over fmi2Fatal). */
+static void enter_python(Wrapper *w)
+{
+    before_python(w);
+    reported = fmi2OK;
+}
+
+static fmi2Status leave_python(Wrapper *w, fmi2Status status)
+{
+    int slave = reported;
+    reported = fmi2OK;
+    after_python(w);
+    return slave > status && status < fmi2Fatal ? slave : status;
+}
 
 /* The host's fmi2Component is the shim's Wrapper; pythonfmu gets its own component. */
 #define FORWARD(name, params, args)                                                              \
@@ -486,14 +518,8 @@ static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], si
         if (!p_##name || !w_) return fmi2Error; /* c: NULL after a failed fmi2Instantiate */   \
         c = w_->component;                                                                       \
         FAST_##name                                                                              \
-        before_python(w_);                                                                       \
-        reported = fmi2OK;                                                                       \
-        fmi2Status shim_status_ = p_##name args;                                                 \
-        int shim_reported_ = reported;                                                           \
-        reported = fmi2OK;                                                                       \
-        after_python(w_);                                                                        \
-        if (shim_reported_ > shim_status_ && shim_status_ < fmi2Fatal) return shim_reported_;    \
-        return shim_status_;                                                                     \
+        enter_python(w_);                                                                        \
+        return leave_python(w_, p_##name args);                                                  \
     }
 /* The calls the compiled step path may serve (see softarm_fast); the others have none. */
 #define FAST_fmi2SetReal if (w_->fast && fast_set(w_->fast, r, n, v)) return fmi2OK;
@@ -510,12 +536,9 @@ static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], si
 #define FAST_fmi2SetInteger
 #define FAST_fmi2SetBoolean
 #define FAST_fmi2SetString
-#define FAST_fmi2GetFMUstate
 #define FAST_fmi2SetFMUstate
-#define FAST_fmi2FreeFMUstate
 #define FAST_fmi2SerializedFMUstateSize
 #define FAST_fmi2SerializeFMUstate
-#define FAST_fmi2DeSerializeFMUstate
 #define FAST_fmi2GetDirectionalDerivative
 #define FAST_fmi2SetRealInputDerivatives
 #define FAST_fmi2GetRealOutputDerivatives
@@ -525,6 +548,7 @@ static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], si
 #define FAST_fmi2GetIntegerStatus
 #define FAST_fmi2GetBooleanStatus
 #define FAST_fmi2GetStringStatus
+
 STATUS_FUNCTIONS(FORWARD)
 
 /* As the others, and NaN for every value asked of no instance: hosts such as the ecos CLI go
@@ -538,13 +562,130 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference r[], siz
         return fmi2Error;
     }
     if (w->fast && fast_get(w->fast, r, n, v)) return fmi2OK;
-    before_python(w);
-    reported = fmi2OK;
-    fmi2Status status = p_fmi2GetReal(w->component, r, n, v);
-    int shim_reported = reported;
-    reported = fmi2OK;
-    after_python(w);
-    return shim_reported > status && status < fmi2Fatal ? shim_reported : status;
+    enter_python(w);
+    return leave_python(w, p_fmi2GetReal(w->component, r, n, v));
+}
+
+/* ================================================================ FMU states */
+
+/* pythonfmu's FMU state is a Python object (the slave's FmuState, softarm/fmustate.py):
+ * fmi2GetFMUstate and fmi2DeSerializeFMUstate store a new reference to one in *FMUstate
+ * whatever it held, fmi2FreeFMUstate releases one. FMI 2.0 lets the host hand back a state it
+ * got before ("*FMUstate points to a previously returned FMUstate ... fmi2GetFMUstate
+ * typically reuses the memory of this FMUstate ... and returns the same pointer"), which
+ * pythonfmu leaked, about 3 kB a call. So each instance keeps the states it returned and has
+ * not freed; when the host hands one of them back, the Python slave gets it
+ * (softarm_reusable_state) and refills it in place, and the host gets the same pointer back.
+ * A pointer that is not a live state of this instance is not touched: a new state is made. A
+ * call that fails leaves *FMUstate as the host passed it. */
+static __thread fmi2FMUstate reusable = NULL;
+
+/* During fmi2GetFMUstate and fmi2DeSerializeFMUstate, the state the host handed back for
+ * re-use (a live state of this instance), else NULL. */
+EXPORT void *softarm_reusable_state(void) { return reusable; }
+
+static int holds_state(const Wrapper *w, fmi2FMUstate s)
+{
+    for (size_t i = 0; s && i < w->n_states; i++)
+        if (w->states[i] == s) return 1;
+    return 0;
+}
+
+/* A state that cannot be remembered (out of memory) is merely never re-used. */
+static void remember_state(Wrapper *w, fmi2FMUstate s)
+{
+    if (holds_state(w, s)) return;
+    if (w->n_states == w->room_states) {
+        size_t room = w->room_states ? 2 * w->room_states : 8;
+        fmi2FMUstate *grown = realloc(w->states, room * sizeof *grown);
+        if (!grown) return;
+        w->states = grown;
+        w->room_states = room;
+    }
+    w->states[w->n_states++] = s;
+}
+
+static void forget_state(Wrapper *w, fmi2FMUstate s)
+{
+    for (size_t i = 0; i < w->n_states; i++) {
+        if (w->states[i] == s) {
+            w->states[i] = w->states[--w->n_states];
+            return;
+        }
+    }
+}
+
+/* After pythonfmu stored its result in *s: `given` is what the host passed in *s, `handed`
+ * the same when it is a live state of this instance (else NULL). */
+static fmi2Status settle_state(Wrapper *w, fmi2FMUstate *s, fmi2FMUstate given,
+                               fmi2FMUstate handed, fmi2Status status)
+{
+    fmi2FMUstate result = *s;
+    if (result == given) {
+        /* the slave refilled the state handed back, to which pythonfmu added a reference; or
+         * pythonfmu stored nothing (a Python exception, fmi2Fatal) */
+        if (handed && status < fmi2Error) p_fmi2FreeFMUstate(w->component, &result);
+        return status;
+    }
+    if (status >= fmi2Error) { /* refused: what pythonfmu made goes, the host's pointer stays */
+        if (result) p_fmi2FreeFMUstate(w->component, &result);
+        *s = given;
+        return status;
+    }
+    if (handed) { /* a new state in its place: the host no longer holds the one it handed */
+        forget_state(w, handed);
+        p_fmi2FreeFMUstate(w->component, &handed);
+    }
+    if (result) remember_state(w, result);
+    return status;
+}
+
+static fmi2Status no_place(const Wrapper *w, const char *call)
+{
+    char message[200];
+    snprintf(message, sizeof message, "%s: FMUstate is NULL (no place to store the state)",
+             call);
+    log_plain(&w->host, w->name, fmi2Error, "logStatusError", message);
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
+{
+    Wrapper *w = (Wrapper *)c;
+    if (!p_fmi2GetFMUstate || !w) return fmi2Error;
+    if (!s) return no_place(w, "fmi2GetFMUstate");
+    fmi2FMUstate given = *s, handed = holds_state(w, given) ? given : NULL;
+    enter_python(w);
+    reusable = handed;
+    fmi2Status status = p_fmi2GetFMUstate(w->component, s);
+    reusable = NULL;
+    return settle_state(w, s, given, handed, leave_python(w, status));
+}
+
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n,
+                                          fmi2FMUstate *s)
+{
+    Wrapper *w = (Wrapper *)c;
+    if (!p_fmi2DeSerializeFMUstate || !w) return fmi2Error;
+    if (!s) return no_place(w, "fmi2DeSerializeFMUstate");
+    fmi2FMUstate given = *s, handed = holds_state(w, given) ? given : NULL;
+    enter_python(w);
+    reusable = handed;
+    fmi2Status status = p_fmi2DeSerializeFMUstate(w->component, b, n, s);
+    reusable = NULL;
+    return settle_state(w, s, given, handed, leave_python(w, status));
+}
+
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
+{
+    Wrapper *w = (Wrapper *)c;
+    if (!p_fmi2FreeFMUstate || !w) return fmi2Error;
+    if (!s || !*s) return fmi2OK; /* FMI 2.0: a NULL pointer is ignored */
+    forget_state(w, *s);
+    enter_python(w);
+    fmi2Status status = leave_python(w, p_fmi2FreeFMUstate(w->component, s));
+    if (status < fmi2Error) *s = NULL; /* FMI 2.0: "returns a null pointer in FMUstate" */
+    return status;
 }
 
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
@@ -1001,9 +1142,9 @@ static int load(const char *folder, char *why, size_t n)
     }
 #define LOAD(name, params, args) *(void **)(&p_##name) = symbol(lib, #name);
     STATUS_FUNCTIONS(LOAD)
+    OWN_FUNCTIONS(LOAD)
     LOAD(fmi2Instantiate, , )
     LOAD(fmi2FreeInstance, , )
-    LOAD(fmi2GetReal, , )
     if (!*python_start_error && !py.IsInitialized()) start_python();
     if (*python_start_error) {
         snprintf(why, n, "%s could not start: %s", python_used, python_start_error);
@@ -1442,8 +1583,9 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     unlock(&wrappers_lock);
     w->fast = NULL; /* the slave that owns it is freed now: no more pull() or push() */
     if (p_fmi2FreeInstance) p_fmi2FreeInstance(w->component);
-    /* after pythonfmu, which may still log while freeing */
+    /* after pythonfmu, which may still log while freeing; the FMU states are the host's */
     free_categories(w->categories, w->n_categories);
+    free(w->states);
     free(w->name);
     free(w);
 }

@@ -29,6 +29,7 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2FMUstate,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -275,6 +276,41 @@ def case_huge_step(fmu_dir: str, model: str, h: float) -> dict:
     before = state_bytes(inst)
     status, lines = call(inst, inst.fmu.doStep, 0.0, h)
     return {"status": status, "lines": lines, "unchanged": state_bytes(inst) == before}
+
+
+def _rss_kb() -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise KeyError("VmRSS")
+
+
+def case_state_reuse(fmu_dir: str, model: str, calls: int) -> dict:
+    """Start ``model`` and step it, then ``calls`` times fmi2GetFMUstate into the same
+    FMUstate variable (the host hands back the state it got before: FMI 2.0's re-use) and
+    fmi2SetFMUstate of it. Reports whether every call returned the first pointer, how many
+    pointers there were, and the growth of the resident memory over the loop (after a
+    warm-up of a tenth of it)."""
+    inst = started(Path(fmu_dir), model)
+    inst.fmu.doStep(0.0, 1e-3)
+    fmu, component = inst.fmu, inst.fmu.component
+    state = fmi2FMUstate()
+    fmu.fmi2GetFMUstate(component, ctypes.byref(state))
+    first, seen = state.value, set()
+
+    def loop(n: int) -> None:
+        for _ in range(n):
+            fmu.fmi2GetFMUstate(component, ctypes.byref(state))
+            seen.add(state.value)
+            fmu.fmi2SetFMUstate(component, state)
+
+    loop(calls // 10)
+    before = _rss_kb()
+    loop(calls)
+    growth = _rss_kb() - before
+    fmu.freeFMUstate(state)
+    inst.close()
+    return {"same_pointer": seen == {first}, "pointers": len(seen), "growth_kb": growth}
 
 
 if __name__ == "__main__":

@@ -9,10 +9,13 @@ status and log line.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import re
 
+import numpy as np
 import pytest
+from fmpy.fmi2 import fmi2FMUstate
 from fmu_cases import (
     DISCARD,
     ERROR,
@@ -21,6 +24,10 @@ from fmu_cases import (
     LowLevel,
     call,
     names,
+    outputs,
+    run_case,
+    started,
+    state_bytes,
 )
 
 from cosim.runtime.fmu import FmuInstance, load_description
@@ -180,3 +187,61 @@ def test_an_error_on_the_compiled_step_path_is_logged_with_logging_off(built_fmu
     fast, python = map(int, re.search(r"compiled step path: (\d+) calls served by the binary, "
                                       r"(\d+) by Python", inst.log_text()).groups())
     assert fast == 30 and python <= 6, (fast, python)
+
+
+# ---------------------------------------------------------------- 5: FMU state re-use
+
+def test_a_state_handed_back_is_reused_in_place_and_holds_the_new_state(built_fmus, closing):
+    inst = started(built_fmus, "SoftArmPlant", name="reuse_plant")
+    closing.append(inst)
+    fmu, component = inst.fmu, inst.fmu.component
+    inst.set({"tau[1]": 20.0})
+    fmu.doStep(0.0, 1e-3)
+    state = fmi2FMUstate()
+    fmu.fmi2GetFMUstate(component, ctypes.byref(state))
+    first = state.value
+    for k in range(1, 4):
+        fmu.doStep(k * 1e-3, 1e-3)
+    fmu.fmi2GetFMUstate(component, ctypes.byref(state))  # FMI 2.0: re-use, same pointer
+    assert state.value == first
+    at_4ms = state_bytes(inst)
+    expected = [outputs(inst)]
+    for k in range(4, 8):
+        fmu.doStep(k * 1e-3, 1e-3)
+        expected.append(outputs(inst))
+    fmu.setFMUstate(state)  # the state of 4 ms, not the one of 1 ms the pointer first held
+    assert state_bytes(inst) == at_4ms
+    again = [outputs(inst)]
+    for k in range(4, 8):
+        fmu.doStep(k * 1e-3, 1e-3)
+        again.append(outputs(inst))
+    np.testing.assert_array_equal(again, expected)
+    fmu.freeFMUstate(state)
+
+
+def test_a_pointer_that_is_not_a_live_state_of_the_instance_is_not_reused(built_fmus,
+                                                                          closing):
+    """A freed state, or one of another instance, handed back: a new state, nothing else
+    touched."""
+    a = started(built_fmus, "Gain", name="reuse_a")
+    b = started(built_fmus, "Gain", name="reuse_b")
+    closing.extend([a, b])
+    a_state = a.fmu.getFMUstate()
+    a_bytes = bytes(a.fmu.serializeFMUstate(a_state))
+    b.set({"u[1]": 3.0})
+    b.fmu.doStep(0.0, 1e-3)
+    handed = fmi2FMUstate(a_state.value)
+    b.fmu.fmi2GetFMUstate(b.fmu.component, ctypes.byref(handed))
+    assert handed.value != a_state.value
+    assert bytes(a.fmu.serializeFMUstate(a_state)) == a_bytes  # a's state untouched
+    b.fmu.freeFMUstate(handed)
+    a.fmu.freeFMUstate(a_state)
+
+
+def test_get_and_set_state_in_a_long_host_loop_keep_memory_flat(built_fmus):
+    """Before: each fmi2GetFMUstate handed a state back leaked it (3 kB a call, 60 MB over
+    this loop)."""
+    code, result, err = run_case("state_reuse", built_fmus, "SoftArmPlant", 20000, timeout=300)
+    assert code == 0, err
+    assert result["same_pointer"] and result["pointers"] == 1, result
+    assert result["growth_kb"] < 8 * 1024, result
