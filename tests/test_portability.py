@@ -346,7 +346,8 @@ def test_win64_binary_is_the_shim_in_front_of_pythonfmus_dll(built_fmus, tmp_pat
         real = objdump(files["binaries/win64/pythonfmu-export.dll"], tmp_path / "real.dll")
         # the shim exports every FMI 2.0 co-simulation function, as pythonfmu's DLL does
         assert dll_exports(shim) == FMI2_CS_FUNCTIONS | {
-            "softarm_report_status", "softarm_fast_attach", "softarm_reusable_state"}
+            "softarm_report_status", "softarm_fast_attach", "softarm_calling_instance",
+            "softarm_reusable_state"}
         assert FMI2_CS_FUNCTIONS <= dll_exports(real)
         # and imports only Windows' own DLLs: no python DLL, nothing by path
         assert re.findall(r"DLL Name: (\S+)", shim) == ["KERNEL32.dll", "msvcrt.dll"]

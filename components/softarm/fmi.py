@@ -112,9 +112,12 @@ FMU state (no pickle: see softarm/fmustate.py)
     candidate with a snapshot of the instance (same keys, types and shapes; finite floats);
     only then is anything applied (arrays in place, ``restore_internal_state(copy)``), and if
     ``restore_internal_state`` still raises, the snapshot is put back. Anything refused gives
-    fmi2Error and leaves the state unchanged. Serialization is the typed JSON of fmustate.
-    A state the host hands back to fmi2GetFMUstate for re-use (FMI 2.0) is refilled in place,
-    so the host keeps its pointer (the shim's ``softarm_reusable_state``).
+    fmi2Error and leaves the state unchanged. Serialization is the typed JSON of fmustate;
+    fmi2DeSerializeFMUstate already refuses bytes that are not a state of this FMU (the same
+    checks; pythonfmu runs it on the class, which finds the slave through the shim's
+    ``softarm_calling_instance``). A state the host hands back to fmi2GetFMUstate or
+    fmi2DeSerializeFMUstate for re-use (FMI 2.0) is refilled in place, so the host keeps its
+    pointer (the shim's ``softarm_reusable_state``).
 """
 
 from __future__ import annotations
@@ -124,6 +127,7 @@ import math
 import os
 import sys
 import traceback
+import weakref
 from itertools import chain
 from operator import attrgetter
 from typing import Any
@@ -152,6 +156,9 @@ OK, DISCARD, ERROR = Fmi2Status.ok, Fmi2Status.discard, Fmi2Status.error
 _NO_REPORTER = object()
 _SHIM_FUNCTIONS: dict[tuple, Any] = {}  # (binary path, name) -> a shim's ctypes function or None
 _LIBRARIES: list[ctypes.CDLL] = []  # never unloaded, so the functions above stay valid
+# the shim's key of each live instance (its fmi2Component) -> the slave: pythonfmu runs
+# fmi2DeSerializeFMUstate on the class, which finds the slave it is for by the key
+_SLAVES: dict[int, weakref.ref] = {}
 
 
 class StepRejected(Exception):
@@ -298,6 +305,33 @@ def _status_reporter(resources: str | None, model_identifier: str):
                           None)
 
 
+def _calling_instance(resources: str | None, model_identifier: str):
+    """The shim's ``softarm_calling_instance`` of this FMU's binary, or None."""
+    return _shim_function(resources, model_identifier, "softarm_calling_instance", [],
+                          ctypes.c_void_p)
+
+
+def _forget_slave(key: int):
+    """The weakref callback that removes ``key`` when its slave goes (unless the key has a
+    new slave by then: fmi2Reset, or a freed instance's address used again)."""
+    def forget(ref: weakref.ref) -> None:
+        if _SLAVES.get(key) is ref:
+            del _SLAVES[key]
+    return forget
+
+
+def _calling_slave() -> BlockSlave | None:
+    """The slave whose FMI call a shim of this package's FMUs is running on this thread
+    (each binary has its own thread-local key; only the one in a call has one), or None."""
+    for (_, name), fn in list(_SHIM_FUNCTIONS.items()):
+        if name == "softarm_calling_instance" and fn is not None:
+            key = fn()
+            if key:
+                ref = _SLAVES.get(key)
+                return ref() if ref is not None else None
+    return None
+
+
 def _describe(exc: BaseException) -> str:
     """``Type: message (file.py:line in func)``, at the innermost frame of the FMU's own code."""
     where = ""
@@ -411,6 +445,12 @@ class BlockSlave(Fmi2Slave):
         self._get_plans: dict[tuple, tuple] = {}
         self._set_plans: dict[tuple, tuple] = {}
         self.step_path: fastpath.StepPath | None = None  # see fast_plan
+        # pythonfmu runs the constructor inside the shim's fmi2Instantiate (and fmi2Reset):
+        # its key for this instance, by which the class finds it (_fmu_state_from_bytes)
+        calling = _calling_instance(self.resources, self.modelName)
+        key = calling() if calling is not None else None
+        if key:
+            _SLAVES[key] = weakref.ref(self, _forget_slave(key))
 
     #: the most internal substeps one doStep may take (see ``substeps``)
     max_substeps: int = 10_000
@@ -1160,8 +1200,9 @@ class BlockSlave(Fmi2Slave):
         return state
 
 
-    def _set_fmu_state(self, state):
-        where = "fmi2SetFMUstate: state refused, nothing changed"
+    def _state_problem(self, state) -> tuple[str | None, dict | None]:
+        """(why ``state`` is not a state this instance can take, None) or (None, a snapshot
+        of the instance's payload): the identity, then the structure (check_like)."""
         try:
             if isinstance(state, _BadState):
                 raise StateFormatError(state.reason)
@@ -1175,12 +1216,22 @@ class BlockSlave(Fmi2Slave):
                                        f"this FMU's GUID is {self._guid!r}")
             current = self._payload()
             check_like(state.payload, current)
-            candidate = freeze(state.payload)  # the instance gets its own copy
         except StateFormatError as exc:
-            self._fail(ERROR, f"{where}: {exc}")
-            return
+            return str(exc), None
         except Exception as exc:
-            self._fail(ERROR, f"{where}: {_describe(exc)}")
+            return _describe(exc), None
+        return None, current
+
+    def _set_fmu_state(self, state):
+        where = "fmi2SetFMUstate: state refused, nothing changed"
+        problem, current = self._state_problem(state)
+        if problem is None:
+            try:
+                candidate = freeze(state.payload)  # the instance gets its own copy
+            except Exception as exc:
+                problem = _describe(exc)
+        if problem is not None:
+            self._fail(ERROR, f"{where}: {problem}")
             return
         try:
             self._apply(candidate)
@@ -1201,15 +1252,34 @@ class BlockSlave(Fmi2Slave):
 
     @staticmethod
     def _fmu_state_from_bytes(state: bytes):
-        # never raises (see above): bytes that are not a valid state give a _BadState,
-        # which fmi2SetFMUstate refuses with fmi2Error and the reason
+        # pythonfmu calls this on the class and turns an exception into fmi2Fatal: never
+        # raise. With the shim, the class finds the slave being called: bytes that are not a
+        # state of it are refused here (fmi2Error, logged; the shim hands the host no
+        # state), and a state the host handed back for re-use is refilled. Without it, bytes
+        # that are not a valid state give a _BadState, which fmi2SetFMUstate refuses.
         data = bytes(state)
         try:
-            return decode(data)
+            decoded = decode(data)
         except StateFormatError as exc:
-            return _BadState(f"the bytes are not a valid FMU state: {exc}", data)
+            decoded = _BadState(f"the bytes are not a valid FMU state: {exc}", data)
         except Exception as exc:
-            return _BadState(f"the bytes are not a valid FMU state: {_describe(exc)}", data)
+            decoded = _BadState(f"the bytes are not a valid FMU state: {_describe(exc)}", data)
+        try:
+            slave = _calling_slave()
+            if slave is None:
+                return decoded
+            problem, _ = slave._state_problem(decoded)
+            if problem is not None:
+                slave._fail(ERROR, f"fmi2DeSerializeFMUstate: state refused, no FMU state "
+                                   f"made: {problem}")
+                return decoded
+            reused = slave._reusable_state()
+            if reused is None:
+                return decoded
+            reused.refill(decoded.model, decoded.guid, decoded.payload)
+            return reused
+        except Exception:  # the checks above catch their own; never fmi2Fatal
+            return decoded
 
     # ------------------------------------------------------------------ model description
     def to_xml(self, model_options: dict[str, str] | None = None):

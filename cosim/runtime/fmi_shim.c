@@ -71,7 +71,9 @@
  *    fmi2Instantiate naming both when they differ, as the Reference-FMUs do ("Wrong GUID").
  *  - FMU states. pythonfmu's fmi2GetFMUstate makes a new state even when the host hands back
  *    one it got before for re-use, and leaks the old one; fmi2FreeFMUstate does not set the
- *    host's pointer to NULL. See "FMU states" below.
+ *    host's pointer to NULL; a NULL state crashes its Python call (fmi2Fatal); and it runs
+ *    fmi2DeSerializeFMUstate on the slave's class, which cannot tell which instance it is
+ *    for (softarm_calling_instance tells it). See "FMU states" below.
  */
 #ifdef _WIN32
 #define WIN32_LEAN_AND_MEAN
@@ -340,6 +342,11 @@ static __thread Wrapper *calling = NULL; /* the instance whose call pythonfmu is
 static void log_plain(const fmi2CallbackFunctions *f, fmi2String instance, fmi2Status status,
                       fmi2String category, fmi2String text);
 
+/* The instance whose call pythonfmu is running on this thread (NULL outside an FMI call), an
+ * opaque key for the Python slave: pythonfmu runs fmi2DeSerializeFMUstate on the slave's
+ * class, not on the slave, and the class finds the slave by it (softarm/fmi.py). */
+EXPORT void *softarm_calling_instance(void) { return calling; }
+
 /* The Python slave of the instance being called attaches its context; 0 when there is none
  * (called outside an FMI call) or the version differs. */
 EXPORT int softarm_fast_attach(softarm_fast *f)
@@ -517,37 +524,50 @@ static fmi2Status leave_python(Wrapper *w, fmi2Status status)
         Wrapper *w_ = (Wrapper *)c;                                                              \
         if (!p_##name || !w_) return fmi2Error; /* c: NULL after a failed fmi2Instantiate */   \
         c = w_->component;                                                                       \
-        FAST_##name                                                                              \
+        BEFORE_##name                                                                            \
         enter_python(w_);                                                                        \
         return leave_python(w_, p_##name args);                                                  \
     }
-/* The calls the compiled step path may serve (see softarm_fast); the others have none. */
-#define FAST_fmi2SetReal if (w_->fast && fast_set(w_->fast, r, n, v)) return fmi2OK;
-#define FAST_fmi2DoStep if (w_->fast && fast_step(w_->fast, t, h)) return fmi2OK;
-#define FAST_fmi2SetupExperiment
-#define FAST_fmi2EnterInitializationMode
-#define FAST_fmi2ExitInitializationMode
-#define FAST_fmi2Terminate
+/* What the shim does before a call goes to pythonfmu: the compiled step path serves it (see
+ * softarm_fast), or a NULL FMU state is refused (what a refused fmi2GetFMUstate or
+ * fmi2DeSerializeFMUstate leaves; pythonfmu's Python call would fail on it: fmi2Fatal). */
+#define BEFORE_fmi2SetReal if (w_->fast && fast_set(w_->fast, r, n, v)) return fmi2OK;
+#define BEFORE_fmi2DoStep if (w_->fast && fast_step(w_->fast, t, h)) return fmi2OK;
+#define BEFORE_fmi2SetFMUstate if (!s) return no_state(w_, "fmi2SetFMUstate", "nothing changed");
+#define BEFORE_fmi2SerializedFMUstateSize                                                        \
+    if (!s) return no_state(w_, "fmi2SerializedFMUstateSize", "no size");
+#define BEFORE_fmi2SerializeFMUstate                                                             \
+    if (!s) return no_state(w_, "fmi2SerializeFMUstate", "nothing written");
+#define BEFORE_fmi2SetupExperiment
+#define BEFORE_fmi2EnterInitializationMode
+#define BEFORE_fmi2ExitInitializationMode
+#define BEFORE_fmi2Terminate
 /* pythonfmu's fmi2Reset makes a new slave: the old one's context is not to be used again */
-#define FAST_fmi2Reset w_->fast = NULL;
-#define FAST_fmi2GetInteger
-#define FAST_fmi2GetBoolean
-#define FAST_fmi2GetString
-#define FAST_fmi2SetInteger
-#define FAST_fmi2SetBoolean
-#define FAST_fmi2SetString
-#define FAST_fmi2SetFMUstate
-#define FAST_fmi2SerializedFMUstateSize
-#define FAST_fmi2SerializeFMUstate
-#define FAST_fmi2GetDirectionalDerivative
-#define FAST_fmi2SetRealInputDerivatives
-#define FAST_fmi2GetRealOutputDerivatives
-#define FAST_fmi2CancelStep
-#define FAST_fmi2GetStatus
-#define FAST_fmi2GetRealStatus
-#define FAST_fmi2GetIntegerStatus
-#define FAST_fmi2GetBooleanStatus
-#define FAST_fmi2GetStringStatus
+#define BEFORE_fmi2Reset w_->fast = NULL;
+#define BEFORE_fmi2GetInteger
+#define BEFORE_fmi2GetBoolean
+#define BEFORE_fmi2GetString
+#define BEFORE_fmi2SetInteger
+#define BEFORE_fmi2SetBoolean
+#define BEFORE_fmi2SetString
+#define BEFORE_fmi2GetDirectionalDerivative
+#define BEFORE_fmi2SetRealInputDerivatives
+#define BEFORE_fmi2GetRealOutputDerivatives
+#define BEFORE_fmi2CancelStep
+#define BEFORE_fmi2GetStatus
+#define BEFORE_fmi2GetRealStatus
+#define BEFORE_fmi2GetIntegerStatus
+#define BEFORE_fmi2GetBooleanStatus
+#define BEFORE_fmi2GetStringStatus
+
+static fmi2Status no_state(const Wrapper *w, const char *call, const char *consequence)
+{
+    char message[300];
+    snprintf(message, sizeof message, "%s: FMUstate is NULL (no state: was fmi2GetFMUstate or "
+             "fmi2DeSerializeFMUstate refused?); %s", call, consequence);
+    log_plain(&w->host, w->name, fmi2Error, "logStatusError", message);
+    return fmi2Error;
+}
 
 STATUS_FUNCTIONS(FORWARD)
 
@@ -662,6 +682,8 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
     return settle_state(w, s, given, handed, leave_python(w, status));
 }
 
+/* The slave refuses bytes that are not a state of this FMU here, with fmi2Error and a log
+ * line (softarm/fmi.py); the host then keeps what it passed in *s. */
 EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n,
                                           fmi2FMUstate *s)
 {
@@ -1554,8 +1576,11 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     w->own.logger = escape_logger;
     w->own.componentEnvironment = w;
     w->logging_on = logging;
-    /* pythonfmu's logging on for good: the shim filters (wanted) */
+    /* pythonfmu's logging on for good: the shim filters (wanted). `calling` during the call:
+     * the slave's constructor learns its key (softarm_calling_instance). */
+    calling = w;
     fmi2Component c = p_fmi2Instantiate(name, type, guid, folder, &w->own, visible, 1);
+    calling = NULL;
     if (!c) {
         free(w->name);
         free(w);

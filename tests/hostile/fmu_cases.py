@@ -313,6 +313,30 @@ def case_state_reuse(fmu_dir: str, model: str, calls: int) -> dict:
     return {"same_pointer": seen == {first}, "pointers": len(seen), "growth_kb": growth}
 
 
+def case_deserialize(fmu_dir: str, model: str, data_hex: str) -> dict:
+    """Start ``model``, step it, fmi2DeSerializeFMUstate the bytes ``data_hex`` (status, log
+    lines, whether a state came back), then hand fmi2SetFMUstate what came back, as a host
+    that ignores the status would (status, log lines), and check that the instance is
+    unchanged and steps on."""
+    inst = started(Path(fmu_dir), model)
+    inst.fmu.doStep(0.0, 1e-3)
+    before = state_bytes(inst)
+    data = bytes.fromhex(data_hex)
+    state = fmi2FMUstate()
+    buffer = ctypes.create_string_buffer(data, size=len(data))
+    status, lines = call(inst, inst.fmu.fmi2DeSerializeFMUstate, inst.fmu.component, buffer,
+                         len(data), ctypes.byref(state))
+    made = state.value is not None
+    set_status, set_lines = call(inst, inst.fmu.setFMUstate, state)
+    unchanged = state_bytes(inst) == before
+    step_after = call(inst, inst.fmu.doStep, 1e-3, 1e-3)[0]
+    if made:
+        inst.fmu.freeFMUstate(state)
+    inst.close()
+    return {"status": status, "lines": lines, "made": made, "set_status": set_status,
+            "set_lines": set_lines, "unchanged": unchanged, "step_after": step_after}
+
+
 if __name__ == "__main__":
     result = globals()[f"case_{sys.argv[1]}"](*json.loads(sys.argv[2]))
     print(json.dumps(result))

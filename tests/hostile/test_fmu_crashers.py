@@ -87,6 +87,8 @@ def test_folder_pythonfmu_would_mangle_is_refused_clearly(built_fmus, tmp_path):
 # ---------------------------------------------------------------- 2: FMU state bytes
 
 REFUSED = "fmi2SetFMUstate: state refused, nothing changed: "
+# bytes that are not a state of the FMU are refused where they are met (issue #21.9)
+REFUSED_BYTES = "fmi2DeSerializeFMUstate: state refused, no FMU state made: "
 
 
 class _RunsACommand:
@@ -134,7 +136,7 @@ def _set(built_fmus, model, data: bytes, marker=""):
 
 def _assert_refused(result, reason):
     assert result["status"] == ERROR
-    assert result["lines"] == [REFUSED + reason]
+    assert result["lines"] == [REFUSED_BYTES + reason]
     assert result["unchanged"]
     assert result["step_after"] == OK  # the instance goes on
 
@@ -174,9 +176,9 @@ def test_malformed_bytes_are_refused(built_fmus, data, reason):
 def test_truncated_state_is_refused(built_fmus):
     data = fmustate.encode(_valid_state(built_fmus, "SoftArmPlant"))
     result = _set(built_fmus, "SoftArmPlant", data[:-7])
-    assert result["lines"][0].startswith(REFUSED + "the bytes are not a valid FMU state: "
+    assert result["lines"][0].startswith(REFUSED_BYTES + "the bytes are not a valid FMU state: "
                                          "softarm-fmu-state is not valid JSON: ")
-    _assert_refused(result, result["lines"][0][len(REFUSED):])
+    _assert_refused(result, result["lines"][0][len(REFUSED_BYTES):])
 
 
 @pytest.mark.parametrize("source, target", [("Sensor", "Gain"),

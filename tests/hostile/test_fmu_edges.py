@@ -32,6 +32,7 @@ from fmu_cases import (
 
 from cosim.runtime.fmu import FmuInstance, load_description
 from cosim.runtime.startvalues import with_start_values
+from softarm import fmustate
 from softarm.fastpath import DISABLE_ENV
 
 WRONG = "{00000000-0000-0000-0000-000000000000}"
@@ -245,3 +246,69 @@ def test_get_and_set_state_in_a_long_host_loop_keep_memory_flat(built_fmus):
     assert code == 0, err
     assert result["same_pointer"] and result["pointers"] == 1, result
     assert result["growth_kb"] < 8 * 1024, result
+
+
+# ---------------------------------------------------------------- 9: deserialization
+
+DESERIALIZE_REFUSED = "fmi2DeSerializeFMUstate: state refused, no FMU state made: "
+NULL_STATE = ("fmi2SetFMUstate: FMUstate is NULL (no state: was fmi2GetFMUstate or "
+              "fmi2DeSerializeFMUstate refused?); nothing changed")
+
+
+def _state_of(built_fmus, model) -> fmustate.FmuState:
+    inst = started(built_fmus, model, name=f"state_of_{model}")
+    try:
+        return fmustate.decode(state_bytes(inst))
+    finally:
+        inst.close()
+
+
+@pytest.mark.parametrize("what", ["garbage", "other model", "other build", "shape"])
+def test_bytes_that_are_not_a_state_of_this_fmu_are_refused_when_deserialized(built_fmus,
+                                                                              what):
+    gain = _state_of(built_fmus, "Gain")
+    if what == "garbage":
+        data, reason = b"garbage", ("the bytes are not a valid FMU state: not a "
+                                    "softarm-fmu-state (the first bytes are b'garbage')")
+    elif what == "other model":
+        data = fmustate.encode(_state_of(built_fmus, "Sensor"))
+        reason = "it is a state of the model 'Sensor', this FMU is 'Gain'"
+    elif what == "other build":
+        data = fmustate.encode(fmustate.FmuState("Gain", "{another-build}", gain.payload))
+        reason = (f"it is a state of the build with GUID '{{another-build}}', this FMU's GUID "
+                  f"is {gain.guid!r}")
+    else:
+        payload = fmustate.freeze(gain.payload)
+        payload["variables"]["u"] = np.zeros(2)
+        data = fmustate.encode(fmustate.FmuState("Gain", gain.guid, payload))
+        reason = "state.variables.u has shape (2,), this FMU's has (3,)"
+    code, result, err = run_case("deserialize", built_fmus, "Gain", data.hex())
+    assert code == 0, err
+    assert result["status"] == ERROR and result["lines"] == [DESERIALIZE_REFUSED + reason]
+    assert not result["made"]
+    # a host that ignores the status and sets what came back (NULL): an error, not fatal
+    assert result["set_status"] == ERROR and result["set_lines"] == [NULL_STATE]
+    assert result["unchanged"] and result["step_after"] == OK
+
+
+def test_a_valid_state_is_deserialized_and_set(built_fmus):
+    data = fmustate.encode(_state_of(built_fmus, "Gain"))
+    code, result, err = run_case("deserialize", built_fmus, "Gain", data.hex())
+    assert code == 0, err
+    assert (result["status"], result["lines"], result["made"]) == (OK, [], True)
+    assert (result["set_status"], result["set_lines"]) == (OK, [])
+
+
+def test_a_state_handed_back_to_deserialize_is_reused_in_place(built_fmus, closing):
+    inst = started(built_fmus, "Gain", name="reuse_gain")
+    closing.append(inst)
+    inst.set({"u[1]": 1.0})
+    inst.fmu.doStep(0.0, 1e-3)
+    data = state_bytes(inst)
+    state = inst.fmu.getFMUstate()
+    first = state.value
+    inst.fmu.doStep(1e-3, 1e-3)
+    assert inst.fmu.deSerializeFMUstate(data, state).value == first  # fmpy's re-use argument
+    inst.fmu.setFMUstate(state)
+    assert state_bytes(inst) == data
+    inst.fmu.freeFMUstate(state)
