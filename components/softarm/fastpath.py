@@ -32,7 +32,7 @@ import numpy as np
 
 #: set to 1 to serve every call through the FMU's Python
 DISABLE_ENV = "SOFTARM_NO_STEP_PATH"
-VERSION = 1  # SOFTARM_FAST_VERSION of the shim
+VERSION = 2  # SOFTARM_FAST_VERSION of the shim
 HEADER = 4
 
 _CALLBACK = ctypes.CFUNCTYPE(None)
@@ -48,7 +48,8 @@ class _Context(ctypes.Structure):
                 ("step", ctypes.c_void_p), ("outputs", ctypes.c_void_p),
                 ("pull", _CALLBACK), ("push", _CALLBACK),
                 ("max_h", ctypes.c_double), ("time_tolerance", ctypes.c_double),
-                ("calls_fast", ctypes.c_double), ("calls_python", ctypes.c_double)]
+                ("calls_fast", ctypes.c_double), ("calls_python", ctypes.c_double),
+                ("stop_limit", ctypes.c_double)]
 
 
 @dataclass
@@ -99,11 +100,12 @@ class StepPath:
     slave: the BlockSlave; plan: its :class:`Plan`; variables: ``{attr: size or None}`` of
     its Real inputs and outputs; settable, gettable: ``{vr: (attr, index)}`` of the values
     the shim may set and get (index -1: a scalar); n_vr: the number of value references;
-    time_tolerance: as the slave's doStep.
+    time_tolerance: as the slave's doStep; stop_limit: the latest end of a step the shim
+    serves (the slave's stopTime with its tolerance; the slave refuses later ones).
     """
 
     def __init__(self, slave, plan: Plan, variables: dict, settable: dict, gettable: dict,
-                 n_vr: int, time_tolerance: float) -> None:
+                 n_vr: int, time_tolerance: float, stop_limit: float = math.inf) -> None:
         self.slave, self.plan, self.variables = slave, plan, variables
         state, constants = plan.state(), plan.constants()
         clash = set(variables) & (set(state) | set(constants))
@@ -139,7 +141,7 @@ class StepPath:
         c.step = plan.step.address
         c.outputs = plan.outputs.address if plan.outputs is not None else None
         c.pull, c.push = self._pull_cb, self._push_cb
-        c.max_h, c.time_tolerance = plan.max_h, time_tolerance
+        c.max_h, c.time_tolerance, c.stop_limit = plan.max_h, time_tolerance, stop_limit
         self.failure: str | None = None  # why a push or pull failed (then off for good)
 
     # ------------------------------------------------------------------ shim callbacks

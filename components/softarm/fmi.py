@@ -75,8 +75,10 @@ FMI calling sequence (FMI 2.0 co-simulation state machine, as the Modelica Refer
     initialization mode, step mode, terminated) returns fmi2Error with ``calling sequence``
     in the message and changes nothing: doStep before fmi2ExitInitializationMode, a second
     fmi2ExitInitializationMode, get* before fmi2EnterInitializationMode, set* after
-    fmi2Terminate, ... ``fmi2DoStep`` also needs a finite step size h > 0 and a current
-    communication point equal to the end of the previous step (the start time at first).
+    fmi2Terminate, ... ``fmi2DoStep`` also needs a finite step size h > 0, a current
+    communication point equal to the end of the previous step (the start time at first) and,
+    when fmi2SetupExperiment defined a stopTime, an end t + h not after it (both within
+    ``TIME_TOLERANCE``).
 
 Never fmi2OK with a non-finite value
     After ``compute_outputs`` every Real output is checked: a non-finite one gives fmi2Error
@@ -438,6 +440,7 @@ class BlockSlave(Fmi2Slave):
         self._params_invalid = False
         self.start_time = 0.0
         self.stop_time: float | None = None
+        self._stop_limit = _INF  # the latest end of a step: stopTime and the tolerance
         self.last_error: tuple[Fmi2Status, str] | None = None
         self.default_experiment = DefaultExperiment(DEFAULT_START, DEFAULT_STOP, DEFAULT_STEP)
         self._kernels: Any = _NO_REPORTER  # not looked up yet (see compiled_kernels)
@@ -670,7 +673,7 @@ class BlockSlave(Fmi2Slave):
             settable = {vr: e[:2] for vr, e in self._set["Real"].items() if e[3] == 0}
             gettable = {vr: e for vr, e in self._get["Real"].items() if e[0] in variables}
             path = fastpath.StepPath(self, plan, variables, settable, gettable,
-                                     len(self._decl), TIME_TOLERANCE)
+                                     len(self._decl), TIME_TOLERANCE, self._stop_limit)
         except Exception as exc:
             self._log(f"{self.modelName} '{self.instance_name}': no compiled step path: "
                       f"{_describe(exc)}", Fmi2Status.warning)
@@ -822,6 +825,8 @@ class BlockSlave(Fmi2Slave):
                               f"{start_time!r}; nothing changed")
             return
         self.start_time, self.stop_time = start_time, stop_time
+        self._stop_limit = (_INF if stop_time is None
+                            else stop_time + TIME_TOLERANCE * max(1.0, abs(stop_time)))
         self._time = start_time
         module = sys.modules.get(type(self).__module__)
         package = sys.modules.get(__name__.rpartition(".")[0])
@@ -859,6 +864,9 @@ class BlockSlave(Fmi2Slave):
         if abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)):
             return (f"expected currentCommunicationPoint = {self._time:.17g} (the end of the "
                     f"previous step) but was {t:.17g}")
+        if t + h > self._stop_limit:  # FMI 2.0: no step past a stopTime the host defined
+            return (f"the step from t = {t!r} of h = {h!r} s would end at {t + h!r}, after "
+                    f"stopTime = {self.stop_time!r} (fmi2SetupExperiment)")
         return None
 
     def do_step(self, current_time, step_size):
@@ -867,7 +875,8 @@ class BlockSlave(Fmi2Slave):
         # previous step, 0 < h < inf: false for nan) and builds no message; anything else
         # takes the checks that name what is wrong (_step_arguments)
         if (self._phase != STEPPING or not (0.0 < h < _INF and -_INF < t < _INF)
-                or (t != self._time and abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)))):
+                or (t != self._time and abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)))
+                or t + h > self._stop_limit):
             if self._refused("fmi2DoStep"):
                 return False
             problem = self._step_arguments(t, h)

@@ -288,7 +288,8 @@ static FILE *open_text(const char *path) { return fopen(path, "r"); }
  * it armed, the shim serves the calls of the stepping loop itself, without Python:
  *   fmi2SetReal  inputs only, all finite: the values go into the workspace ws;
  *   fmi2GetReal  inputs and outputs only: stale outputs are computed first, by outputs(ws);
- *   fmi2DoStep   t at the end of the previous step, 0 < h <= max_h: step(t, h, ws).
+ *   fmi2DoStep   t at the end of the previous step, 0 < h <= max_h, t + h <= stop_limit:
+ *                step(t, h, ws).
  * outputs and step are numba cfuncs over the same kernels the Python slave runs, so a call
  * gives the same floats either way. Anything else, and any call these decline (a status
  * other than 0, or a non-finite value anywhere in ws[0:n_mutable] afterwards, which is then
@@ -298,7 +299,7 @@ static FILE *open_text(const char *path) { return fopen(path, "r"); }
  * results do not depend on which path served a call (tests/test_fast_path.py).
  * ws layout (softarm/fastpath.py): ws[0] the time of the next step, ws[1] 1 while the outputs
  * are stale, then the block's fields. */
-#define SOFTARM_FAST_VERSION 1
+#define SOFTARM_FAST_VERSION 2
 
 typedef struct {
     int version;  /* SOFTARM_FAST_VERSION */
@@ -318,6 +319,8 @@ typedef struct {
     double max_h;            /* longer steps take the slave's path (its substep limit) */
     double time_tolerance;   /* relative, as BlockSlave.TIME_TOLERANCE */
     double calls_fast, calls_python; /* diagnostics */
+    double stop_limit;       /* steps ending later take the slave's path (it refuses them):
+                              * stopTime plus the tolerance, or +inf when none is defined */
 } softarm_fast;
 
 /* Per instance: the host's callbacks and the ones pythonfmu gets (logger = escape_logger,
@@ -429,6 +432,7 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
     double *ws = f->ws;
     if (!f->armed || !(h > 0.0 && h <= f->max_h && isfinite(h)) || !isfinite(t)) return 0;
     if (t != ws[0] && fabs(t - ws[0]) > f->time_tolerance * fmax(1.0, fabs(t))) return 0;
+    if (t + h > f->stop_limit) return 0;
     memcpy(f->snapshot, ws, sizeof(double) * (size_t)f->n_mutable);
     if (!guarded(f, f->step(t, h, ws))) return 0;
     ws[0] = t + h;

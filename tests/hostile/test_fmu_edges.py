@@ -23,6 +23,7 @@ from fmu_cases import (
     OK,
     LowLevel,
     call,
+    instance,
     names,
     outputs,
     run_case,
@@ -312,3 +313,47 @@ def test_a_state_handed_back_to_deserialize_is_reused_in_place(built_fmus, closi
     inst.fmu.setFMUstate(state)
     assert state_bytes(inst) == data
     inst.fmu.freeFMUstate(state)
+
+
+# ---------------------------------------------------------------- 9: stopTime
+
+def _past_stop(t: float, h: float, stop: float) -> str:
+    return (f"fmi2DoStep: calling sequence: the step from t = {t!r} of h = {h!r} s would end "
+            f"at {t + h!r}, after stopTime = {stop!r} (fmi2SetupExperiment); nothing changed")
+
+
+def _with_stop(built_fmus, closing, model, stop):
+    inst = instance(built_fmus, model)
+    closing.append(inst)
+    inst.fmu.setupExperiment(startTime=0.0, stopTime=stop)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    return inst
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_a_step_past_the_stop_time_is_refused(built_fmus, closing, model):
+    inst = _with_stop(built_fmus, closing, model, 0.01)
+    t = 0.0
+    for _ in range(10):  # t += h, as Ecos does: the last step ends 2e-18 after stopTime
+        assert call(inst, inst.fmu.doStep, t, 1e-3) == (OK, [])
+        t += 1e-3
+    assert t > 0.01
+    before = state_bytes(inst)
+    assert call(inst, inst.fmu.doStep, t, 1e-3) == (ERROR, [_past_stop(t, 1e-3, 0.01)])
+    assert state_bytes(inst) == before
+
+
+def test_a_step_that_overshoots_the_stop_time_is_refused_on_the_compiled_path(
+        built_fmus, closing, monkeypatch):
+    monkeypatch.delenv(DISABLE_ENV, raising=False)
+    inst = _with_stop(built_fmus, closing, "SoftArmPlant", 0.0105)
+    for k in range(10):
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+    before = state_bytes(inst)
+    assert call(inst, inst.fmu.doStep, 0.01, 1e-3) == (ERROR, [_past_stop(0.01, 1e-3, 0.0105)])
+    assert state_bytes(inst) == before
+    assert call(inst, inst.fmu.doStep, 0.01, 5e-4) == (OK, [])  # up to stopTime is fine
+    inst.fmu.terminate()
+    # the binary served the 11 steps that end by stopTime, Python refused the other
+    assert "compiled step path: 11 calls served by the binary" in inst.log_text()
