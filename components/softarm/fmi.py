@@ -149,7 +149,16 @@ from pythonfmu.enums import Fmi2Status
 
 from . import fastpath, kernels
 from .bounds import Bound
-from .fmustate import FmuState, StateFormatError, check_like, decode, encode, freeze, non_finite
+from .fmustate import (
+    FmuState,
+    StateFormatError,
+    article,
+    check_like,
+    decode,
+    encode,
+    freeze,
+    non_finite,
+)
 from .units import base_unit
 
 __all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment", "all_finite"]
@@ -719,13 +728,20 @@ class BlockSlave(Fmi2Slave):
         self._check_bounds()
         self.validate_parameters()
 
-    def _check_parameters(self, where: str) -> bool:
+    def _parameter_problem(self) -> str | None:
+        """The refusal of the first invalid parameter (the bound's or the law's message),
+        or None when they validate."""
         try:
             self._validate()
         except Exception as exc:
+            return str(exc) if isinstance(exc, ValueError) else _describe(exc)
+        return None
+
+    def _check_parameters(self, where: str) -> bool:
+        problem = self._parameter_problem()
+        if problem is not None:
             self._params_invalid = self._check_params = True
-            text = str(exc) if isinstance(exc, ValueError) else _describe(exc)
-            self._fail(ERROR, f"{where}: invalid parameters: {text}")
+            self._fail(ERROR, f"{where}: invalid parameters: {problem}")
             return False
         self._params_invalid = self._check_params = False
         return True
@@ -1066,27 +1082,28 @@ class BlockSlave(Fmi2Slave):
                     getattr(self, attr)[i] = value
                 self._dirty = True  # only when something changed: a refused call changes nothing
         except Exception as exc:
-            self._set_failed("Real", vrs, exc)
+            self._set_failed("Real", vrs, exc, values)
 
     def _refresh(self, where: str) -> None:
         """Bring the outputs up to date; on failure (an exception, or a non-finite output)
         they keep their previous values and the call returns fmi2Error.
 
-        In initialization mode, ``initialize()`` runs first (if the parameters validate), so
-        that state outputs derived from parameters are valid before exitInitializationMode.
+        In initialization mode, ``initialize()`` runs first, so that state outputs derived
+        from parameters are valid before exitInitializationMode; parameters that do not
+        validate give fmi2Error naming the first (outputs of them would mean nothing).
         """
         if self._check_params and self._phase >= STEPPING and not self._retune(where):
             return  # outputs keep their values; the error names the parameter
+        if self._phase < STEPPING:
+            problem = self._parameter_problem()
+            if problem is not None:
+                self._fail(ERROR, f"{where}: invalid parameters: {problem}")
+                return
         group = self._outputs[0] if self._outputs else self._output_group()
         saved = group.attrs, group.save(self)
         try:
             if self._phase < STEPPING:
-                try:
-                    self._validate()
-                except Exception:
-                    pass  # reported at exitInitializationMode
-                else:
-                    self.initialize()
+                self.initialize()
             self.compute_outputs()
             bad = None if group.finite(self) else self._non_finite_output()
             if bad:
@@ -1138,7 +1155,7 @@ class BlockSlave(Fmi2Slave):
                 setattr(self, attr, cast(value))
                 self._dirty = True
         except Exception as exc:
-            self._set_failed(type_, vrs, exc)
+            self._set_failed(type_, vrs, exc, values)
 
     def _may_set(self, mode, name, type_):
         if mode == 2:
@@ -1147,23 +1164,29 @@ class BlockSlave(Fmi2Slave):
         self._check_params = True  # tunable parameter changed: validate before next step
         return True
 
-    def _which(self, type_, vrs, table) -> str:
-        for vr in vrs:
+    def _which(self, type_, vrs, table, values=None) -> str:
+        """Why the first value reference of ``vrs`` not in ``table`` cannot be got (or set,
+        with ``values``): the variable, the value and the rule."""
+        for k, vr in enumerate(vrs):
             if vr not in table:
+                value = "" if values is None else f": the value {values[k]!r} is not set"
                 if not 0 <= vr < len(self._decl):
-                    return f"no variable has value reference {vr}"
+                    return f"no variable has value reference {vr}{value}"
                 v = self._decl[vr]
                 if v.type != type_:
-                    return f"{v.name} (value reference {vr}) is a {v.type}, not a {type_}"
-                return f"{v.name} is a calculated output and cannot be set"
+                    use = f"fmi2{'Get' if values is None else 'Set'}{v.type}"
+                    return (f"{v.name} (value reference {vr}) is {article(v.type)}, not "
+                            f"{article(type_)}{value} (use {use})")
+                return f"{v.name} is a calculated output and cannot be set{value}"
         return ""
 
     def _get_failed(self, type_, vrs, exc):
         why = self._which(type_, vrs, self._get[type_]) if isinstance(exc, KeyError) else ""
         self._fail(ERROR, f"fmi2Get{type_}: {why or _describe(exc)}")
 
-    def _set_failed(self, type_, vrs, exc):
-        why = self._which(type_, vrs, self._set[type_]) if isinstance(exc, KeyError) else ""
+    def _set_failed(self, type_, vrs, exc, values=None):
+        why = (self._which(type_, vrs, self._set[type_], values) if isinstance(exc, KeyError)
+               else "")
         self._fail(ERROR, f"fmi2Set{type_}: {why or _describe(exc)}")
 
     # ------------------------------------------------------------------ FMU state
@@ -1208,7 +1231,6 @@ class BlockSlave(Fmi2Slave):
         state.refill(self.modelName, self._guid, payload)  # FMI 2.0: the same pointer back
         return state
 
-
     def _state_problem(self, state) -> tuple[str | None, dict | None]:
         """(why ``state`` is not a state this instance can take, None) or (None, a snapshot
         of the instance's payload): the identity, then the structure (check_like)."""
@@ -1216,7 +1238,8 @@ class BlockSlave(Fmi2Slave):
             if isinstance(state, _BadState):
                 raise StateFormatError(state.reason)
             if not isinstance(state, FmuState):
-                raise StateFormatError(f"not an FMU state of this FMU (a {type(state).__name__})")
+                raise StateFormatError(f"not an FMU state of this FMU "
+                                       f"({article(type(state).__name__)})")
             if state.model != self.modelName:
                 raise StateFormatError(f"it is a state of the model {state.model!r}, this FMU "
                                        f"is {self.modelName!r}")

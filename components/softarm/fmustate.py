@@ -55,6 +55,10 @@ class FmuState:
         self.model, self.guid, self.payload, self.version = model, guid, payload, VERSION
 
 
+def article(word: str) -> str:
+    """``a float``, ``an int``, ``an Integer``: the word with its indefinite article."""
+    return ("an " if word[:1].lower() in ("a", "e", "i", "o", "u") else "a ") + word
+
 
 # ---------------------------------------------------------------- copying (typed)
 def freeze(value: Any, where: str = "state", depth: int = 0) -> Any:
@@ -105,7 +109,7 @@ def freeze(value: Any, where: str = "state", depth: int = 0) -> Any:
                 raise TypeError(f"{where}: dict keys must be str, not {type(k).__name__}")
             out[k] = freeze(v, f"{where}.{k}", depth + 1)
         return out
-    raise TypeError(f"{where}: a {type(value).__name__} cannot be part of an FMU state")
+    raise TypeError(f"{where}: {article(type(value).__name__)} cannot be part of an FMU state")
 
 
 def non_finite(value: Any, where: str = "state") -> str | None:
@@ -161,7 +165,7 @@ def check_like(candidate: Any, template: Any, where: str = "state") -> None:
     keys, list lengths and array shapes, and only finite floats."""
     kind, expected = _kind(candidate), _kind(template)
     if kind != expected:
-        raise StateFormatError(f"{where} is a {kind}, this FMU's is a {expected}")
+        raise StateFormatError(f"{where} is {article(kind)}, this FMU's is {article(expected)}")
     if isinstance(template, np.ndarray):
         if candidate.shape != template.shape:
             raise StateFormatError(f"{where} has shape {candidate.shape}, this FMU's has "
@@ -209,7 +213,7 @@ def _tag(value: Any) -> Any:
         return {"t": [_tag(v) for v in value]}
     if isinstance(value, dict):
         return {"d": {k: _tag(v) for k, v in value.items()}}
-    raise TypeError(f"a {type(value).__name__} cannot be serialized")  # freeze() prevents it
+    raise TypeError(f"{article(type(value).__name__)} cannot be serialized")  # freeze() prevents it
 
 
 def encode(state: FmuState) -> bytes:
@@ -285,4 +289,4 @@ def decode(data: bytes) -> FmuState:
 
 
 __all__ = ["FmuState", "StateFormatError", "freeze", "non_finite", "check_like", "encode",
-           "decode", "FORMAT", "VERSION", "MAGIC"]
+           "decode", "article", "FORMAT", "VERSION", "MAGIC"]

@@ -219,14 +219,14 @@ def _delete(path):
 PAYLOAD_CASES = [
     ("SoftArmPlant", _set_at(["variables", "q"], np.zeros(2)),
      "state.variables.q has shape (2,), this FMU's has (3,)"),
-    ("SoftArmPlant", _set_at(["variables", "m"], 1), "state.variables.m is a int, this FMU's "
+    ("SoftArmPlant", _set_at(["variables", "m"], 1), "state.variables.m is an int, this FMU's "
                                                      "is a float"),
     ("SoftArmPlant", _set_at(["variables", "hysteresis"], 1.0),
      "state.variables.hysteresis is a float, this FMU's is a bool"),
     ("SoftArmPlant", _set_at(["variables", "K"], [1.0, 2.0, 3.0]),
      "state.variables.K is a list, this FMU's is a float array"),
     ("Sensor", _set_at(["variables", "seed"], True), "state.variables.seed is a bool, this "
-                                                     "FMU's is a int"),
+                                                     "FMU's is an int"),
     ("Gain", _set_at(["variables", "own_method"], 1.0),
      "state.variables has keys ['h_max', 'hold', 'integral', 'integral0', 'k', 'noise', "
      "'own_method', 'seed', 'u', 'u_max', 'y'], this FMU's has ['h_max', 'hold', 'integral', "
@@ -239,7 +239,7 @@ PAYLOAD_CASES = [
     ("TrajectoryGenerator", _set_at(["internal", "time"], "0"),
      "state.internal.time is a str, this FMU's is a float"),
     ("Sensor", _set_at(["internal", "sensor", "rng", "state"], 5),
-     "state.internal.sensor.rng.state is a int, this FMU's is a dict"),
+     "state.internal.sensor.rng.state is an int, this FMU's is a dict"),
 ]
 
 

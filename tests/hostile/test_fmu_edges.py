@@ -30,9 +30,12 @@ from fmu_cases import (
     started,
     state_bytes,
 )
+from host_cases import softarm, write_archive
 
 from cosim.runtime.fmu import FmuInstance, load_description
+from cosim.runtime.ssp import ssd_xml
 from cosim.runtime.startvalues import with_start_values
+from cosim.studies import scenarios
 from softarm import fmustate
 from softarm.fastpath import DISABLE_ENV
 
@@ -123,7 +126,8 @@ def test_errors_reach_the_logger_with_logging_off_and_ok_lines_do_not(built_fmus
     inst.fmu.enterInitializationMode()
     hysteresis = _vr(inst, "hysteresis")
     assert call(inst, inst.fmu.setReal, [hysteresis], [1.0]) == (ERROR, [
-        f"fmi2SetReal: hysteresis (value reference {hysteresis}) is a Boolean, not a Real"])
+        f"fmi2SetReal: hysteresis (value reference {hysteresis}) is a Boolean, not a Real: "
+        "the value 1.0 is not set (use fmi2SetBoolean)"])
     assert call(inst, inst.set, {"tau[1]": math.nan}) == (ERROR, [
         "fmi2SetReal: tau[1] = nan is not finite"])
     inst.set({"m": -1.0})
@@ -357,3 +361,96 @@ def test_a_step_that_overshoots_the_stop_time_is_refused_on_the_compiled_path(
     inst.fmu.terminate()
     # the binary served the 11 steps that end by stopTime, Python refused the other
     assert "compiled step path: 11 calls served by the binary" in inst.log_text()
+
+
+# ---------------------------------------------------------------- 8: messages
+
+def test_outputs_read_in_initialization_mode_with_an_invalid_gain_name_it(built_fmus,
+                                                                         closing):
+    inst = instance(built_fmus, "PDFLController")
+    closing.append(inst)
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.set({"Kp[1]": -1.0})
+    status, lines = call(inst, inst.get, ["tau[1]"])
+    assert (status, lines) == (ERROR, [
+        "fmi2GetReal: invalid parameters: Kp[1] = -1.0 must be a finite number > 0"])
+    inst.set({"Kp[1]": 1.0})  # repaired: the outputs come
+    assert call(inst, inst.get, ["tau[1]"]) == (OK, [])
+
+
+@pytest.mark.parametrize("call_name, variable, value, text", [
+    ("setInteger", "Kp[1]", 3, "is a Real, not an Integer: the value 3 is not set "
+                              "(use fmi2SetReal)"),
+    ("getInteger", "Kp[1]", None, "is a Real, not an Integer (use fmi2GetReal)"),
+    ("setBoolean", "Kp[1]", True, "is a Real, not a Boolean: the value True is not set "
+                                 "(use fmi2SetReal)"),
+    ("setReal", "hysteresis_compensation", 1.0, "is a Boolean, not a Real: the value 1.0 is "
+                                                "not set (use fmi2SetBoolean)"),
+])
+def test_a_call_of_the_wrong_type_names_the_variable_the_value_and_the_rule(
+        built_fmus, closing, call_name, variable, value, text):
+    inst = instance(built_fmus, "PDFLController")
+    closing.append(inst)
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    vr = _vr(inst, variable)
+    fn = getattr(inst.fmu, call_name)
+    status, lines = call(inst, fn, [vr]) if value is None else call(inst, fn, [vr], [value])
+    assert (status, lines) == (ERROR, [f"fmi2{call_name[0].upper()}{call_name[1:]}: {variable} "
+                                       f"(value reference {vr}) {text}"])
+
+
+def test_a_wrong_type_for_a_seed_says_an_integer(built_fmus, closing):
+    inst = instance(built_fmus, "Sensor")
+    closing.append(inst)
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    vr = _vr(inst, "seed")
+    assert call(inst, inst.fmu.setReal, [vr], [2.0]) == (ERROR, [
+        f"fmi2SetReal: seed (value reference {vr}) is an Integer, not a Real: the value 2.0 is "
+        "not set (use fmi2SetInteger)"])
+
+
+def test_state_type_mismatch_reads_an_int(built_fmus):
+    state = _state_of(built_fmus, "SoftArmPlant")
+    payload = fmustate.freeze(state.payload)
+    payload["variables"]["m"] = 1
+    with pytest.raises(fmustate.StateFormatError) as info:
+        fmustate.check_like(payload, state.payload)
+    assert str(info.value) == "state.variables.m is an int, this FMU's is a float"
+
+
+
+def _edited_loop(path, fmu_dir, number, controller, old, new):
+    """A study loop's .ssp (FMUs inside) with ``old`` replaced by ``new`` in its .ssd."""
+    system = scenarios.system(number, controller)
+    ssd = ssd_xml(system, fmu_dir)
+    assert old in ssd
+    return write_archive(path, ssd.replace(old, new, 1), {
+        f"resources/{c.fmu}.fmu": fmu_dir / f"{c.fmu}.fmu" for c in system.components})
+
+
+HOLD_COMPENSATION = ('<ssv:Parameter name="hysteresis_compensation">\n'
+                     '                    <ssv:Boolean value="false" />\n'
+                     '                  </ssv:Parameter>')
+
+
+@pytest.mark.parametrize("number, controller, old, new, message", [
+    (1, "pdfl", HOLD_COMPENSATION, HOLD_COMPENSATION + '<ssv:Parameter name="Kp[1]">'
+     '<ssv:Real value="-1" /></ssv:Parameter>',
+     "controller (PDFLController.fmu) returned fmi2Error from fmi2GetReal at t = 0 s: "
+     "fmi2GetReal: invalid parameters: Kp[1] = -1.0 must be a finite number > 0"),
+    (4, "adaptive_sigma", '<ssv:Parameter name="seed">\n                    <ssv:Integer '
+     'value="1" />', '<ssv:Parameter name="seed">\n                    <ssv:Integer '
+     'value="-1" />',
+     "sensor (Sensor.fmu) returned fmi2Error from fmi2GetReal at t = 0 s: fmi2GetReal: "
+     "invalid parameters: seed = -1 must be an integer >= 0"),
+])
+def test_a_parameter_refused_in_an_ssp_is_named_by_softarm_run(built_fmus, tmp_path, number,
+                                                               controller, old, new, message):
+    ssp = _edited_loop(tmp_path / "loop.ssp", built_fmus, number, controller, old, new)
+    cli = softarm("run", ssp, "--stop", "0.01", "--out", tmp_path / "out", "--fmus",
+                  built_fmus, "--quiet")
+    assert cli.returncode == 2, cli.stderr
+    assert cli.stderr.strip().splitlines() == [f"error: {ssp}: {message}"]
