@@ -202,7 +202,8 @@ def test_rows_columns_and_statuses(two_workers):
         z, status, error = r["trajectory.centre[3]"], r["status"], r["error"]
         if z < 0:
             assert status == "failed"
-            assert "returned fmi2Error from fmi2ExitInitializationMode" in error
+            # the master's first read of the outputs, in initialization mode, names it
+            assert "returned fmi2Error from fmi2GetReal at t = 0 s: fmi2GetReal:" in error
             assert f"invalid parameters: tip z = {z!r} m must be > 0" in error
         elif status == "ok":
             assert pd.isna(error)
