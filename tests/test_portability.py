@@ -122,8 +122,11 @@ def test_every_fmu_records_and_states_its_host_requirements(built_fmus):
     for fmu in sorted(built_fmus.glob("*.fmu")):
         with zipfile.ZipFile(fmu) as z:
             host = z.read(f"resources/{HOST_FILE}").decode()
-        assert host.splitlines()[1:] == [f"python {VERSION}", "module numpy"], fmu.name
-        description = fmpy.read_model_description(str(fmu)).description
+        md = fmpy.read_model_description(str(fmu))
+        # and the GUID, for hosts that extract no modelDescription.xml (fmi_shim.c)
+        assert host.splitlines()[1:] == [f"python {VERSION}", "module numpy",
+                                         f"guid {md.guid}"], fmu.name
+        description = md.description
         assert description.endswith(
             f". Host requirements: CPython {VERSION} with numpy (built with numpy {NUMPY}); "
             f"binaries: {linux}, {win64}; no darwin64."), (fmu.name, description)

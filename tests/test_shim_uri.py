@@ -207,5 +207,5 @@ def test_the_win64_dll_accepts_a_literal_percent_under_wine(wine, built_fmus, tm
     # the GUID is checked before Python too
     lines = _run_wine(wine, dll, "{wrong}", f"file:///{resources}")
     assert lines == [f"log 3 fmi2Instantiate: wrong GUID: the host passed fmuGUID '{{wrong}}', "
-                     f"this FMU's modelDescription.xml has guid '{guid}'; nothing instantiated",
-                     "instance NULL"]
+                     f"this FMU's GUID is '{guid}' (modelDescription.xml); nothing "
+                     "instantiated", "instance NULL"]

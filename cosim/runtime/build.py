@@ -231,10 +231,19 @@ class HostRequirements:
                                                if self.modules else "")
 
     def host_file(self) -> str:
-        """The contents of ``resources/softarm_host.txt``, as fmi_shim.c reads it."""
+        """The contents of ``resources/softarm_host.txt``, as fmi_shim.c reads it (the build
+        then adds the FMU's GUID: :func:`record_guid`)."""
         lines = ["# What this FMU needs of its host; read by its binary (the status shim).",
                  "python {}.{}".format(*self.python)]
         return "\n".join(lines + [f"module {m}" for m in self.modules]) + "\n"
+
+
+def record_guid(host_file: bytes, guid: str) -> bytes:
+    """``resources/softarm_host.txt`` with the line ``guid GUID`` (replacing one there is):
+    the shim checks fmi2Instantiate's fmuGUID against it when the host did not extract
+    modelDescription.xml (fmpy's simulate_fmu extracts resources/ and binaries/ only)."""
+    lines = [line for line in host_file.decode().splitlines() if not line.startswith("guid ")]
+    return "\n".join(lines + [f"guid {guid}"]).encode() + b"\n"
 
 
 def imported_packages(sources: Iterable[Path], own: Iterable[str] = ()) -> tuple[str, ...]:
@@ -312,13 +321,15 @@ def _with_description(model_description: bytes, describe) -> bytes:
 def _install_shim(fmu: Path, name: str, shims: dict[str, Path],
                   requirements: HostRequirements) -> None:
     """Rewrite ``fmu`` with the status shims as its binaries (pythonfmu's libraries renamed
-    beside them) and its host requirements in the description."""
+    beside them), its host requirements in the description and its GUID in
+    ``resources/softarm_host.txt``."""
     binaries = {f"binaries/linux64/{name}.so": ("linux64", f"binaries/linux64/{REAL_LIBRARY}"),
                 f"binaries/win64/{name}.dll": ("win64",
                                                f"binaries/win64/{WIN64_REAL_LIBRARY}")}
     tmp = fmu.with_suffix(".tmp")
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
         names = src.namelist()
+        guid = _xml_guid(src.read("modelDescription.xml"))
         for binary, (platform, _) in binaries.items():
             if platform in shims and binary not in names:
                 raise BuildError(f"{fmu}: no {binary}")
@@ -331,10 +342,22 @@ def _install_shim(fmu: Path, name: str, shims: dict[str, Path],
             elif item.filename == "modelDescription.xml":
                 data = _with_description(
                     data, lambda d: describe_host(d, requirements, shims))
+            elif item.filename == f"resources/{HOST_FILE}":
+                data = record_guid(data, guid)
             dst.writestr(item, data)
             if item.filename.startswith("resources/") and item.filename.endswith(".py"):
                 dst.writestr(*_bytecode(item.filename, data))
     tmp.replace(fmu)
+
+
+def _xml_guid(model_description: bytes) -> str:
+    """The guid of a modelDescription.xml (BuildError without one)."""
+    from xml.etree.ElementTree import fromstring
+
+    guid = fromstring(model_description).get("guid")
+    if not guid:
+        raise BuildError("modelDescription.xml has no guid")
+    return guid
 
 
 def _bytecode(name: str, source: bytes) -> tuple[str, bytes]:

@@ -67,8 +67,10 @@
  *    fmi2Instantiate with a logged message.
  *  - The GUID. pythonfmu ignores fmuGUID. The shim compares it with the guid of the FMU's
  *    modelDescription.xml (beside the resource folder, so a copy whose XML was rewritten with
- *    a GUID of its own, softarm export-ssp --embed-parameters, checks its own) and fails
- *    fmi2Instantiate naming both when they differ, as the Reference-FMUs do ("Wrong GUID").
+ *    a GUID of its own, softarm export-ssp --embed-parameters, checks its own; a host that
+ *    extracted only resources/ and binaries/ is checked against the build's record in
+ *    resources/softarm_host.txt) and fails fmi2Instantiate naming both when they differ, as
+ *    the Reference-FMUs do ("Wrong GUID").
  *  - FMU states. pythonfmu's fmi2GetFMUstate makes a new state even when the host hands back
  *    one it got before for re-use, and leaks the old one; fmi2FreeFMUstate does not set the
  *    host's pointer to NULL; a NULL state crashes its Python call (fmi2Fatal); and it runs
@@ -1465,18 +1467,13 @@ static void xml_text(const char *value, size_t n, char *out, size_t size)
     out[o] = '\0';
 }
 
-/* The guid attribute of the fmiModelDescription element in the modelDescription.xml beside
- * the resource folder (the root element opens the file: its first 64 kB are read), in
- * `guid`; else 0 and why in `why`. */
-static int own_guid(const char *folder, char *guid, size_t n, char *why, size_t nwhy)
+/* The guid attribute of the fmiModelDescription element of the modelDescription.xml at
+ * `path` (the root element opens the file: its first 64 kB are read), in `guid`: 1; 0 when
+ * it has none (why in `why`); -1 when the file cannot be read. */
+static int guid_of_description(const char *path, char *guid, size_t n, char *why, size_t nwhy)
 {
-    char path[4200];
-    snprintf(path, sizeof path, "%s/../modelDescription.xml", folder);
     FILE *file = open_text(path);
-    if (!file) {
-        snprintf(why, nwhy, "cannot check fmuGUID: %s cannot be read", path);
-        return 0;
-    }
+    if (!file) return -1;
     static const size_t size = 65536;
     char *text = malloc(size + 1);
     size_t got = text ? fread(text, 1, size, file) : 0;
@@ -1512,19 +1509,54 @@ static int own_guid(const char *folder, char *guid, size_t n, char *why, size_t 
     return found;
 }
 
+/* The GUID the build recorded in the resource folder's softarm_host.txt ("guid ..."; a copy
+ * with other start values records its own, cosim/runtime/startvalues.py), in `guid`; else 0. */
+static int guid_of_build(const char *folder, char *guid, size_t n)
+{
+    char path[4200], line[600];
+    snprintf(path, sizeof path, "%s/%s", folder, HOST_FILE);
+    FILE *file = open_text(path);
+    int found = 0;
+    while (file && !found && fgets(line, sizeof line, file)) {
+        line[strcspn(line, "\r\n")] = '\0';
+        if (strncmp(line, "guid ", 5) == 0) found = snprintf(guid, n, "%s", line + 5) < (int)n;
+    }
+    if (file) fclose(file);
+    return found;
+}
+
+/* This FMU's GUID, in `guid`, and where it comes from, in `source`: the modelDescription.xml
+ * beside the resource folder, or, when the host did not extract it (fmpy's simulate_fmu
+ * extracts resources/ and binaries/ only), the build's record. Else 0 and why. */
+static int own_guid(const char *folder, char *guid, size_t n, const char **source, char *why,
+                    size_t nwhy)
+{
+    char path[4200];
+    snprintf(path, sizeof path, "%s/../modelDescription.xml", folder);
+    int found = guid_of_description(path, guid, n, why, nwhy);
+    *source = "modelDescription.xml";
+    if (found >= 0) return found;
+    *source = "the build's record in resources/" HOST_FILE;
+    if (guid_of_build(folder, guid, n)) return 1;
+    snprintf(why, nwhy, "cannot check fmuGUID: the resource folder %s has neither "
+             "../modelDescription.xml nor a guid in " HOST_FILE, folder);
+    return 0;
+}
+
 /* 1 when the host's fmuGUID is this FMU's; else 0 and why (the Reference-FMUs' "Wrong
  * GUID", naming both). */
 static int guid_matches(const char *given, const char *folder, char *why, size_t n)
 {
     char own[512];
-    if (!own_guid(folder, own, sizeof own, why, n)) return 0;
+    const char *source;
+    if (!own_guid(folder, own, sizeof own, &source, why, n)) return 0;
     if (given && strcmp(given, own) == 0) return 1;
     if (given)
-        snprintf(why, n, "wrong GUID: the host passed fmuGUID '%s', this FMU's "
-                 "modelDescription.xml has guid '%s'; nothing instantiated", given, own);
+        snprintf(why, n, "wrong GUID: the host passed fmuGUID '%s', this FMU's GUID is '%s' "
+                 "(%s); nothing instantiated", given, own, source);
     else
-        snprintf(why, n, "wrong GUID: the host passed no fmuGUID (NULL), this FMU's "
-                 "modelDescription.xml has guid '%s'; nothing instantiated", own);
+        snprintf(why, n, "wrong GUID: the host passed no fmuGUID (NULL), this FMU's GUID is "
+                 "'%s' (%s); nothing instantiated", own, source);
     return 0;
 }
 

@@ -9,7 +9,9 @@ them without any host setting anything. :func:`embed_parameters` does that for e
 component of a system that has parameter values.
 
 The copy gets a new GUID (derived from the original one and the values): FMI 2.0 ties the
-GUID to the XML's content, and an FMU state of the original is then refused by the copy.
+GUID to the XML's content, and an FMU state of the original is then refused by the copy. The
+build's record of the GUID in ``resources/softarm_host.txt`` (what the binary checks
+fmuGUID against when a host extracts no modelDescription.xml) gets the new one too.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import zipfile
 from dataclasses import replace
 from pathlib import Path
 
+from cosim.runtime.build import HOST_FILE, record_guid
 from cosim.runtime.system import SystemSpec
 
 DESCRIPTION = "modelDescription.xml"
@@ -71,10 +74,13 @@ def with_start_values(fmu: str | Path, values: dict, out: str | Path) -> Path:
     fmu, out = Path(fmu), Path(out)
     with zipfile.ZipFile(fmu) as src:
         xml = rewrite_description(src.read(DESCRIPTION), values, fmu.name)
+        guid = ET.fromstring(xml).get("guid")
         with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
             for info in src.infolist():
                 if info.filename == DESCRIPTION:
                     dst.writestr(DESCRIPTION, xml)
+                elif info.filename == f"resources/{HOST_FILE}":
+                    dst.writestr(info, record_guid(src.read(info.filename), guid))
                 else:
                     dst.writestr(info, src.read(info.filename))
     return out

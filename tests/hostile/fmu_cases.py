@@ -140,12 +140,14 @@ def _recording_logger(records: list):
 class LowLevel:
     """The FMU ``fmu`` instantiated through fmpy's low-level API with ``guid`` (default: its
     own) and ``logging_on``, and a host logger that records ``(status, category, text)``
-    without formatting (a '%' arrives doubled). ``instantiated`` is False when
+    without formatting (a '%' arrives doubled); from ``unzip`` if given (a folder the test
+    extracted it to), else from fmpy's whole extraction. ``instantiated`` is False when
     fmi2Instantiate returned NULL."""
 
     def __init__(self, fmu: Path, guid: str | None = None, logging_on: bool = False,
-                 name: str = "low") -> None:
-        self.description, unzip = load_description(fmu)
+                 name: str = "low", unzip: Path | None = None) -> None:
+        self.description, extracted = load_description(fmu)
+        unzip = str(unzip) if unzip is not None else extracted
         md = self.description
         self.records: list[tuple[int, str | None, str]] = []
         self.callbacks = fmi2CallbackFunctions()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import math
 import re
+import zipfile
 
 import numpy as np
 import pytest
@@ -55,9 +56,9 @@ def _guid(fmu) -> str:
     return load_description(fmu)[0].guid
 
 
-def _wrong_guid_line(given: str, own: str) -> str:
-    return (f"fmi2Instantiate: wrong GUID: the host passed fmuGUID '{given}', this FMU's "
-            f"modelDescription.xml has guid '{own}'; nothing instantiated")
+def _wrong_guid_line(given: str, own: str, source: str = "modelDescription.xml") -> str:
+    return (f"fmi2Instantiate: wrong GUID: the host passed fmuGUID '{given}', this FMU's GUID "
+            f"is '{own}' ({source}); nothing instantiated")
 
 
 # ---------------------------------------------------------------- 3: wrong GUID
@@ -105,6 +106,29 @@ def test_a_copy_with_embedded_parameters_is_refused_the_original_guid(built_fmus
     accepted.fmu.doStep(0.0, 1e-3)
     # noise_std = 0 from the copy's own start values: y = q = 0
     assert accepted.fmu.getReal([0, 1, 2]) == [0.0, 0.0, 0.0]
+
+
+def test_a_host_that_extracts_no_model_description_is_checked_against_the_build(
+        built_fmus, tmp_path, closing):
+    """fmpy's simulate_fmu extracts resources/ and binaries/ only: the GUID the build
+    recorded in resources/softarm_host.txt (a copy's, its own) is the check then."""
+    original = built_fmus / "Sensor.fmu"
+    copy = with_start_values(original, {"noise_std": 0.0}, tmp_path / "Sensor.fmu")
+    record = "the build's record in resources/softarm_host.txt"
+    for k, fmu in enumerate((original, copy)):
+        folder = tmp_path / f"unzip{k}"
+        with zipfile.ZipFile(fmu) as z:
+            z.extractall(folder, [n for n in z.namelist()
+                                  if n.startswith(("resources/", "binaries/"))])
+        assert not (folder / "modelDescription.xml").exists()
+        refused = LowLevel(fmu, guid=WRONG, unzip=folder, name=f"no_xml_wrong_{k}")
+        closing.append(refused)
+        assert not refused.instantiated
+        assert refused.records == [(ERROR, "logStatusError",
+                                    _wrong_guid_line(WRONG, _guid(fmu), record))]
+        accepted = LowLevel(fmu, unzip=folder, name=f"no_xml_own_{k}")
+        closing.append(accepted)
+        assert accepted.instantiated and accepted.records == []
 
 
 # ---------------------------------------------------------------- 4: errors with loggingOn off
