@@ -122,8 +122,11 @@ def test_every_fmu_records_and_states_its_host_requirements(built_fmus):
     for fmu in sorted(built_fmus.glob("*.fmu")):
         with zipfile.ZipFile(fmu) as z:
             host = z.read(f"resources/{HOST_FILE}").decode()
-        assert host.splitlines()[1:] == [f"python {VERSION}", "module numpy"], fmu.name
-        description = fmpy.read_model_description(str(fmu)).description
+        md = fmpy.read_model_description(str(fmu))
+        # and the GUID, for hosts that extract no modelDescription.xml (fmi_shim.c)
+        assert host.splitlines()[1:] == [f"python {VERSION}", "module numpy",
+                                         f"guid {md.guid}"], fmu.name
+        description = md.description
         assert description.endswith(
             f". Host requirements: CPython {VERSION} with numpy (built with numpy {NUMPY}); "
             f"binaries: {linux}, {win64}; no darwin64."), (fmu.name, description)
@@ -345,8 +348,9 @@ def test_win64_binary_is_the_shim_in_front_of_pythonfmus_dll(built_fmus, tmp_pat
         shim = objdump(files[f"binaries/win64/{fmu.stem}.dll"], tmp_path / "shim.dll")
         real = objdump(files["binaries/win64/pythonfmu-export.dll"], tmp_path / "real.dll")
         # the shim exports every FMI 2.0 co-simulation function, as pythonfmu's DLL does
-        assert dll_exports(shim) == FMI2_CS_FUNCTIONS | {"softarm_report_status",
-                                                         "softarm_fast_attach"}
+        assert dll_exports(shim) == FMI2_CS_FUNCTIONS | {
+            "softarm_report_status", "softarm_fast_attach", "softarm_calling_instance",
+            "softarm_reusable_state"}
         assert FMI2_CS_FUNCTIONS <= dll_exports(real)
         # and imports only Windows' own DLLs: no python DLL, nothing by path
         assert re.findall(r"DLL Name: (\S+)", shim) == ["KERNEL32.dll", "msvcrt.dll"]

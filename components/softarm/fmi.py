@@ -65,16 +65,20 @@ Errors (never an exception out of an FMI entry point: pythonfmu turns those into
     reports the status to it with ctypes (see cosim/runtime/fmi_shim.c; linux64 and
     win64). Without the shim (an FMU built without a compiler for its platform, or the class
     used directly) errors are only logged; doStep still returns fmi2Discard.
-    Log lines appear only if the master instantiates with loggingOn. The worst status of the
-    last failing call is also kept in ``self.last_error = (status, message)``.
+    With the shim every line of status fmi2Warning or worse reaches the host's logger
+    whatever loggingOn and fmi2SetDebugLogging say (fmi2OK lines only with logging on);
+    without it pythonfmu shows nothing unless the host instantiated with loggingOn. The worst
+    status of the last failing call is also kept in ``self.last_error = (status, message)``.
 
 FMI calling sequence (FMI 2.0 co-simulation state machine, as the Modelica Reference-FMUs)
     A call the state machine does not allow in the current phase (instantiated,
     initialization mode, step mode, terminated) returns fmi2Error with ``calling sequence``
     in the message and changes nothing: doStep before fmi2ExitInitializationMode, a second
     fmi2ExitInitializationMode, get* before fmi2EnterInitializationMode, set* after
-    fmi2Terminate, ... ``fmi2DoStep`` also needs a finite step size h > 0 and a current
-    communication point equal to the end of the previous step (the start time at first).
+    fmi2Terminate, ... ``fmi2DoStep`` also needs a finite step size h > 0, a current
+    communication point equal to the end of the previous step (the start time at first) and,
+    when fmi2SetupExperiment defined a stopTime, an end t + h not after it (both within
+    ``TIME_TOLERANCE``).
 
 Never fmi2OK with a non-finite value
     After ``compute_outputs`` every Real output is checked: a non-finite one gives fmi2Error
@@ -110,7 +114,12 @@ FMU state (no pickle: see softarm/fmustate.py)
     candidate with a snapshot of the instance (same keys, types and shapes; finite floats);
     only then is anything applied (arrays in place, ``restore_internal_state(copy)``), and if
     ``restore_internal_state`` still raises, the snapshot is put back. Anything refused gives
-    fmi2Error and leaves the state unchanged. Serialization is the typed JSON of fmustate.
+    fmi2Error and leaves the state unchanged. Serialization is the typed JSON of fmustate;
+    fmi2DeSerializeFMUstate already refuses bytes that are not a state of this FMU (the same
+    checks; pythonfmu runs it on the class, which finds the slave through the shim's
+    ``softarm_calling_instance``). A state the host hands back to fmi2GetFMUstate or
+    fmi2DeSerializeFMUstate for re-use (FMI 2.0) is refilled in place, so the host keeps its
+    pointer (the shim's ``softarm_reusable_state``).
 """
 
 from __future__ import annotations
@@ -121,6 +130,7 @@ import math
 import os
 import sys
 import traceback
+import weakref
 from itertools import chain
 from operator import attrgetter
 from typing import Any
@@ -140,7 +150,16 @@ from pythonfmu.enums import Fmi2Status
 
 from . import fastpath, kernels
 from .bounds import Bound
-from .fmustate import FmuState, StateFormatError, check_like, decode, encode, freeze, non_finite
+from .fmustate import (
+    FmuState,
+    StateFormatError,
+    article,
+    check_like,
+    decode,
+    encode,
+    freeze,
+    non_finite,
+)
 from .units import base_unit
 
 __all__ = ["BlockSlave", "StepRejected", "Fmi2Status", "DefaultExperiment", "all_finite"]
@@ -149,6 +168,9 @@ OK, DISCARD, ERROR = Fmi2Status.ok, Fmi2Status.discard, Fmi2Status.error
 _NO_REPORTER = object()
 _SHIM_FUNCTIONS: dict[tuple, Any] = {}  # (binary path, name) -> a shim's ctypes function or None
 _LIBRARIES: list[ctypes.CDLL] = []  # never unloaded, so the functions above stay valid
+# the shim's key of each live instance (its fmi2Component) -> the slave: pythonfmu runs
+# fmi2DeSerializeFMUstate on the class, which finds the slave it is for by the key
+_SLAVES: dict[int, weakref.ref] = {}
 
 
 class StepRejected(Exception):
@@ -295,6 +317,33 @@ def _status_reporter(resources: str | None, model_identifier: str):
                           None)
 
 
+def _calling_instance(resources: str | None, model_identifier: str):
+    """The shim's ``softarm_calling_instance`` of this FMU's binary, or None."""
+    return _shim_function(resources, model_identifier, "softarm_calling_instance", [],
+                          ctypes.c_void_p)
+
+
+def _forget_slave(key: int):
+    """The weakref callback that removes ``key`` when its slave goes (unless the key has a
+    new slave by then: fmi2Reset, or a freed instance's address used again)."""
+    def forget(ref: weakref.ref) -> None:
+        if _SLAVES.get(key) is ref:
+            del _SLAVES[key]
+    return forget
+
+
+def _calling_slave() -> BlockSlave | None:
+    """The slave whose FMI call a shim of this package's FMUs is running on this thread
+    (each binary has its own thread-local key; only the one in a call has one), or None."""
+    for (_, name), fn in list(_SHIM_FUNCTIONS.items()):
+        if name == "softarm_calling_instance" and fn is not None:
+            key = fn()
+            if key:
+                ref = _SLAVES.get(key)
+                return ref() if ref is not None else None
+    return None
+
+
 def _describe(exc: BaseException) -> str:
     """``Type: message (file.py:line in func)``, at the innermost frame of the FMU's own code."""
     where = ""
@@ -436,6 +485,7 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
         self._params_invalid = False
         self.start_time = 0.0
         self.stop_time: float | None = None
+        self._stop_limit = _INF  # the latest end of a step: stopTime and the tolerance
         self.last_error: tuple[Fmi2Status, str] | None = None
         self.default_experiment = DefaultExperiment(DEFAULT_START, DEFAULT_STOP, DEFAULT_STEP)
         self._kernels: Any = _NO_REPORTER  # not looked up yet (see compiled_kernels)
@@ -443,6 +493,12 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
         self._get_plans: dict[tuple, tuple] = {}
         self._set_plans: dict[tuple, tuple] = {}
         self.step_path: fastpath.StepPath | None = None  # see fast_plan
+        # pythonfmu runs the constructor inside the shim's fmi2Instantiate (and fmi2Reset):
+        # its key for this instance, by which the class finds it (_fmu_state_from_bytes)
+        calling = _calling_instance(self.resources, self.modelName)
+        key = calling() if calling is not None else None
+        if key:
+            _SLAVES[key] = weakref.ref(self, _forget_slave(key))
 
     #: the most internal substeps one doStep may take (see ``substeps``)
     max_substeps: int = 10_000
@@ -670,7 +726,7 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
             settable = {vr: e[:2] for vr, e in self._set["Real"].items() if e[3] == 0}
             gettable = {vr: e for vr, e in self._get["Real"].items() if e[0] in variables}
             path = fastpath.StepPath(self, plan, variables, settable, gettable,
-                                     len(self._decl), TIME_TOLERANCE)
+                                     len(self._decl), TIME_TOLERANCE, self._stop_limit)
         except Exception as exc:
             self._log(f"{self.modelName} '{self.instance_name}': no compiled step path: "
                       f"{_describe(exc)}", Fmi2Status.warning)
@@ -716,13 +772,20 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
         self._check_bounds()
         self.validate_parameters()
 
-    def _check_parameters(self, where: str) -> bool:
+    def _parameter_problem(self) -> str | None:
+        """The refusal of the first invalid parameter (the bound's or the law's message),
+        or None when they validate."""
         try:
             self._validate()
         except Exception as exc:
+            return str(exc) if isinstance(exc, ValueError) else _describe(exc)
+        return None
+
+    def _check_parameters(self, where: str) -> bool:
+        problem = self._parameter_problem()
+        if problem is not None:
             self._params_invalid = self._check_params = True
-            text = str(exc) if isinstance(exc, ValueError) else _describe(exc)
-            self._fail(ERROR, f"{where}: invalid parameters: {text}")
+            self._fail(ERROR, f"{where}: invalid parameters: {problem}")
             return False
         self._params_invalid = self._check_params = False
         return True
@@ -822,6 +885,8 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
                               f"{start_time!r}; nothing changed")
             return
         self.start_time, self.stop_time = start_time, stop_time
+        self._stop_limit = (_INF if stop_time is None
+                            else stop_time + TIME_TOLERANCE * max(1.0, abs(stop_time)))
         self._time = start_time
         module = sys.modules.get(type(self).__module__)
         package = sys.modules.get(__name__.rpartition(".")[0])
@@ -859,6 +924,9 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
         if abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)):
             return (f"expected currentCommunicationPoint = {self._time:.17g} (the end of the "
                     f"previous step) but was {t:.17g}")
+        if t + h > self._stop_limit:  # FMI 2.0: no step past a stopTime the host defined
+            return (f"the step from t = {t!r} of h = {h!r} s would end at {t + h!r}, after "
+                    f"stopTime = {self.stop_time!r} (fmi2SetupExperiment)")
         return None
 
     def do_step(self, current_time, step_size):
@@ -867,7 +935,8 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
         # previous step, 0 < h < inf: false for nan) and builds no message; anything else
         # takes the checks that name what is wrong (_step_arguments)
         if (self._phase != STEPPING or not (0.0 < h < _INF and -_INF < t < _INF)
-                or (t != self._time and abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)))):
+                or (t != self._time and abs(t - self._time) > TIME_TOLERANCE * max(1.0, abs(t)))
+                or t + h > self._stop_limit):
             if self._refused("fmi2DoStep"):
                 return False
             problem = self._step_arguments(t, h)
@@ -1057,27 +1126,28 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
                     getattr(self, attr)[i] = value
                 self._dirty = True  # only when something changed: a refused call changes nothing
         except Exception as exc:
-            self._set_failed("Real", vrs, exc)
+            self._set_failed("Real", vrs, exc, values)
 
     def _refresh(self, where: str) -> None:
         """Bring the outputs up to date; on failure (an exception, or a non-finite output)
         they keep their previous values and the call returns fmi2Error.
 
-        In initialization mode, ``initialize()`` runs first (if the parameters validate), so
-        that state outputs derived from parameters are valid before exitInitializationMode.
+        In initialization mode, ``initialize()`` runs first, so that state outputs derived
+        from parameters are valid before exitInitializationMode; parameters that do not
+        validate give fmi2Error naming the first (outputs of them would mean nothing).
         """
         if self._check_params and self._phase >= STEPPING and not self._retune(where):
             return  # outputs keep their values; the error names the parameter
+        if self._phase < STEPPING:
+            problem = self._parameter_problem()
+            if problem is not None:
+                self._fail(ERROR, f"{where}: invalid parameters: {problem}")
+                return
         group = self._outputs[0] if self._outputs else self._output_group()
         saved = group.attrs, group.save(self)
         try:
             if self._phase < STEPPING:
-                try:
-                    self._validate()
-                except Exception:
-                    pass  # reported at exitInitializationMode
-                else:
-                    self.initialize()
+                self.initialize()
             self.compute_outputs()
             bad = None if group.finite(self) else self._non_finite_output()
             if bad:
@@ -1129,7 +1199,7 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
                 setattr(self, attr, cast(value))
                 self._dirty = True
         except Exception as exc:
-            self._set_failed(type_, vrs, exc)
+            self._set_failed(type_, vrs, exc, values)
 
     def _may_set(self, mode, name, type_):
         if mode == 2:
@@ -1138,23 +1208,29 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
         self._check_params = True  # tunable parameter changed: validate before next step
         return True
 
-    def _which(self, type_, vrs, table) -> str:
-        for vr in vrs:
+    def _which(self, type_, vrs, table, values=None) -> str:
+        """Why the first value reference of ``vrs`` not in ``table`` cannot be got (or set,
+        with ``values``): the variable, the value and the rule."""
+        for k, vr in enumerate(vrs):
             if vr not in table:
+                value = "" if values is None else f": the value {values[k]!r} is not set"
                 if not 0 <= vr < len(self._decl):
-                    return f"no variable has value reference {vr}"
+                    return f"no variable has value reference {vr}{value}"
                 v = self._decl[vr]
                 if v.type != type_:
-                    return f"{v.name} (value reference {vr}) is a {v.type}, not a {type_}"
-                return f"{v.name} is a calculated output and cannot be set"
+                    use = f"fmi2{'Get' if values is None else 'Set'}{v.type}"
+                    return (f"{v.name} (value reference {vr}) is {article(v.type)}, not "
+                            f"{article(type_)}{value} (use {use})")
+                return f"{v.name} is a calculated output and cannot be set{value}"
         return ""
 
     def _get_failed(self, type_, vrs, exc):
         why = self._which(type_, vrs, self._get[type_]) if isinstance(exc, KeyError) else ""
         self._fail(ERROR, f"fmi2Get{type_}: {why or _describe(exc)}")
 
-    def _set_failed(self, type_, vrs, exc):
-        why = self._which(type_, vrs, self._set[type_]) if isinstance(exc, KeyError) else ""
+    def _set_failed(self, type_, vrs, exc, values=None):
+        why = (self._which(type_, vrs, self._set[type_], values) if isinstance(exc, KeyError)
+               else "")
         self._fail(ERROR, f"fmi2Set{type_}: {why or _describe(exc)}")
 
     # ------------------------------------------------------------------ FMU state
@@ -1175,20 +1251,39 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
         self._time = payload["base"]["time"]
         self._dirty = payload["base"]["outputs_stale"]
 
+    def _reusable_state(self) -> FmuState | None:
+        """During fmi2GetFMUstate and fmi2DeSerializeFMUstate, the state the host handed back
+        for re-use (the shim knows it is a live state of this instance: its pointer is the
+        Python object pythonfmu handed out), else None."""
+        fn = _shim_function(self.resources, self.modelName, "softarm_reusable_state", [],
+                            ctypes.c_void_p)
+        address = fn() if fn is not None else None
+        if not address:
+            return None
+        state = ctypes.cast(address, ctypes.py_object).value
+        return state if isinstance(state, FmuState) else None
+
     def _get_fmu_state(self):
         try:
-            return FmuState(model=self.modelName, guid=self._guid, payload=self._payload())
+            payload = self._payload()
         except Exception as exc:
             self._fail(ERROR, f"fmi2GetFMUstate: {_describe(exc)}")
             return _BadState(f"fmi2GetFMUstate failed: {exc}", b"")
+        state = self._reusable_state()
+        if state is None:
+            return FmuState(model=self.modelName, guid=self._guid, payload=payload)
+        state.refill(self.modelName, self._guid, payload)  # FMI 2.0: the same pointer back
+        return state
 
-    def _set_fmu_state(self, state):
-        where = "fmi2SetFMUstate: state refused, nothing changed"
+    def _state_problem(self, state) -> tuple[str | None, dict | None]:
+        """(why ``state`` is not a state this instance can take, None) or (None, a snapshot
+        of the instance's payload): the identity, then the structure (check_like)."""
         try:
             if isinstance(state, _BadState):
                 raise StateFormatError(state.reason)
             if not isinstance(state, FmuState):
-                raise StateFormatError(f"not an FMU state of this FMU (a {type(state).__name__})")
+                raise StateFormatError(f"not an FMU state of this FMU "
+                                       f"({article(type(state).__name__)})")
             if state.model != self.modelName:
                 raise StateFormatError(f"it is a state of the model {state.model!r}, this FMU "
                                        f"is {self.modelName!r}")
@@ -1197,12 +1292,22 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
                                        f"this FMU's GUID is {self._guid!r}")
             current = self._payload()
             check_like(state.payload, current)
-            candidate = freeze(state.payload)  # the instance gets its own copy
         except StateFormatError as exc:
-            self._fail(ERROR, f"{where}: {exc}")
-            return
+            return str(exc), None
         except Exception as exc:
-            self._fail(ERROR, f"{where}: {_describe(exc)}")
+            return _describe(exc), None
+        return None, current
+
+    def _set_fmu_state(self, state):
+        where = "fmi2SetFMUstate: state refused, nothing changed"
+        problem, current = self._state_problem(state)
+        if problem is None:
+            try:
+                candidate = freeze(state.payload)  # the instance gets its own copy
+            except Exception as exc:
+                problem = _describe(exc)
+        if problem is not None:
+            self._fail(ERROR, f"{where}: {problem}")
             return
         try:
             self._apply(candidate)
@@ -1223,15 +1328,34 @@ class BlockSlave(Fmi2Slave, metaclass=_BlockType):
 
     @staticmethod
     def _fmu_state_from_bytes(state: bytes):
-        # never raises (see above): bytes that are not a valid state give a _BadState,
-        # which fmi2SetFMUstate refuses with fmi2Error and the reason
+        # pythonfmu calls this on the class and turns an exception into fmi2Fatal: never
+        # raise. With the shim, the class finds the slave being called: bytes that are not a
+        # state of it are refused here (fmi2Error, logged; the shim hands the host no
+        # state), and a state the host handed back for re-use is refilled. Without it, bytes
+        # that are not a valid state give a _BadState, which fmi2SetFMUstate refuses.
         data = bytes(state)
         try:
-            return decode(data)
+            decoded = decode(data)
         except StateFormatError as exc:
-            return _BadState(f"the bytes are not a valid FMU state: {exc}", data)
+            decoded = _BadState(f"the bytes are not a valid FMU state: {exc}", data)
         except Exception as exc:
-            return _BadState(f"the bytes are not a valid FMU state: {_describe(exc)}", data)
+            decoded = _BadState(f"the bytes are not a valid FMU state: {_describe(exc)}", data)
+        try:
+            slave = _calling_slave()
+            if slave is None:
+                return decoded
+            problem, _ = slave._state_problem(decoded)
+            if problem is not None:
+                slave._fail(ERROR, f"fmi2DeSerializeFMUstate: state refused, no FMU state "
+                                   f"made: {problem}")
+                return decoded
+            reused = slave._reusable_state()
+            if reused is None:
+                return decoded
+            reused.refill(decoded.model, decoded.guid, decoded.payload)
+            return reused
+        except Exception:  # the checks above catch their own; never fmi2Fatal
+            return decoded
 
     # ------------------------------------------------------------------ model description
     def to_xml(self, model_options: dict[str, str] | None = None):

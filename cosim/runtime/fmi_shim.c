@@ -46,18 +46,36 @@
  * With compiled kernels, the shim also serves the stepping calls itself, without Python: see
  * "the compiled step path" below (softarm_fast, softarm_fast_attach).
  *
- * Two more repairs of pythonfmu's layer, for every host:
+ * More repairs of pythonfmu's layer, for every host:
  *  - Logging. pythonfmu hands every message (the slave's log lines, exception texts) to the
  *    host's fmi2CallbackLogger as the printf *format*, so a '%' in an instance name, a path or
  *    a value crashes or leaks the host's stack. Each instance gets callbacks of its own whose
  *    logger doubles every '%' before calling the host's logger: a formatting host prints the
  *    text unchanged, a host that does not format sees "%%".
+ *    pythonfmu also drops every message, errors included, unless the host instantiated with
+ *    loggingOn (fmpy's default is off; CoFmuPy cannot turn it on) and, after
+ *    fmi2SetDebugLogging with categories, every message of another category. The shim keeps
+ *    pythonfmu's logging on and filters itself, as the Reference-FMUs do: every message of
+ *    status fmi2Warning or worse reaches the host whatever loggingOn and the categories say;
+ *    fmi2OK lines only with logging on and, if categories were given, in one of them.
  *  - The resource location. pythonfmu only decodes "%20" and strips "file://", and crashes
  *    when the folder it gets does not exist (a path with '+' or non-ASCII characters, which
  *    hosts percent-encode). The shim decodes the URI completely (file:///p, file:/p,
- *    file://localhost/p, or a plain path; percent-encoded or not; on Windows file:///C:/p,
- *    file://server/share/p) and gives pythonfmu the plain path of a folder that holds
- *    slavemodule.txt, or fails fmi2Instantiate with a logged message.
+ *    file://localhost/p, or a plain path; percent-encoded or not, a '%' not followed by two
+ *    hex digits standing for itself; on Windows file:///C:/p, file://server/share/p) and
+ *    gives pythonfmu the plain path of a folder that holds slavemodule.txt, or fails
+ *    fmi2Instantiate with a logged message.
+ *  - The GUID. pythonfmu ignores fmuGUID. The shim compares it with the guid of the FMU's
+ *    modelDescription.xml (beside the resource folder, so a copy whose XML was rewritten with
+ *    a GUID of its own, softarm export-ssp --embed-parameters, checks its own; a host that
+ *    extracted only resources/ and binaries/ is checked against the build's record in
+ *    resources/softarm_host.txt) and fails fmi2Instantiate naming both when they differ, as
+ *    the Reference-FMUs do ("Wrong GUID").
+ *  - FMU states. pythonfmu's fmi2GetFMUstate makes a new state even when the host hands back
+ *    one it got before for re-use, and leaks the old one; fmi2FreeFMUstate does not set the
+ *    host's pointer to NULL; a NULL state crashes its Python call (fmi2Fatal); and it runs
+ *    fmi2DeSerializeFMUstate on the slave's class, which cannot tell which instance it is
+ *    for (softarm_calling_instance tells it). See "FMU states" below.
  */
 #ifdef _WIN32
 #define WIN32_LEAN_AND_MEAN
@@ -87,6 +105,17 @@
 #define MAX_MODULES 16
 
 #include "fmi2_types.h"
+
+/* The path rules of fmuResourceLocation (resource_folder): Windows' (drive letters, UNC
+ * paths) in the win64 binary, Linux's in the linux64 one. tests/test_shim_uri.py compiles
+ * this file for Linux with SOFTARM_WINDOWS_PATHS=1 to test the Windows rules here. */
+#ifndef SOFTARM_WINDOWS_PATHS
+#ifdef _WIN32
+#define SOFTARM_WINDOWS_PATHS 1
+#else
+#define SOFTARM_WINDOWS_PATHS 0
+#endif
+#endif
 
 typedef struct {
     void (*logger)(void *env, fmi2String instance, fmi2Status status, fmi2String category,
@@ -261,7 +290,8 @@ static FILE *open_text(const char *path) { return fopen(path, "r"); }
  * it armed, the shim serves the calls of the stepping loop itself, without Python:
  *   fmi2SetReal  inputs only, all finite: the values go into the workspace ws;
  *   fmi2GetReal  inputs and outputs only: stale outputs are computed first, by outputs(ws);
- *   fmi2DoStep   t at the end of the previous step, 0 < h <= max_h: step(t, h, ws).
+ *   fmi2DoStep   t at the end of the previous step, 0 < h <= max_h, t + h <= stop_limit:
+ *                step(t, h, ws).
  * outputs and step are numba cfuncs over the same kernels the Python slave runs, so a call
  * gives the same floats either way. Anything else, and any call these decline (a status
  * other than 0, or a non-finite value anywhere in ws[0:n_mutable] afterwards, which is then
@@ -271,7 +301,7 @@ static FILE *open_text(const char *path) { return fopen(path, "r"); }
  * results do not depend on which path served a call (tests/test_fast_path.py).
  * ws layout (softarm/fastpath.py): ws[0] the time of the next step, ws[1] 1 while the outputs
  * are stale, then the block's fields. */
-#define SOFTARM_FAST_VERSION 1
+#define SOFTARM_FAST_VERSION 2
 
 typedef struct {
     int version;  /* SOFTARM_FAST_VERSION */
@@ -291,6 +321,8 @@ typedef struct {
     double max_h;            /* longer steps take the slave's path (its substep limit) */
     double time_tolerance;   /* relative, as BlockSlave.TIME_TOLERANCE */
     double calls_fast, calls_python; /* diagnostics */
+    double stop_limit;       /* steps ending later take the slave's path (it refuses them):
+                              * stopTime plus the tolerance, or +inf when none is defined */
 } softarm_fast;
 
 /* Per instance: the host's callbacks and the ones pythonfmu gets (logger = escape_logger,
@@ -301,10 +333,24 @@ typedef struct Wrapper {
     fmi2CallbackFunctions own;
     fmi2Component component;
     softarm_fast *fast;
+    char *name;               /* the instance name, for the shim's own log lines */
+    fmi2Boolean logging_on;   /* the host's loggingOn / fmi2SetDebugLogging (see wanted) */
+    char **categories;        /* fmi2SetDebugLogging's categories (none: all) */
+    size_t n_categories;
+    fmi2FMUstate *states;     /* the FMU states this instance returned and that are not freed */
+    size_t n_states, room_states;
     struct Wrapper *next;
 } Wrapper;
 
 static __thread Wrapper *calling = NULL; /* the instance whose call pythonfmu is running */
+
+static void log_plain(const fmi2CallbackFunctions *f, fmi2String instance, fmi2Status status,
+                      fmi2String category, fmi2String text);
+
+/* The instance whose call pythonfmu is running on this thread (NULL outside an FMI call), an
+ * opaque key for the Python slave: pythonfmu runs fmi2DeSerializeFMUstate on the slave's
+ * class, not on the slave, and the class finds the slave by it (softarm/fmi.py). */
+EXPORT void *softarm_calling_instance(void) { return calling; }
 
 /* The Python slave of the instance being called attaches its context; 0 when there is none
  * (called outside an FMI call) or the version differs. */
@@ -388,6 +434,7 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
     double *ws = f->ws;
     if (!f->armed || !(h > 0.0 && h <= f->max_h && isfinite(h)) || !isfinite(t)) return 0;
     if (t != ws[0] && fabs(t - ws[0]) > f->time_tolerance * fmax(1.0, fabs(t))) return 0;
+    if (t + h > f->stop_limit) return 0;
     memcpy(f->snapshot, ws, sizeof(double) * (size_t)f->n_mutable);
     if (!guarded(f, f->step(t, h, ws))) return 0;
     ws[0] = t + h;
@@ -399,10 +446,10 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
 
 /* ================================================================ forwarding */
 
-/* X(name, parameter list, argument list) for every FMI function returning fmi2Status. */
+/* X(name, parameter list, argument list) for every FMI function returning fmi2Status that
+ * the shim forwards to pythonfmu (FORWARD below; fmi2SetDebugLogging is the shim's alone: see
+ * wanted). */
 #define STATUS_FUNCTIONS(X)                                                                      \
-    X(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String k[]),   \
-      (c, on, n, k))                                                                             \
     X(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0,         \
                             fmi2Boolean sd, fmi2Real t1), (c, td, tol, t0, sd, t1))              \
     X(fmi2EnterInitializationMode, (fmi2Component c), (c))                                       \
@@ -423,14 +470,10 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
                        const fmi2Boolean v[]), (c, r, n, v))                                     \
     X(fmi2SetString, (fmi2Component c, const fmi2ValueReference r[], size_t n,                   \
                       const fmi2String v[]), (c, r, n, v))                                       \
-    X(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                               \
     X(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (c, s))                                \
-    X(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                              \
     X(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *n), (c, s, n))      \
     X(fmi2SerializeFMUstate, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n),         \
       (c, s, b, n))                                                                              \
-    X(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t n,                   \
-                                fmi2FMUstate *s), (c, b, n, s))                                  \
     X(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu, \
                                      const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], \
                                      fmi2Real dz[]), (c, u, nu, z, nz, dv, dz))                  \
@@ -446,12 +489,39 @@ static int fast_step(softarm_fast *f, fmi2Real t, fmi2Real h)
     X(fmi2GetBooleanStatus, (fmi2Component c, fmi2StatusKind k, fmi2Boolean *v), (c, k, v))      \
     X(fmi2GetStringStatus, (fmi2Component c, fmi2StatusKind k, fmi2String *v), (c, k, v))
 
+/* pythonfmu's functions that the shim calls from functions of its own ("FMU states" below;
+ * fmi2GetReal). */
+#define OWN_FUNCTIONS(X)                                                                         \
+    X(fmi2GetReal, (fmi2Component c, const fmi2ValueReference r[], size_t n, fmi2Real v[]),    \
+      (c, r, n, v))                                                                              \
+    X(fmi2GetFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                               \
+    X(fmi2FreeFMUstate, (fmi2Component c, fmi2FMUstate *s), (c, s))                              \
+    X(fmi2DeSerializeFMUstate, (fmi2Component c, const fmi2Byte b[], size_t n,                   \
+                                fmi2FMUstate *s), (c, b, n, s))
+
 #define DECLARE(name, params, args) static fmi2Status(*p_##name) params;
 STATUS_FUNCTIONS(DECLARE)
+OWN_FUNCTIONS(DECLARE)
 static fmi2Component (*p_fmi2Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
                                           const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean);
 static void (*p_fmi2FreeInstance)(fmi2Component);
-static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], size_t, fmi2Real[]);
+
+/* Around every call into pythonfmu: the step path hands its state over (before_python,
+ * after_python), and the status the slave reported during the call is folded into
+ * pythonfmu's (fmi2Error, which pythonfmu cannot return itself; never over fmi2Fatal). */
+static void enter_python(Wrapper *w)
+{
+    before_python(w);
+    reported = fmi2OK;
+}
+
+static fmi2Status leave_python(Wrapper *w, fmi2Status status)
+{
+    int slave = reported;
+    reported = fmi2OK;
+    after_python(w);
+    return slave > status && status < fmi2Fatal ? slave : status;
+}
 
 /* The host's fmi2Component is the shim's Wrapper; pythonfmu gets its own component. */
 #define FORWARD(name, params, args)                                                              \
@@ -460,47 +530,51 @@ static fmi2Status (*p_fmi2GetReal)(fmi2Component, const fmi2ValueReference[], si
         Wrapper *w_ = (Wrapper *)c;                                                              \
         if (!p_##name || !w_) return fmi2Error; /* c: NULL after a failed fmi2Instantiate */   \
         c = w_->component;                                                                       \
-        FAST_##name                                                                              \
-        before_python(w_);                                                                       \
-        reported = fmi2OK;                                                                       \
-        fmi2Status shim_status_ = p_##name args;                                                 \
-        int shim_reported_ = reported;                                                           \
-        reported = fmi2OK;                                                                       \
-        after_python(w_);                                                                        \
-        if (shim_reported_ > shim_status_ && shim_status_ < fmi2Fatal) return shim_reported_;    \
-        return shim_status_;                                                                     \
+        BEFORE_##name                                                                            \
+        enter_python(w_);                                                                        \
+        return leave_python(w_, p_##name args);                                                  \
     }
-/* The calls the compiled step path may serve (see softarm_fast); the others have none. */
-#define FAST_fmi2SetReal if (w_->fast && fast_set(w_->fast, r, n, v)) return fmi2OK;
-#define FAST_fmi2DoStep if (w_->fast && fast_step(w_->fast, t, h)) return fmi2OK;
-#define FAST_fmi2SetDebugLogging
-#define FAST_fmi2SetupExperiment
-#define FAST_fmi2EnterInitializationMode
-#define FAST_fmi2ExitInitializationMode
-#define FAST_fmi2Terminate
+/* What the shim does before a call goes to pythonfmu: the compiled step path serves it (see
+ * softarm_fast), or a NULL FMU state is refused (what a refused fmi2GetFMUstate or
+ * fmi2DeSerializeFMUstate leaves; pythonfmu's Python call would fail on it: fmi2Fatal). */
+#define BEFORE_fmi2SetReal if (w_->fast && fast_set(w_->fast, r, n, v)) return fmi2OK;
+#define BEFORE_fmi2DoStep if (w_->fast && fast_step(w_->fast, t, h)) return fmi2OK;
+#define BEFORE_fmi2SetFMUstate if (!s) return no_state(w_, "fmi2SetFMUstate", "nothing changed");
+#define BEFORE_fmi2SerializedFMUstateSize                                                        \
+    if (!s) return no_state(w_, "fmi2SerializedFMUstateSize", "no size");
+#define BEFORE_fmi2SerializeFMUstate                                                             \
+    if (!s) return no_state(w_, "fmi2SerializeFMUstate", "nothing written");
+#define BEFORE_fmi2SetupExperiment
+#define BEFORE_fmi2EnterInitializationMode
+#define BEFORE_fmi2ExitInitializationMode
+#define BEFORE_fmi2Terminate
 /* pythonfmu's fmi2Reset makes a new slave: the old one's context is not to be used again */
-#define FAST_fmi2Reset w_->fast = NULL;
-#define FAST_fmi2GetInteger
-#define FAST_fmi2GetBoolean
-#define FAST_fmi2GetString
-#define FAST_fmi2SetInteger
-#define FAST_fmi2SetBoolean
-#define FAST_fmi2SetString
-#define FAST_fmi2GetFMUstate
-#define FAST_fmi2SetFMUstate
-#define FAST_fmi2FreeFMUstate
-#define FAST_fmi2SerializedFMUstateSize
-#define FAST_fmi2SerializeFMUstate
-#define FAST_fmi2DeSerializeFMUstate
-#define FAST_fmi2GetDirectionalDerivative
-#define FAST_fmi2SetRealInputDerivatives
-#define FAST_fmi2GetRealOutputDerivatives
-#define FAST_fmi2CancelStep
-#define FAST_fmi2GetStatus
-#define FAST_fmi2GetRealStatus
-#define FAST_fmi2GetIntegerStatus
-#define FAST_fmi2GetBooleanStatus
-#define FAST_fmi2GetStringStatus
+#define BEFORE_fmi2Reset w_->fast = NULL;
+#define BEFORE_fmi2GetInteger
+#define BEFORE_fmi2GetBoolean
+#define BEFORE_fmi2GetString
+#define BEFORE_fmi2SetInteger
+#define BEFORE_fmi2SetBoolean
+#define BEFORE_fmi2SetString
+#define BEFORE_fmi2GetDirectionalDerivative
+#define BEFORE_fmi2SetRealInputDerivatives
+#define BEFORE_fmi2GetRealOutputDerivatives
+#define BEFORE_fmi2CancelStep
+#define BEFORE_fmi2GetStatus
+#define BEFORE_fmi2GetRealStatus
+#define BEFORE_fmi2GetIntegerStatus
+#define BEFORE_fmi2GetBooleanStatus
+#define BEFORE_fmi2GetStringStatus
+
+static fmi2Status no_state(const Wrapper *w, const char *call, const char *consequence)
+{
+    char message[300];
+    snprintf(message, sizeof message, "%s: FMUstate is NULL (no state: was fmi2GetFMUstate or "
+             "fmi2DeSerializeFMUstate refused?); %s", call, consequence);
+    log_plain(&w->host, w->name, fmi2Error, "logStatusError", message);
+    return fmi2Error;
+}
+
 STATUS_FUNCTIONS(FORWARD)
 
 /* As the others, and NaN for every value asked of no instance: hosts such as the ecos CLI go
@@ -514,13 +588,132 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference r[], siz
         return fmi2Error;
     }
     if (w->fast && fast_get(w->fast, r, n, v)) return fmi2OK;
-    before_python(w);
-    reported = fmi2OK;
-    fmi2Status status = p_fmi2GetReal(w->component, r, n, v);
-    int shim_reported = reported;
-    reported = fmi2OK;
-    after_python(w);
-    return shim_reported > status && status < fmi2Fatal ? shim_reported : status;
+    enter_python(w);
+    return leave_python(w, p_fmi2GetReal(w->component, r, n, v));
+}
+
+/* ================================================================ FMU states */
+
+/* pythonfmu's FMU state is a Python object (the slave's FmuState, softarm/fmustate.py):
+ * fmi2GetFMUstate and fmi2DeSerializeFMUstate store a new reference to one in *FMUstate
+ * whatever it held, fmi2FreeFMUstate releases one. FMI 2.0 lets the host hand back a state it
+ * got before ("*FMUstate points to a previously returned FMUstate ... fmi2GetFMUstate
+ * typically reuses the memory of this FMUstate ... and returns the same pointer"), which
+ * pythonfmu leaked, about 3 kB a call. So each instance keeps the states it returned and has
+ * not freed; when the host hands one of them back, the Python slave gets it
+ * (softarm_reusable_state) and refills it in place, and the host gets the same pointer back.
+ * A pointer that is not a live state of this instance is not touched: a new state is made. A
+ * call that fails leaves *FMUstate as the host passed it. */
+static __thread fmi2FMUstate reusable = NULL;
+
+/* During fmi2GetFMUstate and fmi2DeSerializeFMUstate, the state the host handed back for
+ * re-use (a live state of this instance), else NULL. */
+EXPORT void *softarm_reusable_state(void) { return reusable; }
+
+static int holds_state(const Wrapper *w, fmi2FMUstate s)
+{
+    for (size_t i = 0; s && i < w->n_states; i++)
+        if (w->states[i] == s) return 1;
+    return 0;
+}
+
+/* A state that cannot be remembered (out of memory) is merely never re-used. */
+static void remember_state(Wrapper *w, fmi2FMUstate s)
+{
+    if (holds_state(w, s)) return;
+    if (w->n_states == w->room_states) {
+        size_t room = w->room_states ? 2 * w->room_states : 8;
+        fmi2FMUstate *grown = realloc(w->states, room * sizeof *grown);
+        if (!grown) return;
+        w->states = grown;
+        w->room_states = room;
+    }
+    w->states[w->n_states++] = s;
+}
+
+static void forget_state(Wrapper *w, fmi2FMUstate s)
+{
+    for (size_t i = 0; i < w->n_states; i++) {
+        if (w->states[i] == s) {
+            w->states[i] = w->states[--w->n_states];
+            return;
+        }
+    }
+}
+
+/* After pythonfmu stored its result in *s: `given` is what the host passed in *s, `handed`
+ * the same when it is a live state of this instance (else NULL). */
+static fmi2Status settle_state(Wrapper *w, fmi2FMUstate *s, fmi2FMUstate given,
+                               fmi2FMUstate handed, fmi2Status status)
+{
+    fmi2FMUstate result = *s;
+    if (result == given) {
+        /* the slave refilled the state handed back, to which pythonfmu added a reference; or
+         * pythonfmu stored nothing (a Python exception, fmi2Fatal) */
+        if (handed && status < fmi2Error) p_fmi2FreeFMUstate(w->component, &result);
+        return status;
+    }
+    if (status >= fmi2Error) { /* refused: what pythonfmu made goes, the host's pointer stays */
+        if (result) p_fmi2FreeFMUstate(w->component, &result);
+        *s = given;
+        return status;
+    }
+    if (handed) { /* a new state in its place: the host no longer holds the one it handed */
+        forget_state(w, handed);
+        p_fmi2FreeFMUstate(w->component, &handed);
+    }
+    if (result) remember_state(w, result);
+    return status;
+}
+
+static fmi2Status no_place(const Wrapper *w, const char *call)
+{
+    char message[200];
+    snprintf(message, sizeof message, "%s: FMUstate is NULL (no place to store the state)",
+             call);
+    log_plain(&w->host, w->name, fmi2Error, "logStatusError", message);
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
+{
+    Wrapper *w = (Wrapper *)c;
+    if (!p_fmi2GetFMUstate || !w) return fmi2Error;
+    if (!s) return no_place(w, "fmi2GetFMUstate");
+    fmi2FMUstate given = *s, handed = holds_state(w, given) ? given : NULL;
+    enter_python(w);
+    reusable = handed;
+    fmi2Status status = p_fmi2GetFMUstate(w->component, s);
+    reusable = NULL;
+    return settle_state(w, s, given, handed, leave_python(w, status));
+}
+
+/* The slave refuses bytes that are not a state of this FMU here, with fmi2Error and a log
+ * line (softarm/fmi.py); the host then keeps what it passed in *s. */
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n,
+                                          fmi2FMUstate *s)
+{
+    Wrapper *w = (Wrapper *)c;
+    if (!p_fmi2DeSerializeFMUstate || !w) return fmi2Error;
+    if (!s) return no_place(w, "fmi2DeSerializeFMUstate");
+    fmi2FMUstate given = *s, handed = holds_state(w, given) ? given : NULL;
+    enter_python(w);
+    reusable = handed;
+    fmi2Status status = p_fmi2DeSerializeFMUstate(w->component, b, n, s);
+    reusable = NULL;
+    return settle_state(w, s, given, handed, leave_python(w, status));
+}
+
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
+{
+    Wrapper *w = (Wrapper *)c;
+    if (!p_fmi2FreeFMUstate || !w) return fmi2Error;
+    if (!s || !*s) return fmi2OK; /* FMI 2.0: a NULL pointer is ignored */
+    forget_state(w, *s);
+    enter_python(w);
+    fmi2Status status = leave_python(w, p_fmi2FreeFMUstate(w->component, s));
+    if (status < fmi2Error) *s = NULL; /* FMI 2.0: "returns a null pointer in FMUstate" */
+    return status;
 }
 
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
@@ -977,9 +1170,9 @@ static int load(const char *folder, char *why, size_t n)
     }
 #define LOAD(name, params, args) *(void **)(&p_##name) = symbol(lib, #name);
     STATUS_FUNCTIONS(LOAD)
+    OWN_FUNCTIONS(LOAD)
     LOAD(fmi2Instantiate, , )
     LOAD(fmi2FreeInstance, , )
-    LOAD(fmi2GetReal, , )
     if (!*python_start_error && !py.IsInitialized()) start_python();
     if (*python_start_error) {
         snprintf(why, n, "%s could not start: %s", python_used, python_start_error);
@@ -1091,12 +1284,65 @@ static void log_plain(const fmi2CallbackFunctions *f, fmi2String instance, fmi2S
     if (buf != small) free(buf);
 }
 
+/* Whether a message of the slave (or of pythonfmu, whose own logging the shim keeps on) goes
+ * to the host: every warning and error, whatever the host asked (as the Reference-FMUs do);
+ * an fmi2OK line with logging on, and in one of fmi2SetDebugLogging's categories if it named
+ * any (pythonfmu files fmi2OK lines under "logAll"). */
+static int wanted(const Wrapper *w, fmi2Status status, fmi2String category)
+{
+    if (status >= fmi2Warning) return 1;
+    if (!w->logging_on) return 0;
+    if (!w->n_categories) return 1;
+    for (size_t i = 0; category && i < w->n_categories; i++)
+        if (strcmp(w->categories[i], category) == 0) return 1;
+    return 0;
+}
+
 /* pythonfmu never passes format arguments: the "format" is the message itself. */
 static void escape_logger(void *env, fmi2String instance, fmi2Status status, fmi2String category,
                           fmi2String message, ...)
 {
     const Wrapper *w = env;
-    log_plain(&w->host, instance, status, category, message);
+    if (wanted(w, status, category)) log_plain(&w->host, instance, status, category, message);
+}
+
+static char *duplicate(const char *text)
+{
+    size_t n = strlen(text) + 1;
+    char *copy = malloc(n);
+    return copy ? memcpy(copy, text, n) : NULL;
+}
+
+static void free_categories(char **categories, size_t n)
+{
+    for (size_t i = 0; categories && i < n; i++) free(categories[i]);
+    free(categories);
+}
+
+/* The shim's alone (see wanted): pythonfmu keeps logging everything to escape_logger. */
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                                      const fmi2String k[])
+{
+    Wrapper *w = (Wrapper *)c;
+    if (!w) return fmi2Error;
+    char **copy = n ? calloc(n, sizeof *copy) : NULL;
+    const char *problem = n && !copy ? "out of memory" : NULL;
+    for (size_t i = 0; !problem && i < n; i++) {
+        if (!k || !k[i]) problem = "a category is NULL";
+        else if (!(copy[i] = duplicate(k[i]))) problem = "out of memory";
+    }
+    if (problem) {
+        free_categories(copy, n);
+        char message[200];
+        snprintf(message, sizeof message, "fmi2SetDebugLogging: %s; nothing changed", problem);
+        log_plain(&w->host, w->name, fmi2Error, "logStatusError", message);
+        return fmi2Error;
+    }
+    free_categories(w->categories, w->n_categories);
+    w->categories = copy;
+    w->n_categories = n;
+    w->logging_on = on;
+    return fmi2OK;
 }
 
 /* ================================================================ resource location */
@@ -1109,15 +1355,18 @@ static int hex_value(char c)
     return -1;
 }
 
-/* Percent-decode src into dst (size n); 0 if src has a malformed escape or does not fit. */
-static int percent_decode(const char *src, char *dst, size_t n)
+/* The plain path that `src` (a resource location without its scheme) names, in dst (size n):
+ * with `decode`, "%XY" with two hex digits is the byte XY and a '%' not followed by two hex
+ * digits stands for itself (a host that passed a path unencoded, "100%"); then, with the
+ * Windows rules, "/C:/p" (from file:///C:/p) is "C:/p". 0 if it does not fit or decodes to a
+ * NUL byte. */
+static int plain_path(const char *src, int decode, char *dst, size_t n)
 {
     size_t o = 0;
     for (const char *p = src; *p; p++) {
         int c = (unsigned char)*p;
-        if (c == '%') {
-            int hi = hex_value(p[1]), lo = hi < 0 ? -1 : hex_value(p[2]);
-            if (hi < 0 || lo < 0) return 0;
+        int hi = c == '%' && decode ? hex_value(p[1]) : -1, lo = hi < 0 ? -1 : hex_value(p[2]);
+        if (hi >= 0 && lo >= 0) {
             c = hi * 16 + lo;
             if (c == 0) return 0;
             p += 2;
@@ -1126,8 +1375,7 @@ static int percent_decode(const char *src, char *dst, size_t n)
         dst[o++] = (char)c;
     }
     dst[o] = '\0';
-#ifdef _WIN32
-    /* "/C:/p" (from file:///C:/p) is "C:/p" */
+#if SOFTARM_WINDOWS_PATHS
     if (dst[0] == '/' && isalpha((unsigned char)dst[1]) && dst[2] == ':')
         memmove(dst, dst + 1, o);
 #endif
@@ -1153,7 +1401,7 @@ static int resource_folder(const char *location, char *out, size_t n, char *why,
     if (strncmp(path, "file://", 7) == 0) {
         path += 7;
         if (strncmp(path, "localhost/", 10) == 0) path += 9;
-#ifdef _WIN32
+#if SOFTARM_WINDOWS_PATHS
         else if (*path != '/') path -= 2; /* file://server/share/p: the UNC path //server/... */
 #else
         else if (*path != '/') path = strchr(path, '/'); /* file://host/path: the path */
@@ -1165,15 +1413,12 @@ static int resource_folder(const char *location, char *out, size_t n, char *why,
         snprintf(why, nwhy, "fmuResourceLocation '%s' names no folder", location);
         return 0;
     }
-    /* percent-encoded (what a URI should be) first, then the text as it is (a host that
-     * passed an unencoded path with a literal '%') */
-    if (percent_decode(path, out, n) && holds_slave(out)) return 1;
-    if (strlen(path) < n && holds_slave(path)) {
-        snprintf(out, n, "%s", path);
-        return 1;
-    }
+    /* decoded (what a URI should be) first, then the text as it is (a host that passed an
+     * unencoded path holding what reads as an escape, a folder named "%41") */
+    if (plain_path(path, 1, out, n) && holds_slave(out)) return 1;
+    if (plain_path(path, 0, out, n) && holds_slave(out)) return 1;
     snprintf(why, nwhy, "fmuResourceLocation '%s' is not a folder holding the FMU's resources"
-             " (no slavemodule.txt in '%s')", location, percent_decode(path, out, n) ? out : path);
+             " (no slavemodule.txt in '%s')", location, plain_path(path, 1, out, n) ? out : path);
     return 0;
 }
 
@@ -1197,6 +1442,122 @@ static int pythonfmu_accepts(const char *folder, char *why, size_t n)
     }
 #endif
     return 1;
+}
+
+/* ================================================================ the GUID */
+
+/* The XML text value[0:n] with the five predefined entities decoded, into out (size size). */
+static void xml_text(const char *value, size_t n, char *out, size_t size)
+{
+    static const char *const entities[][2] = {{"&amp;", "&"}, {"&lt;", "<"}, {"&gt;", ">"},
+                                              {"&quot;", "\""}, {"&apos;", "'"}};
+    size_t o = 0;
+    for (size_t i = 0; i < n && o + 1 < size; i++) {
+        char c = value[i];
+        for (size_t e = 0; c == '&' && e < sizeof entities / sizeof *entities; e++) {
+            size_t len = strlen(entities[e][0]);
+            if (i + len <= n && strncmp(value + i, entities[e][0], len) == 0) {
+                c = entities[e][1][0];
+                i += len - 1;
+                break;
+            }
+        }
+        out[o++] = c;
+    }
+    out[o] = '\0';
+}
+
+/* The guid attribute of the fmiModelDescription element of the modelDescription.xml at
+ * `path` (the root element opens the file: its first 64 kB are read), in `guid`: 1; 0 when
+ * it has none (why in `why`); -1 when the file cannot be read. */
+static int guid_of_description(const char *path, char *guid, size_t n, char *why, size_t nwhy)
+{
+    FILE *file = open_text(path);
+    if (!file) return -1;
+    static const size_t size = 65536;
+    char *text = malloc(size + 1);
+    size_t got = text ? fread(text, 1, size, file) : 0;
+    fclose(file);
+    if (!text) {
+        snprintf(why, nwhy, "cannot check fmuGUID: out of memory");
+        return 0;
+    }
+    text[got] = '\0';
+    const char *p = strstr(text, "<fmiModelDescription");
+    int found = 0;
+    for (p = p ? p + strlen("<fmiModelDescription") : ""; *p && !found;) {
+        /* the attributes: name = "value" or name = 'value', up to the end of the tag */
+        while (isspace((unsigned char)*p)) p++;
+        const char *name = p;
+        while (*p && !isspace((unsigned char)*p) && !strchr("=>/", *p)) p++;
+        size_t name_length = (size_t)(p - name);
+        while (isspace((unsigned char)*p)) p++;
+        if (!name_length || *p != '=') break;
+        for (p++; isspace((unsigned char)*p); p++) {}
+        char quote = *p;
+        const char *end = quote == '"' || quote == '\'' ? strchr(p + 1, quote) : NULL;
+        if (!end) break;
+        if (name_length == 4 && strncmp(name, "guid", 4) == 0) {
+            xml_text(p + 1, (size_t)(end - p - 1), guid, n);
+            found = 1;
+        }
+        p = end + 1;
+    }
+    free(text);
+    if (!found) snprintf(why, nwhy, "cannot check fmuGUID: %s has no fmiModelDescription "
+                         "element with a guid", path);
+    return found;
+}
+
+/* The GUID the build recorded in the resource folder's softarm_host.txt ("guid ..."; a copy
+ * with other start values records its own, cosim/runtime/startvalues.py), in `guid`; else 0. */
+static int guid_of_build(const char *folder, char *guid, size_t n)
+{
+    char path[4200], line[600];
+    snprintf(path, sizeof path, "%s/%s", folder, HOST_FILE);
+    FILE *file = open_text(path);
+    int found = 0;
+    while (file && !found && fgets(line, sizeof line, file)) {
+        line[strcspn(line, "\r\n")] = '\0';
+        if (strncmp(line, "guid ", 5) == 0) found = snprintf(guid, n, "%s", line + 5) < (int)n;
+    }
+    if (file) fclose(file);
+    return found;
+}
+
+/* This FMU's GUID, in `guid`, and where it comes from, in `source`: the modelDescription.xml
+ * beside the resource folder, or, when the host did not extract it (fmpy's simulate_fmu
+ * extracts resources/ and binaries/ only), the build's record. Else 0 and why. */
+static int own_guid(const char *folder, char *guid, size_t n, const char **source, char *why,
+                    size_t nwhy)
+{
+    char path[4200];
+    snprintf(path, sizeof path, "%s/../modelDescription.xml", folder);
+    int found = guid_of_description(path, guid, n, why, nwhy);
+    *source = "modelDescription.xml";
+    if (found >= 0) return found;
+    *source = "the build's record in resources/" HOST_FILE;
+    if (guid_of_build(folder, guid, n)) return 1;
+    snprintf(why, nwhy, "cannot check fmuGUID: the resource folder %s has neither "
+             "../modelDescription.xml nor a guid in " HOST_FILE, folder);
+    return 0;
+}
+
+/* 1 when the host's fmuGUID is this FMU's; else 0 and why (the Reference-FMUs' "Wrong
+ * GUID", naming both). */
+static int guid_matches(const char *given, const char *folder, char *why, size_t n)
+{
+    char own[512];
+    const char *source;
+    if (!own_guid(folder, own, sizeof own, &source, why, n)) return 0;
+    if (given && strcmp(given, own) == 0) return 1;
+    if (given)
+        snprintf(why, n, "wrong GUID: the host passed fmuGUID '%s', this FMU's GUID is '%s' "
+                 "(%s); nothing instantiated", given, own, source);
+    else
+        snprintf(why, n, "wrong GUID: the host passed no fmuGUID (NULL), this FMU's GUID is "
+                 "'%s' (%s); nothing instantiated", own, source);
+    return 0;
 }
 
 /* ================================================================ instances */
@@ -1228,7 +1589,8 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     unlock(&load_lock);
     char folder[4096], why[4096 + 1600];
     if (!resource_folder(resources, folder, sizeof folder, why, sizeof why) ||
-        !pythonfmu_accepts(folder, why, sizeof why)) {
+        !pythonfmu_accepts(folder, why, sizeof why) ||
+        !guid_matches(guid, folder, why, sizeof why)) {
         log_error(f, name, why);
         return NULL;
     }
@@ -1240,13 +1602,23 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
         return NULL;
     }
     Wrapper *w = calloc(1, sizeof *w);
-    if (!w) return NULL;
+    if (!w || !(w->name = duplicate(name))) {
+        free(w);
+        log_error(f, name, "out of memory");
+        return NULL;
+    }
     if (f) w->host = *f;
     w->own = w->host;
     w->own.logger = escape_logger;
     w->own.componentEnvironment = w;
-    fmi2Component c = p_fmi2Instantiate(name, type, guid, folder, &w->own, visible, logging);
+    w->logging_on = logging;
+    /* pythonfmu's logging on for good: the shim filters (wanted). `calling` during the call:
+     * the slave's constructor learns its key (softarm_calling_instance). */
+    calling = w;
+    fmi2Component c = p_fmi2Instantiate(name, type, guid, folder, &w->own, visible, 1);
+    calling = NULL;
     if (!c) {
+        free(w->name);
         free(w);
         return NULL;
     }
@@ -1272,5 +1644,9 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     unlock(&wrappers_lock);
     w->fast = NULL; /* the slave that owns it is freed now: no more pull() or push() */
     if (p_fmi2FreeInstance) p_fmi2FreeInstance(w->component);
-    free(w); /* after pythonfmu, which may still log while freeing */
+    /* after pythonfmu, which may still log while freeing; the FMU states are the host's */
+    free_categories(w->categories, w->n_categories);
+    free(w->states);
+    free(w->name);
+    free(w);
 }

@@ -29,6 +29,7 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2FMUstate,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,7 +37,7 @@ for _p in (ROOT, ROOT / "components"):  # this checkout, also in a subprocess
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
-from cosim.runtime.fmu import FmuInstance  # noqa: E402
+from cosim.runtime.fmu import FmuInstance, load_description  # noqa: E402
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 MODELS = ("AdaptivePassivityController", "Gain", "HighGainObserver", "KinematicController",
@@ -126,6 +127,52 @@ def _raw_logger(records: list):
     def log(env, instance, status, category, message):
         records.append([status, message.decode("utf-8", "replace") if message else ""])
     return fmi2CallbackLoggerTYPE(log)
+
+
+def _recording_logger(records: list):
+    """As :func:`_raw_logger`, recording (status, category, text)."""
+    def log(env, instance, status, category, message):
+        records.append((status, category.decode() if category else None,
+                        message.decode("utf-8", "replace") if message else ""))
+    return fmi2CallbackLoggerTYPE(log)
+
+
+class LowLevel:
+    """The FMU ``fmu`` instantiated through fmpy's low-level API with ``guid`` (default: its
+    own) and ``logging_on``, and a host logger that records ``(status, category, text)``
+    without formatting (a '%' arrives doubled); from ``unzip`` if given (a folder the test
+    extracted it to), else from fmpy's whole extraction. ``instantiated`` is False when
+    fmi2Instantiate returned NULL."""
+
+    def __init__(self, fmu: Path, guid: str | None = None, logging_on: bool = False,
+                 name: str = "low", unzip: Path | None = None) -> None:
+        self.description, extracted = load_description(fmu)
+        unzip = str(unzip) if unzip is not None else extracted
+        md = self.description
+        self.records: list[tuple[int, str | None, str]] = []
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = _recording_logger(self.records)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.fmu = FMU2Slave(guid=md.guid if guid is None else guid, unzipDirectory=unzip,
+                             modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        try:
+            self.fmu.instantiate(callbacks=self.callbacks, loggingOn=logging_on)
+            self.instantiated = True
+        except Exception:  # fmpy: "Failed to instantiate model"
+            self.instantiated = False
+
+    def close(self) -> None:
+        if self.instantiated:
+            try:
+                self.fmu.terminate()
+            except FMICallException:
+                pass
+            self.fmu.freeInstance()
+        else:
+            self.fmu.freeLibrary()
+        self.instantiated = False
 
 
 def case_instance_name(fmu_dir: str, model: str, name: str) -> dict:
@@ -231,6 +278,65 @@ def case_huge_step(fmu_dir: str, model: str, h: float) -> dict:
     before = state_bytes(inst)
     status, lines = call(inst, inst.fmu.doStep, 0.0, h)
     return {"status": status, "lines": lines, "unchanged": state_bytes(inst) == before}
+
+
+def _rss_kb() -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise KeyError("VmRSS")
+
+
+def case_state_reuse(fmu_dir: str, model: str, calls: int) -> dict:
+    """Start ``model`` and step it, then ``calls`` times fmi2GetFMUstate into the same
+    FMUstate variable (the host hands back the state it got before: FMI 2.0's re-use) and
+    fmi2SetFMUstate of it. Reports whether every call returned the first pointer, how many
+    pointers there were, and the growth of the resident memory over the loop (after a
+    warm-up of a tenth of it)."""
+    inst = started(Path(fmu_dir), model)
+    inst.fmu.doStep(0.0, 1e-3)
+    fmu, component = inst.fmu, inst.fmu.component
+    state = fmi2FMUstate()
+    fmu.fmi2GetFMUstate(component, ctypes.byref(state))
+    first, seen = state.value, set()
+
+    def loop(n: int) -> None:
+        for _ in range(n):
+            fmu.fmi2GetFMUstate(component, ctypes.byref(state))
+            seen.add(state.value)
+            fmu.fmi2SetFMUstate(component, state)
+
+    loop(calls // 10)
+    before = _rss_kb()
+    loop(calls)
+    growth = _rss_kb() - before
+    fmu.freeFMUstate(state)
+    inst.close()
+    return {"same_pointer": seen == {first}, "pointers": len(seen), "growth_kb": growth}
+
+
+def case_deserialize(fmu_dir: str, model: str, data_hex: str) -> dict:
+    """Start ``model``, step it, fmi2DeSerializeFMUstate the bytes ``data_hex`` (status, log
+    lines, whether a state came back), then hand fmi2SetFMUstate what came back, as a host
+    that ignores the status would (status, log lines), and check that the instance is
+    unchanged and steps on."""
+    inst = started(Path(fmu_dir), model)
+    inst.fmu.doStep(0.0, 1e-3)
+    before = state_bytes(inst)
+    data = bytes.fromhex(data_hex)
+    state = fmi2FMUstate()
+    buffer = ctypes.create_string_buffer(data, size=len(data))
+    status, lines = call(inst, inst.fmu.fmi2DeSerializeFMUstate, inst.fmu.component, buffer,
+                         len(data), ctypes.byref(state))
+    made = state.value is not None
+    set_status, set_lines = call(inst, inst.fmu.setFMUstate, state)
+    unchanged = state_bytes(inst) == before
+    step_after = call(inst, inst.fmu.doStep, 1e-3, 1e-3)[0]
+    if made:
+        inst.fmu.freeFMUstate(state)
+    inst.close()
+    return {"status": status, "lines": lines, "made": made, "set_status": set_status,
+            "set_lines": set_lines, "unchanged": unchanged, "step_after": step_after}
 
 
 if __name__ == "__main__":

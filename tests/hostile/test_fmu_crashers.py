@@ -87,6 +87,8 @@ def test_folder_pythonfmu_would_mangle_is_refused_clearly(built_fmus, tmp_path):
 # ---------------------------------------------------------------- 2: FMU state bytes
 
 REFUSED = "fmi2SetFMUstate: state refused, nothing changed: "
+# bytes that are not a state of the FMU are refused where they are met (issue #21.9)
+REFUSED_BYTES = "fmi2DeSerializeFMUstate: state refused, no FMU state made: "
 
 
 class _RunsACommand:
@@ -134,7 +136,7 @@ def _set(built_fmus, model, data: bytes, marker=""):
 
 def _assert_refused(result, reason):
     assert result["status"] == ERROR
-    assert result["lines"] == [REFUSED + reason]
+    assert result["lines"] == [REFUSED_BYTES + reason]
     assert result["unchanged"]
     assert result["step_after"] == OK  # the instance goes on
 
@@ -174,9 +176,9 @@ def test_malformed_bytes_are_refused(built_fmus, data, reason):
 def test_truncated_state_is_refused(built_fmus):
     data = fmustate.encode(_valid_state(built_fmus, "SoftArmPlant"))
     result = _set(built_fmus, "SoftArmPlant", data[:-7])
-    assert result["lines"][0].startswith(REFUSED + "the bytes are not a valid FMU state: "
+    assert result["lines"][0].startswith(REFUSED_BYTES + "the bytes are not a valid FMU state: "
                                          "softarm-fmu-state is not valid JSON: ")
-    _assert_refused(result, result["lines"][0][len(REFUSED):])
+    _assert_refused(result, result["lines"][0][len(REFUSED_BYTES):])
 
 
 @pytest.mark.parametrize("source, target", [("Sensor", "Gain"),
@@ -217,14 +219,14 @@ def _delete(path):
 PAYLOAD_CASES = [
     ("SoftArmPlant", _set_at(["variables", "q"], np.zeros(2)),
      "state.variables.q has shape (2,), this FMU's has (3,)"),
-    ("SoftArmPlant", _set_at(["variables", "m"], 1), "state.variables.m is a int, this FMU's "
+    ("SoftArmPlant", _set_at(["variables", "m"], 1), "state.variables.m is an int, this FMU's "
                                                      "is a float"),
     ("SoftArmPlant", _set_at(["variables", "hysteresis"], 1.0),
      "state.variables.hysteresis is a float, this FMU's is a bool"),
     ("SoftArmPlant", _set_at(["variables", "K"], [1.0, 2.0, 3.0]),
      "state.variables.K is a list, this FMU's is a float array"),
     ("Sensor", _set_at(["variables", "seed"], True), "state.variables.seed is a bool, this "
-                                                     "FMU's is a int"),
+                                                     "FMU's is an int"),
     ("Gain", _set_at(["variables", "own_method"], 1.0),
      "state.variables has keys ['h_max', 'hold', 'integral', 'integral0', 'k', 'noise', "
      "'own_method', 'seed', 'u', 'u_max', 'y'], this FMU's has ['h_max', 'hold', 'integral', "
@@ -237,7 +239,7 @@ PAYLOAD_CASES = [
     ("TrajectoryGenerator", _set_at(["internal", "time"], "0"),
      "state.internal.time is a str, this FMU's is a float"),
     ("Sensor", _set_at(["internal", "sensor", "rng", "state"], 5),
-     "state.internal.sensor.rng.state is a int, this FMU's is a dict"),
+     "state.internal.sensor.rng.state is an int, this FMU's is a dict"),
 ]
 
 
