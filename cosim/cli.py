@@ -38,7 +38,14 @@ def _run_system(args) -> int:
     """``softarm run``: checks everything (system file, times, FMUs, ``--out``) before the
     first step, then streams the rows to ``results.csv`` and writes ``run.json`` last.
     Exit codes: 0 completed, 1 an FMU failed, 2 a mistake in the input, 130 interrupted."""
-    from cosim.runtime.master import CoSimulationError, Interrupted, Master, SetupError, check_times
+    from cosim.runtime.master import (
+        AlgebraicLoopError,
+        CoSimulationError,
+        Interrupted,
+        Master,
+        SetupError,
+        check_times,
+    )
     from cosim.runtime.outputs import CsvStream, OutputError, check_folder
     from cosim.runtime.ssp import SSPError, read_system
 
@@ -56,6 +63,10 @@ def _run_system(args) -> int:
         out = check_folder(args.out)
     except (SSPError, OutputError, fmudir.FmuFolderError) as exc:
         return _user_error(str(exc))
+    except AlgebraicLoopError as exc:
+        return _user_error(f"{args.system}: {exc}; --ordering jacobi breaks it (each block "
+                           "then reads the outputs of the previous step), or remove one of "
+                           "these connections")
     except (ValueError, FileNotFoundError) as exc:  # the system does not match its FMUs
         return _user_error(f"{args.system}: {exc}")
     for warning in warnings:

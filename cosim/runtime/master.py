@@ -11,7 +11,9 @@ Orderings
     ModelStructure): a block's inputs are set from its sources' outputs at the same instant
     before its outputs are read. A controller therefore sees the measurement of t_k when it
     computes tau(t_k): no artificial one-step delay. A cycle of feedthrough connections is an
-    algebraic loop, reported with the blocks and connections in it.
+    algebraic loop (:class:`AlgebraicLoopError`), refused by :meth:`Master.check` from the
+    model descriptions, before anything is instantiated, naming the blocks in the direction
+    of the data and every connection of the cycle.
     ``jacobi``: every block reads the outputs that all blocks had after the previous step,
     as libcosim and Ecos do: at each t_k all outputs are read first, then all inputs set, then
     all blocks step. Initialization follows libcosim's fixed-step algorithm (Ecos's is
@@ -96,7 +98,15 @@ class SetupError(CoSimulationError):
 
 
 class AlgebraicLoopError(InvalidSystem):
-    """A cycle of direct-feedthrough connections."""
+    """A cycle of direct-feedthrough connections: no order of the blocks computes the outputs
+    of one instant (the ``jacobi`` ordering breaks it, each block reading the outputs of the
+    previous step). ``components`` is the cycle in the direction of the data, its first
+    component repeated at the end; ``connections`` are the connections that close it."""
+
+    def __init__(self, message: str, components: tuple[str, ...] = (),
+                 connections: tuple[Connection, ...] = ()) -> None:
+        super().__init__(message)
+        self.components, self.connections = components, connections
 
 
 @dataclass
@@ -280,11 +290,13 @@ def feedthrough_order(system: SystemSpec, depends: dict[str, dict[str, set[str]]
         if state.get(name) == "done":
             return
         if state.get(name) == "active":
-            cycle = path[path.index(name):] + [name]
-            links = [str(edges[(a, b)][0]) for a, b in zip(cycle, cycle[1:])]
+            # the path runs from each block to its sources: the data flows the other way
+            cycle = tuple(reversed(path[path.index(name):] + [name]))
+            links = tuple(con for a, b in zip(cycle, cycle[1:]) for con in edges[(a, b)])
             raise AlgebraicLoopError(
-                "algebraic loop through direct-feedthrough blocks "
-                + " -> ".join(cycle) + " (connections: " + "; ".join(links) + ")")
+                "algebraic loop through direct-feedthrough blocks " + " -> ".join(cycle)
+                + ": each output depends on an input at the same instant (connections: "
+                + "; ".join(map(str, links)) + ")", cycle, links)
         state[name] = "active"
         for src in sorted(feeding[name]):
             visit(src, path + [name])
@@ -505,8 +517,10 @@ class Master:
     def check(self) -> list[str]:
         """Refuse a system that would run silently wrong, before anything is instantiated.
 
-        Raises InvalidSystem (a ValueError) naming the component, connection or parameter,
-        FileNotFoundError for a missing FMU; returns the warnings (undriven inputs)."""
+        Raises InvalidSystem (a ValueError) naming the component, connection or parameter
+        (AlgebraicLoopError for a cycle of direct feedthrough under the feedthrough
+        ordering, from the model descriptions), FileNotFoundError for a missing FMU; returns
+        the warnings (undriven inputs)."""
         check_structure(self.system)
         descriptions = {}
         for comp in self.system.components:
@@ -528,6 +542,9 @@ class Master:
             if inp is None or inp.causality != "input" or inp.type != "Real":
                 raise InvalidSystem(f"connection {con}: {con.input} is not a Real input of "
                                     f"{con.target}")
+        if self.ordering == FEEDTHROUGH:
+            feedthrough_order(self.system, {n: real_interface(md)[1]
+                                            for n, md in descriptions.items()})
         return undriven_inputs(self.system, descriptions)
 
     def _instantiate(self, instances: dict[str, FmuInstance]):

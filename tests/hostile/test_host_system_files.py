@@ -20,8 +20,9 @@ from host_cases import (
 )
 
 from cosim.runtime import scratch
-from cosim.runtime.master import Master
-from cosim.runtime.ssp import SSPError, read_system
+from cosim.runtime.master import AlgebraicLoopError, Master
+from cosim.runtime.ssp import SSPError, read_system, ssd_xml
+from cosim.runtime.system import ComponentSpec, SystemSpec, connect
 
 SEED = '<ssv:Parameter name="seed">\n                    <ssv:Integer value="1" />'
 HYST = '<ssv:Parameter name="hysteresis">\n                    <ssv:Boolean value="true" />'
@@ -292,3 +293,63 @@ def test_no_temporary_folder_is_left_behind(command, built_fmus, tmp_path):
     if command == "run":
         header, rows = read_csv(out / "results.csv")
         assert len(rows) == 51 and header[0] == "time"
+
+
+# -- algebraic loops (issue 21.2) --------------------------------------------------------
+def _gain_system(names, links):
+    """Gains (``C`` with k = -1, which its FMU refuses at initialisation) whose y feeds the
+    next one's u along ``links``: a cycle of direct feedthrough (y = k u)."""
+    components = [ComponentSpec(n, "Gain", {"k": -1.0} if n == "C" else {})
+                  for n in names]
+    return SystemSpec("gains", components,
+                      [c for a, b in links for c in connect(a, "y", b, "u")],
+                      stop_time=0.1, step=0.01)
+
+
+def _loop_connections(links):
+    return "; ".join(f"{a}.y[{i}] -> {b}.u[{i}]" for a, b in links for i in (1, 2, 3))
+
+
+def test_algebraic_loop_in_a_system_file_is_one_line_exit_2_before_instantiation(
+        built_fmus, tmp_path):
+    """Two Gains feeding each other's u: one line naming the blocks and every connection of
+    the cycle and what breaks it, exit 2; refused before any FMU is instantiated (C's k = -1
+    would fail its initialisation), so --out is not even created and TMPDIR stays empty;
+    --ordering jacobi runs it (and then meets the refused k)."""
+    links = [("B", "C"), ("C", "B")]
+    path = tmp_path / "gains.ssd"
+    path.write_text(ssd_xml(_gain_system(["B", "C"], links), built_fmus,
+                            source_prefix=f"{built_fmus}/"))
+    tmpdir, out = tmp_path / "tmp", tmp_path / "out"
+    tmpdir.mkdir()
+    cli = softarm("run", path, "--out", out, env=child_env(TMPDIR=str(tmpdir)))
+    assert (cli.returncode, cli.stdout) == (2, ""), cli.stderr
+    assert cli.stderr == (
+        f"error: {path}: algebraic loop through direct-feedthrough blocks B -> C -> B: each "
+        "output depends on an input at the same instant (connections: "
+        f"{_loop_connections(links)}); --ordering jacobi breaks it (each block then reads "
+        "the outputs of the previous step), or remove one of these connections\n")
+    assert not out.exists() and scratch_folders(tmpdir) == []
+    jacobi = softarm("run", path, "--ordering", "jacobi", "--out", out,
+                     env=child_env(TMPDIR=str(tmpdir)))
+    assert jacobi.returncode == 2 and "k = -1 must be > 0" in jacobi.stderr, jacobi.stderr
+
+
+@pytest.mark.parametrize("names, links, cycle", [
+    (["A", "B", "C"], [("A", "B"), ("B", "C"), ("C", "A")], ("A", "B", "C", "A")),
+    (["A", "B", "C"], [("C", "B"), ("B", "A"), ("A", "C")], ("A", "C", "B", "A")),
+    (["B"], [("B", "B")], ("B", "B")),
+], ids=["three-blocks", "three-blocks-reversed", "one-block-feeding-itself"])
+def test_algebraic_loop_names_the_cycle_in_the_direction_of_the_data(names, links, cycle,
+                                                                    built_fmus):
+    """Master.check() finds the cycle from the model descriptions (nothing instantiated):
+    the blocks in the order the data flows, every connection of the cycle."""
+    master = Master(_gain_system(names, links), built_fmus)
+    with pytest.raises(AlgebraicLoopError) as info:
+        master.check()
+    ordered = [(a, b) for a, b in zip(cycle, cycle[1:])]
+    assert str(info.value) == (
+        f"algebraic loop through direct-feedthrough blocks {' -> '.join(cycle)}: each output "
+        f"depends on an input at the same instant (connections: {_loop_connections(ordered)})")
+    assert info.value.components == cycle and len(info.value.connections) == 3 * len(links)
+    assert Master(master.system, built_fmus, ordering="jacobi").check() == []
