@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -18,6 +19,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from scipy import stats
 
 from cosim.campaign import design, summary
 from cosim.campaign.driver import check_parameters, run_campaign, tasks
@@ -55,6 +57,7 @@ seed = 3
 "controller.tau_max" = { value = 600.0 }
 """
 FACTORS = ["plant.m", "trajectory.centre[3]", "plant.K[2]"]
+FACTORS_X = ["f.x1", "f.x2", "f.x3"]  # the Ishigami function's
 COMPARED = [m for m in STUDY_METRICS if m not in TIMING_METRICS]
 
 
@@ -112,21 +115,43 @@ def two_workers(built_fmus, spec_file, tmp_path_factory):
      "controller 'passivity') has no variable 'Kp[1]'"),
     ('"plant.q[1]" = { dist = "uniform", low = 0.0, high = 0.01 }',
      "parameter 'plant.q[1]': SoftArmPlant.q[1] is an output, not a parameter"),
+    ('"plant.m" = { dist = "gamma", a = 1.0 }',
+     "parameters.'plant.m'.dist = 'gamma' must be one of uniform, normal, truncnormal, "
+     "lognormal, integers"),
     ('"plant.m" = { dist = "lognormal", mean = 1.0, std = 2.0 }',
-     "parameters.'plant.m'.dist = 'lognormal' must be one of uniform, normal, integers"),
+     "parameters.'plant.m' (lognormal) needs exactly the keys mu, sigma; unknown ['mean', "
+     "'std']; missing ['mu', 'sigma']"),
+    ('"plant.m" = { dist = "lognormal", mu = -2.0, sigma = 0.0 }',
+     "parameters.'plant.m'.sigma = 0.0 must be > 0"),
+    ('"plant.m" = { dist = "truncnormal", mean = 0.13, std = 0.05, low = 0.2, high = 0.1 }',
+     "parameters.'plant.m'.high = 0.1 must be > low = 0.2"),
+    ('"plant.m" = { dist = "truncnormal", mean = 0.13, std = 0.05, low = 0.1 }',
+     "parameters.'plant.m' (truncnormal) needs exactly the keys mean, std, low, high; "
+     "missing ['high']"),
     ('"plant.m" = { dist = "uniform", low = 0.2, high = 0.1 }',
      "parameters.'plant.m'.high = 0.1 must be > low = 0.2"),
     ('"plant.hysteresis" = { dist = "uniform", low = 0.0, high = 1.0 }',
      "SoftArmPlant.hysteresis is Boolean: give { value = true } or { value = false }"),
     ('"plant.m" = { value = true }\n"plant.g" = { dist = "uniform", low = 9.0, high = 10.0 }',
      "parameter 'plant.m': SoftArmPlant.m is Real, not Boolean: value = true must be a number"),
-    # the ranges the FMUs declare (softarm.bounds): m > 0, K >= 0
+    # the ranges the FMUs declare (softarm.bounds): m > 0, K >= 0; refused when a draw falls
+    # outside with a probability above 1e-9: 0.04 / 0.24 here, Phi(-0.13 / 0.05) = 0.00466
     ('"plant.m" = { dist = "uniform", low = -0.04, high = 0.2 }',
-     "parameter 'plant.m': values in [-0.04, 0.2] fall outside SoftArmPlant.m's declared "
-     "range [4.94066e-324, inf]"),
-    ('"plant.K[2]" = { dist = "normal", mean = 1700.0, std = 100.0 }',
-     "parameter 'plant.K[2]': values in [-inf, inf] fall outside SoftArmPlant.K[2]'s declared "
-     "range [0, inf]"),
+     "parameter 'plant.m': a draw of uniform(low=-0.04, high=0.2) falls outside "
+     "SoftArmPlant.m's declared range [4.94066e-324, inf] with probability 0.167, above the "
+     "1e-09 a campaign accepts"),
+    ('"plant.m" = { dist = "normal", mean = 0.13, std = 0.05 }',
+     "parameter 'plant.m': a draw of normal(mean=0.13, std=0.05) falls outside "
+     "SoftArmPlant.m's declared range [4.94066e-324, inf] with probability 0.00466, above the "
+     "1e-09 a campaign accepts"),
+    ('"plant.K" = { dist = "truncnormal", mean = 1700.0, std = 300.0, low = -10.0, '
+     'high = 2400.0 }',
+     "parameter 'plant.K': a draw of truncnormal(mean=1700, std=300, low=-10, high=2400) falls "
+     "outside SoftArmPlant.K[1]'s declared range [0, inf] with probability 1.3e-09, above the "
+     "1e-09 a campaign accepts"),
+    ('"plant.m" = { value = -0.1 }\n"plant.g" = { dist = "uniform", low = 9.0, high = 10.0 }',
+     "parameter 'plant.m': value = -0.1 is outside SoftArmPlant.m's declared range "
+     "[4.94066e-324, inf]"),
 ])
 def test_a_bad_parameter_is_one_line_exit_2_before_anything_runs(built_fmus, tmp_path,
                                                                   capsys, entry, message):
@@ -363,8 +388,142 @@ def test_declared_min_max_are_checked(ishigami_fmus):
     spec, loop = ishigami(low=-4.0)
     with pytest.raises(SpecError) as info:
         check_parameters(spec, loop, ishigami_fmus)
-    assert str(info.value) == ("ishigami: parameter 'f.x1': values in [-4, 3.14159] fall "
-                               "outside Ishigami.x1's declared range [-3.14159, 3.14159]")
+    assert str(info.value) == ("ishigami: parameter 'f.x1': a draw of uniform(low=-4, "
+                               "high=3.14159) falls outside Ishigami.x1's declared range "
+                               "[-3.14159, 3.14159] with probability 0.12, above the 1e-09 a "
+                               "campaign accepts")
+
+
+# -- distributions and declared ranges (issue 21.7) -----------------------------------------
+def study2_spec(parameters, **top):
+    return parse_spec({"study": 2, "controllers": ["pdfl", "passivity"], "samples": 2,
+                       "design": "monte-carlo", "seed": 1, "parameters": parameters} | top,
+                      "spec.toml")
+
+
+def test_the_textbook_uncertainty_model_is_accepted(built_fmus):
+    """normal(0.13, 0.01) for m > 0 (6e-39 outside) and normal(1700, 100) for K >= 0 (1e-65),
+    a lognormal D (always > 0), a truncnormal cut inside K's range: all accepted."""
+    spec = study2_spec({
+        "plant.m": {"dist": "normal", "mean": 0.13, "std": 0.01},
+        "plant.K[1]": {"dist": "normal", "mean": 1700.0, "std": 100.0},
+        "plant.D": {"dist": "lognormal", "mu": math.log(110.0), "sigma": 0.2},
+        "plant.K[2]": {"dist": "truncnormal", "mean": 1700.0, "std": 600.0, "low": 0.0,
+                       "high": 3000.0}})
+    targets = check_parameters(spec, study_loop(2, spec.controllers), built_fmus)
+    assert targets == {"plant.m": ("plant", ("m",)), "plant.K[1]": ("plant", ("K[1]",)),
+                       "plant.D": ("plant", ("D[1]", "D[2]", "D[3]")),
+                       "plant.K[2]": ("plant", ("K[2]",))}
+
+
+@pytest.mark.parametrize("z, accepted", [(6.2, True), (6.0, False)])
+def test_the_threshold_is_1e_9_outside_the_declared_range(ishigami_fmus, z, accepted):
+    """x1 in [-pi, pi] drawn from normal(0, pi / z): 2 Phi(-z) outside, 5.6e-10 for z = 6.2
+    (accepted), 1.97e-9 for z = 6 (refused, the probability in the message)."""
+    spec, loop = ishigami()
+    spec = replace(spec, parameters=(Parameter("f.x1", "normal", (0.0, math.pi / z)),
+                                     *spec.parameters[1:]))
+    if accepted:
+        assert check_parameters(spec, loop, ishigami_fmus)["f.x1"] == ("f", ("x1",))
+        return
+    with pytest.raises(SpecError) as info:
+        check_parameters(spec, loop, ishigami_fmus)
+    assert str(info.value) == ("ishigami: parameter 'f.x1': a draw of normal(mean=0, "
+                               "std=0.523599) falls outside Ishigami.x1's declared range "
+                               "[-3.14159, 3.14159] with probability 1.97e-09, above the 1e-09 "
+                               "a campaign accepts")
+
+
+DISTRIBUTION_CASES = {
+    "uniform": ({"dist": "uniform", "low": 0.05, "high": 0.2}, stats.uniform(0.05, 0.15)),
+    "normal": ({"dist": "normal", "mean": 0.13, "std": 0.01}, stats.norm(0.13, 0.01)),
+    "truncnormal": ({"dist": "truncnormal", "mean": 0.13, "std": 0.05, "low": 0.1,
+                     "high": 0.3}, stats.truncnorm(-0.6, 3.4, loc=0.13, scale=0.05)),
+    "lognormal": ({"dist": "lognormal", "mu": math.log(110.0), "sigma": 0.25},
+                  stats.lognorm(s=0.25, scale=110.0)),
+}
+
+
+@pytest.mark.parametrize("design_name", ["monte-carlo", "latin-hypercube"])
+@pytest.mark.parametrize("case", list(DISTRIBUTION_CASES))
+def test_draws_follow_scipys_distributions(case, design_name):
+    """The inverse-CDF map is scipy.stats' ppf (to 1e-12), and 4000 draws (seed 5) pass a KS
+    test against it and match its mean and standard deviation; a truncnormal stays in
+    [low, high]."""
+    entry, reference = DISTRIBUTION_CASES[case]
+    spec = study2_spec({"plant.x": entry}, samples=4000, seed=5, design=design_name)
+    u = np.linspace(0.0005, 0.9995, 1999)
+    np.testing.assert_allclose(design.transform(spec.factors[0], u), reference.ppf(u),
+                               rtol=1e-12)
+    values = np.array([d["plant.x"] for d in design.draws(spec)])
+    assert stats.kstest(values, reference.cdf).pvalue > 0.05
+    se = reference.std() / math.sqrt(len(values))
+    assert abs(values.mean() - reference.mean()) < 4 * se
+    assert values.std() == pytest.approx(reference.std(), rel=0.05)
+    if case == "truncnormal":
+        assert 0.1 <= values.min() and values.max() <= 0.3
+
+
+def test_the_issues_normal_mass_runs_through_softarm_campaign(built_fmus, tmp_path, capsys):
+    """The spec of issue 21.7 (m ~ normal(0.13, 0.01)), once refused, runs: exit 0, every
+    run ok with the drawn m."""
+    spec = write_spec(tmp_path, "\n".join([
+        "study = 2", 'controllers = ["pdfl"]', "stop = 0.2", "samples = 2",
+        'design = "monte-carlo"', "seed = 1", "[parameters]",
+        '"plant.m" = { dist = "normal", mean = 0.13, std = 0.01 }']))
+    out = tmp_path / "out"
+    code = main(["campaign", str(spec), "--out", str(out), "--workers", "1",
+                 "--fmus", str(built_fmus), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    runs = rows(out)
+    assert runs["status"].tolist() == ["ok", "ok"]
+    assert runs["plant.m"].tolist() == [d["plant.m"] for d in design.draws(load_spec(spec))]
+
+
+def test_a_draw_outside_the_declared_range_is_a_failed_run_not_a_crash(ishigami_fmus,
+                                                                       tmp_path):
+    """On a local Dask cluster: a campaign with x1 ~ normal(0, pi / 6.2) finishes, every run
+    ok and evaluated by the FMU. A draw outside [-pi, pi] has probability 5.6e-10 per run, so
+    one is made by hand and sent down the same path (the driver's submission, the workers'
+    FMUs, the store): its row is a failed run with the reason, not simulated (the Ishigami FMU
+    would compute it), and the run beside it is ok."""
+    from distributed import Client, LocalCluster
+
+    from cosim.campaign.driver import ProgressLog, _checked, _submit
+    from cosim.campaign.runner import Task, fmu_blobs
+    from cosim.campaign.store import Store, schema
+
+    spec, loop = ishigami(samples=8)
+    spec = replace(spec, design="monte-carlo", parameters=(
+        Parameter("f.x1", "normal", (0.0, math.pi / 6.2)), *spec.parameters[1:]))
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0", local_directory=str(tmp_path / "scratch")
+                      ) as cluster, Client(cluster) as client:
+        outcome = run_campaign(spec, loop, ishigami_fmus, tmp_path / "normal",
+                               scheduler=cluster.scheduler_address, quiet=True)
+        runs = outcome.store.rows().to_pandas()
+        assert len(runs) == 8 and (runs["status"] == "ok").all()
+        x = runs[["f.x1", "f.x2", "f.x3"]].to_numpy()
+        np.testing.assert_allclose(runs["f.y"], np.sin(x[:, 0]) + 7 * np.sin(x[:, 1]) ** 2
+                                   + 0.1 * x[:, 2] ** 4 * np.sin(x[:, 0]), rtol=1e-12)
+
+        targets, limits = _checked(spec, loop, ishigami_fmus)
+        store = Store(tmp_path / "by_hand", schema([(n, False) for n in FACTORS_X], ["f.y"]),
+                      ["ishigami"])
+        by_hand = [Task("000000-ishigami", 0, "ishigami", {"f.x1": 4.0, "f.x2": 0.5,
+                                                            "f.x3": 0.5}),
+                   Task("000001-ishigami", 1, "ishigami", {"f.x1": 3.0, "f.x2": 0.5,
+                                                            "f.x3": 0.5})]
+        (tmp_path / "by_hand").mkdir()
+        _submit(client, by_hand, spec, loop, targets, fmu_blobs(loop, ishigami_fmus), store,
+                ProgressLog(tmp_path / "by_hand" / "campaign.log", 2, None), False, limits)
+    outside, inside = store.rows().to_pylist()
+    assert (outside["status"], outside["error"]) == (
+        "failed", "f.x1 = 4.0 is outside Ishigami.x1's declared range [-3.14159, 3.14159]: "
+                  "not run")
+    assert math.isnan(outside["f.y"]) and outside["worker"].startswith("tcp://")
+    assert inside["status"] == "ok" and inside["f.y"] == pytest.approx(
+        math.sin(3.0) + 7 * math.sin(0.5) ** 2 + 0.1 * 0.5**4 * math.sin(3.0), rel=1e-12)
 
 
 def test_sobol_recovers_the_ishigami_indices(ishigami_fmus, tmp_path):

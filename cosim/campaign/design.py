@@ -3,9 +3,16 @@
 Every design first draws points ``u`` in the unit cube, one dimension per factor (the spec's
 drawn parameters, in spec order), then maps each coordinate through the factor's inverse CDF:
 
-    uniform   low + u (high - low)
-    normal    mean + std Phi^-1(u)
-    integers  low + floor(u (high - low))      (high excluded, as numpy's integers)
+    uniform      low + u (high - low)
+    normal       mean + std Phi^-1(u)
+    truncnormal  scipy.stats.truncnorm's ppf: mean + std Phi^-1(Phi(a) + u (Phi(b) - Phi(a))),
+                 a = (low - mean)/std, b = (high - mean)/std (computed in the tails without
+                 cancellation)
+    lognormal    exp(mu + sigma Phi^-1(u))    (scipy.stats.lognorm(s=sigma, scale=exp(mu)))
+    integers     low + floor(u (high - low))  (high excluded, as numpy's integers)
+
+Phi^-1 is taken of u clipped to [1e-12, 1 - 1e-12] (a design may put a point on the cube's
+face), so normal and lognormal draws stay within 7.03 std of the mean (of ln X).
 
 Designs:
     monte-carlo       ``samples`` iid points of numpy's PCG64 seeded with ``seed``
@@ -61,6 +68,11 @@ def transform(parameter: Parameter, u: np.ndarray) -> np.ndarray:
     if parameter.dist == "normal":
         mean, std = parameter.args
         return mean + std * norm.ppf(np.clip(u, _EDGE, 1 - _EDGE))
+    if parameter.dist == "truncnormal":
+        return parameter.frozen().ppf(u)
+    if parameter.dist == "lognormal":
+        mu, sigma = parameter.args
+        return np.exp(mu + sigma * norm.ppf(np.clip(u, _EDGE, 1 - _EDGE)))
     if parameter.dist == "integers":
         low, high = parameter.args
         return np.minimum(low + np.floor(u * (high - low)), high - 1).astype(np.int64)

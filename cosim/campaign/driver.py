@@ -33,7 +33,7 @@ from .runner import (
     run_id,
     run_on_worker,
 )
-from .spec import CampaignSpec, SpecError, check_against, resolve
+from .spec import CampaignSpec, SpecError, check_against, declared_range, resolve
 from .store import Store, schema
 
 SPEC_RECORD = "spec.json"
@@ -44,9 +44,18 @@ def check_parameters(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path
                      ) -> dict[str, tuple[str, tuple[str, ...]]]:
     """Check every spec parameter against the model description of its instance's FMU in
     every controller's system; returns name -> (instance, FMI variable names). SpecError
-    (one line) on an unknown instance or variable, a non-parameter, a type or range clash."""
+    (one line) on an unknown instance or variable, a non-parameter, a type clash, or a
+    distribution that falls outside a declared range with a probability above
+    :data:`~cosim.campaign.spec.OUTSIDE_PROBABILITY_MAX`."""
+    return _checked(spec, loop, fmu_dir)[0]
+
+
+def _checked(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path):
+    """(:func:`check_parameters`'s targets, the limits of :func:`~cosim.campaign.spec.
+    outside_range` per controller: name -> [(FMU.variable, min, max), ...])."""
     descriptions: dict[str, dict] = {}
     targets: dict[str, tuple[str, tuple[str, ...]]] = {}
+    limits: dict[str, dict[str, list[tuple[str, float, float]]]] = {}
     for controller, system in loop.systems.items():
         names = [c.name for c in system.components]
         for p in spec.parameters:
@@ -69,7 +78,9 @@ def check_parameters(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path
                 raise SpecError(f"{spec.source}: parameter {p.name!r} names different "
                                 f"variables for different controllers: {targets[p.name]} "
                                 f"and {found}")
-    return targets
+            limits.setdefault(controller, {})[p.name] = [
+                (f"{Path(fmu).stem}.{v.name}", *declared_range(v)) for v in resolve(p, variables)]
+    return targets, limits
 
 
 def tasks(spec: CampaignSpec) -> list[Task]:
@@ -152,7 +163,7 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
     Everything that can be refused is checked before anything is written: the spec against
     the FMUs, ``out`` against ``resume``, the scheduler's address (SpecError, SchedulerError).
     """
-    targets = check_parameters(spec, loop, fmu_dir)
+    targets, limits = _checked(spec, loop, fmu_dir)
     out = Path(out)
     factors = [(p.name, p.dist == "integers") for p in spec.factors]
     store = Store(out, schema(factors, list(loop.metric_names)), list(spec.controllers))
@@ -171,7 +182,7 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
             progress.line(f"campaign {spec.source}: {len(todo)} runs to do "
                           f"({len(everything) - len(todo)} already in {out})", always=True)
             _submit(client, todo, spec, loop, targets, fmu_blobs(loop, fmu_dir), store,
-                    progress, tty and not quiet)
+                    progress, tty and not quiet, limits)
     finally:
         if client is not None:
             client.close()
@@ -201,8 +212,10 @@ def _client(workers: int | None, scheduler: str | None, local_directory: str | N
 
 
 def _submit(client, todo: list[Task], spec: CampaignSpec, loop: Loop, targets: dict,
-            blobs: dict[str, bytes], store: Store, progress: ProgressLog, tty: bool) -> None:
-    """Submit one task per run, store each row as its task finishes."""
+            blobs: dict[str, bytes], store: Store, progress: ProgressLog, tty: bool,
+            limits: dict | None = None) -> None:
+    """Submit one task per run, store each row as its task finishes; ``limits``: the
+    declared ranges per controller (a draw outside is a failed run, not simulated)."""
     from distributed import as_completed
 
     progress.line(f"dashboard: {client.dashboard_link}", always=True)
@@ -211,6 +224,7 @@ def _submit(client, todo: list[Task], spec: CampaignSpec, loop: Loop, targets: d
     tag = design_tag(spec)
     loop = by_model_name(loop)
     futures = [client.submit(run_on_worker, t, loop, targets, spec.fixed, shipment.name,
+                             (limits or {}).get(t.controller),
                              key=f"softarm-run-{tag}-{t.run_id}", pure=False)
                for t in todo]
     by_key = {f.key: t for f, t in zip(futures, todo)}

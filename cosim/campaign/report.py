@@ -132,7 +132,7 @@ def write_report(out: Path, spec: CampaignSpec, runs: pd.DataFrame, summary: pd.
         + (f"; {wall_s:.0f} s wall for the runs done in this invocation" if wall_s else "")
         + ".", "",
         "Drawn parameters: " + "; ".join(
-            f"`{p.name}` {p.dist}{p.args}" for p in spec.factors) + ".", "",
+            f"`{p.name}` {p.describe()}" for p in spec.factors) + ".", "",
         "A comparison *holds over the campaign* when its 95 % Wilson interval lies above 50 %, "
         "*fails* when below, *undecided* otherwise. A run that is not ok loses to one that is.",
         ""]

@@ -10,7 +10,8 @@ Statuses of a run (the ``status`` column):
               (:data:`DIVERGENCE_BOUNDS`: a tracking RMS above 1 m on a 0.15 m arm means the
               state left the physical range);
     failed    anything else (an FMU error such as a parameter refused at
-              exitInitializationMode, a worker lost more often than Dask allows, ...).
+              exitInitializationMode, a worker lost more often than Dask allows, a drawn
+              value outside a declared range, which is not simulated, ...).
 The ``error`` column holds the message whenever the status is not ok; metrics are NaN for
 runs without a complete result.
 """
@@ -37,6 +38,8 @@ from cosim.runtime.system import ComponentSpec, SystemSpec, vector
 from cosim.studies import paper as studies
 from cosim.studies import scenarios
 from softarm.controllers import Saturation
+
+from .spec import outside_range
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"
 STUDY_METRICS = tuple(studies.METRIC_COLUMNS[2:])  # the metrics columns of ``softarm study``
@@ -136,12 +139,18 @@ def _not_finite(result: Result) -> str | None:
 
 
 def evaluate_run(task: Task, loop: Loop, targets: dict, fmu_dir: str | Path,
-                 fixed: dict | None = None) -> dict:
+                 fixed: dict | None = None, limits: dict | None = None) -> dict:
     """The runs.parquet row of one run (without the worker): never raises for a failing
-    run, which becomes a row with its status and message."""
+    run, which becomes a row with its status and message. ``limits``: the declared ranges
+    of the drawn parameters (:func:`~cosim.campaign.spec.outside_range`); a draw outside
+    them is a failed run, not simulated."""
     row = {"run_id": task.run_id, "draw": task.draw, "controller": task.controller,
            "status": OK, "error": None, **task.values,
            **dict.fromkeys(loop.metric_names, math.nan)}
+    outside = outside_range(task.values, limits or {})
+    if outside is not None:
+        row["status"], row["error"] = FAILED, outside
+        return row
     system = with_values(loop.systems[task.controller], {**(fixed or {}), **task.values},
                          targets)
     try:
@@ -242,7 +251,8 @@ def extract_fmus(blobs: dict[str, bytes], root: Path) -> Path:
     return root
 
 
-def run_on_worker(task: Task, loop: Loop, targets: dict, fixed: dict, plugin: str) -> dict:
+def run_on_worker(task: Task, loop: Loop, targets: dict, fixed: dict, plugin: str,
+                  limits: dict | None = None) -> dict:
     """The Dask task: one run on this worker's copy of the FMUs; the row names the worker."""
     worker = get_worker()
     shipment = worker.plugins[plugin]
@@ -250,6 +260,6 @@ def run_on_worker(task: Task, loop: Loop, targets: dict, fixed: dict, plugin: st
         # numpy's overflow warnings of a diverging plant would flood the workers' logs; the
         # run's status and message already say what happened
         warnings.simplefilter("ignore", RuntimeWarning)
-        row = evaluate_run(task, loop, targets, shipment.fmu_dir, fixed)
+        row = evaluate_run(task, loop, targets, shipment.fmu_dir, fixed, limits)
     row["worker"] = worker.address
     return row

@@ -11,15 +11,35 @@ Keys (issue #14)::
     seed = 1
     [parameters]                       # instance.variable = distribution
     "plant.K[1]" = { dist = "uniform", low = 1200.0, high = 2200.0 }
-    "plant.m"    = { dist = "normal", mean = 0.2, std = 0.02 }
+    "plant.m"    = { dist = "normal", mean = 0.13, std = 0.01 }
+    "plant.K[2]" = { dist = "truncnormal", mean = 1700.0, std = 300.0, low = 1000.0, high = 2400.0 }
+    "plant.D[1]" = { dist = "lognormal", mu = 4.7, sigma = 0.2 }   # exp(N(mu, sigma^2))
     "sensor.seed" = { dist = "integers", low = 0, high = 1000000 }   # high excluded (numpy)
     "plant.D"    = { dist = "uniform", low = 66.0, high = 154.0 }    # D[1], D[2], D[3]: one factor
     "plant.hysteresis" = { value = true }                            # a fixed override
+
+The distributions are SciPy's (``scipy.stats``):
+
+    uniform      low, high               uniform(loc=low, scale=high - low)
+    normal       mean, std               norm(loc=mean, scale=std)
+    truncnormal  mean, std, low, high    truncnorm((low - mean)/std, (high - mean)/std,
+                                         loc=mean, scale=std): the normal(mean, std) cut to
+                                         [low, high] (mean and std are the uncut normal's)
+    lognormal    mu, sigma               lognorm(s=sigma, scale=exp(mu)): exp(mu + sigma Z),
+                                         Z standard normal (mu, sigma: ln X's mean and std;
+                                         the median is exp(mu))
+    integers     low, high               low <= k < high, each equally likely (numpy's)
 
 A name without an index that the FMU declares as a vector (``plant.D`` for ``D[1..3]``) is ONE
 factor that sets every element to the same drawn value. ``{ value = x }`` fixes a parameter for
 every run (not a factor). Every problem is a :class:`SpecError` with a one-line message naming
 the key and the spec file.
+
+A distribution is accepted when the probability that one draw falls outside the declared
+min/max of the variables it sets is at most :data:`OUTSIDE_PROBABILITY_MAX` (1e-9): the
+textbook ``normal(0.13, 0.01)`` for a mass that must be > 0 puts 1e-38 outside. A draw that
+still falls outside is not run: its row is a failed run naming the value and the range
+(:func:`outside_range`).
 """
 
 from __future__ import annotations
@@ -36,7 +56,11 @@ else:  # pragma: no cover - Python 3.10
 
 DESIGNS = ("monte-carlo", "latin-hypercube", "sobol")
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
+                 "truncnormal": ("mean", "std", "low", "high"), "lognormal": ("mu", "sigma"),
                  "integers": ("low", "high")}
+#: the largest probability that a draw falls outside a variable's declared range for which a
+#: distribution is accepted (such a draw is then a failed run, not a refused spec)
+OUTSIDE_PROBABILITY_MAX = 1e-9
 TOP_KEYS = {"study", "controllers", "stop", "step", "samples", "design", "seed", "parameters"}
 
 
@@ -50,7 +74,7 @@ class Parameter:
 
     name: str  # instance.variable as written in the spec (also the runs.parquet column)
     dist: str | None = None  # None: fixed ``value``
-    args: tuple[float, ...] = ()  # (low, high) | (mean, std) | (low, high) per DISTRIBUTIONS
+    args: tuple[float, ...] = ()  # the values of DISTRIBUTIONS[dist]'s keys, in that order
     value: float | int | bool | None = None
 
     @property
@@ -61,14 +85,45 @@ class Parameter:
     def variable(self) -> str:
         return self.name.split(".", 1)[1]
 
-    def support(self) -> tuple[float, float]:
-        """Smallest and largest value the entry can produce."""
+    def describe(self) -> str:
+        """``normal(mean=0.13, std=0.01)``, ``value 2.0``: the entry as the spec gives it."""
         if self.dist is None:
-            return float(self.value), float(self.value)
+            return f"value {self.value!r}"
+        keys = DISTRIBUTIONS[self.dist]
+        return f"{self.dist}(" + ", ".join(f"{k}={v:g}" for k, v in zip(keys, self.args)) + ")"
+
+    def frozen(self):
+        """The scipy.stats distribution of a continuous entry (None for integers, values)."""
+        from scipy import stats
+
+        if self.dist == "uniform":
+            low, high = self.args
+            return stats.uniform(loc=low, scale=high - low)
         if self.dist == "normal":
-            return -math.inf, math.inf
-        low, high = self.args
-        return (low, high - 1) if self.dist == "integers" else (low, high)
+            mean, std = self.args
+            return stats.norm(loc=mean, scale=std)
+        if self.dist == "truncnormal":
+            mean, std, low, high = self.args
+            return stats.truncnorm((low - mean) / std, (high - mean) / std, loc=mean, scale=std)
+        if self.dist == "lognormal":
+            mu, sigma = self.args
+            return stats.lognorm(s=sigma, scale=math.exp(mu))
+        return None
+
+    def outside_probability(self, low: float, high: float) -> float:
+        """The probability that one draw of the entry falls outside [low, high]."""
+        if self.dist is None:
+            return 0.0 if low <= self.value <= high else 1.0
+        if self.dist == "integers":
+            a, b = self.args  # a <= k < b
+            first = a if low <= a else math.ceil(low)
+            last = b - 1 if high >= b - 1 else math.floor(high)
+            return 1.0 - max(0, last - first + 1) / (b - a)
+        if self.dist == "uniform":  # exact, also far out in a tail
+            a, b = self.args
+            return 1.0 - max(0.0, min(b, high) - max(a, low)) / (b - a)
+        dist = self.frozen()
+        return float(dist.cdf(low) + dist.sf(high)) if low <= high else 1.0
 
 
 @dataclass(frozen=True)
@@ -136,12 +191,14 @@ def _parameter(where: str, name: str, entry) -> Parameter:
                         + (f"; unknown {sorted(unknown)}" if unknown else "")
                         + (f"; missing {missing}" if missing else ""))
     kind = int if dist == "integers" else float
-    a, b = (_number(where, f"{key}.{n}", entry[n], kind) for n in names)
-    if dist == "normal" and not b > 0:
-        raise SpecError(f"{where}: {key}.std = {b!r} must be > 0")
-    if dist != "normal" and not b > a:
-        raise SpecError(f"{where}: {key}.high = {b!r} must be > low = {a!r}")
-    return Parameter(name, dist=dist, args=(a, b))
+    args = {n: _number(where, f"{key}.{n}", entry[n], kind) for n in names}
+    for spread in ("std", "sigma"):
+        if spread in args and not args[spread] > 0:
+            raise SpecError(f"{where}: {key}.{spread} = {args[spread]!r} must be > 0")
+    if "low" in args and not args["high"] > args["low"]:
+        raise SpecError(f"{where}: {key}.high = {args['high']!r} must be > low = "
+                        f"{args['low']!r}")
+    return Parameter(name, dist=dist, args=tuple(args[n] for n in names))
 
 
 def parse_spec(data: dict, source: str = "<spec>") -> CampaignSpec:
@@ -221,10 +278,17 @@ def resolve(parameter: Parameter, variables: dict) -> list:
     return elements
 
 
+def declared_range(var) -> tuple[float, float]:
+    """(min, max) an fmpy ScalarVariable declares, -inf/inf where it declares none."""
+    return (float(var.min) if var.min is not None else -math.inf,
+            float(var.max) if var.max is not None else math.inf)
+
+
 def check_against(spec: CampaignSpec, parameter: Parameter, variables: dict,
                   fmu_name: str, controller: str) -> None:
-    """SpecError unless ``parameter`` names parameters of the instance's FMU whose type and
-    declared min/max admit every value the entry can produce."""
+    """SpecError unless ``parameter`` names parameters of the instance's FMU whose type
+    admits the entry and whose declared min/max hold a draw but with a probability of at
+    most :data:`OUTSIDE_PROBABILITY_MAX`."""
     where = f"{spec.source}: parameter {parameter.name!r}"
     targets = resolve(parameter, variables)
     if not targets:
@@ -233,7 +297,6 @@ def check_against(spec: CampaignSpec, parameter: Parameter, variables: dict,
         raise SpecError(f"{where}: the FMU {fmu_name} (instance {parameter.instance!r}, "
                         f"controller {controller!r}) has no variable {parameter.variable!r}; "
                         f"its parameters: {', '.join(near)}")
-    low, high = parameter.support()
     for var in targets:
         if var.causality != "parameter":
             raise SpecError(f"{where}: {fmu_name}.{var.name} is an {var.causality}, "
@@ -255,8 +318,25 @@ def check_against(spec: CampaignSpec, parameter: Parameter, variables: dict,
         if var.type not in ("Real", "Integer", "Boolean"):
             raise SpecError(f"{where}: {fmu_name}.{var.name} has type {var.type}, which "
                             "campaigns cannot vary")
-        vmin = float(var.min) if var.min is not None else -math.inf
-        vmax = float(var.max) if var.max is not None else math.inf
-        if low < vmin or high > vmax:
-            raise SpecError(f"{where}: values in [{low:g}, {high:g}] fall outside "
+        vmin, vmax = declared_range(var)
+        if parameter.dist is None and not vmin <= parameter.value <= vmax:
+            raise SpecError(f"{where}: value = {parameter.value!r} is outside "
                             f"{fmu_name}.{var.name}'s declared range [{vmin:g}, {vmax:g}]")
+        p = parameter.outside_probability(vmin, vmax)
+        if p > OUTSIDE_PROBABILITY_MAX:
+            raise SpecError(f"{where}: a draw of {parameter.describe()} falls outside "
+                            f"{fmu_name}.{var.name}'s declared range [{vmin:g}, {vmax:g}] with "
+                            f"probability {p:.3g}, above the {OUTSIDE_PROBABILITY_MAX:g} a "
+                            "campaign accepts")
+
+
+def outside_range(values: dict, limits: dict[str, list[tuple[str, float, float]]]
+                  ) -> str | None:
+    """Why a draw is not run, or None: the first drawn value outside a declared range.
+    ``limits[name]``: (``FMU.variable``, min, max) of each variable the spec name sets."""
+    for name, value in values.items():
+        for variable, vmin, vmax in limits.get(name, ()):
+            if not vmin <= value <= vmax:
+                return (f"{name} = {value!r} is outside {variable}'s declared range "
+                        f"[{vmin:g}, {vmax:g}]: not run")
+    return None
