@@ -19,25 +19,28 @@ missing or stale (:mod:`cosim.runtime.fmudir`); ``softarm build`` writes ./fmus 
 Exit codes: 0 done, 1 a simulation or an FMU build failed, 2 a mistake in the input (one line
 on stderr naming the file, component, parameter, option, folder or value), 130 interrupted
 (Ctrl-C; rows kept).
+
+Ctrl-C at any moment, from the first line of this module on (the imports of the commands'
+modules included), is a line on stderr starting with "interrupted" and exit code 130, never a
+traceback: :func:`entry` (the console script and ``python -m cosim.cli``) and :func:`main`
+install :mod:`cosim.runtime.interrupt`'s handler before importing anything heavy, which is why
+this module imports the commands only inside :func:`main`.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 from pathlib import Path
 
-from cosim import cliargs
-from cosim.bench import suite as bench
-from cosim.runtime import build, fmudir
-from cosim.studies import openloop
-from cosim.studies import paper as studies
-from softarm.sensor import DEFAULT_SEED
+from cosim.runtime import interrupt
 
 
 def _run_system(args) -> int:
     """``softarm run``: checks everything (system file, times, FMUs, ``--out``) before the
     first step, then streams the rows to ``results.csv`` and writes ``run.json`` last.
     Exit codes: 0 completed, 1 an FMU failed, 2 a mistake in the input, 130 interrupted."""
+    from cosim.runtime import fmudir
     from cosim.runtime.master import (
         AlgebraicLoopError,
         CoSimulationError,
@@ -85,7 +88,7 @@ def _run_system(args) -> int:
         result, status, code, error = exc.result, "refused", 2, str(exc)
     except CoSimulationError as exc:
         result, status, code, error = exc.result, "failed", 1, str(exc)
-    if status == "refused":
+    if status == "refused" or not result.count:  # nothing computed: the last file stays
         stream.discard()
         path = None
     else:
@@ -101,6 +104,9 @@ def _run_system(args) -> int:
     if status == "completed":
         print(f"{system.name}: {result.count} rows, {len(result.columns) - 1} signals, "
               f"{result.wall_time:.2f} s wall -> {path}")
+    elif status == "interrupted" and path is None:
+        print(f"{result.error}: no rows, {out / 'results.csv'} left as it was",
+              file=sys.stderr)
     elif status == "interrupted":
         print(f"{result.error}; {result.count} rows kept in {path}", file=sys.stderr)
     elif status == "refused":
@@ -129,6 +135,7 @@ def _write_manifest(path: Path, data: dict) -> None:
 def _study_loop(args):
     """(the study's loop, the checked --out file, the FMU folder) of an export command;
     ValueError or OutputError naming a bad argument. Warns of unconnected inputs."""
+    from cosim.runtime import fmudir
     from cosim.runtime.outputs import check_file
     from cosim.studies import scenarios
 
@@ -182,6 +189,9 @@ def _export_fmu(args) -> int:
 
 def _loop_arguments(p) -> None:
     """The options that name a study's loop (export-ssp, export-fmu)."""
+    from cosim import cliargs
+    from softarm.sensor import DEFAULT_SEED
+
     p.add_argument("--study", type=cliargs.count, required=True)
     p.add_argument("--controller", required=True)
     p.add_argument("--step", type=cliargs.positive, default=1e-3)
@@ -213,7 +223,14 @@ def _cache(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser():
+    """softarm's argument parser (this imports every command's module)."""
+    from cosim import cliargs
+    from cosim.bench import suite as bench
+    from cosim.runtime import build
+    from cosim.studies import openloop
+    from cosim.studies import paper as studies
+
     parser = cliargs.Parser(prog="softarm", description="softarm-cosim tools")
     parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -275,8 +292,37 @@ def main(argv: list[str] | None = None) -> int:
     from .campaign.cli import register as register_campaign
 
     register_campaign(sub)
+    return parser
 
-    args = parser.parse_args(argv)
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``softarm ARGV`` in this process; its exit code. Ctrl-C anywhere inside (building
+    the parser imports the commands' modules) is one line "interrupted ..." and 130; an error
+    that escapes a command while an interrupt is recorded (an FMU's Python interrupted
+    outside the master) is the interruption too."""
+    with interrupt.handling():
+        command = None
+        try:
+            parser = _parser()
+            interrupt.check()  # recorded while importing, perhaps swallowed by a library
+            args = parser.parse_args(argv)
+            command = args.command
+            return _dispatch(args)
+        except KeyboardInterrupt:
+            pass
+        except Exception:
+            if not interrupt.requested():
+                raise
+        # a command that has more to say (run, study, campaign, build) says it itself
+        print("interrupted at start-up: nothing was done" if command is None
+              else f"interrupted (softarm {command})", file=sys.stderr)
+        return 130
+
+
+def _dispatch(args) -> int:
+    """The command's function, with the errors every command shares as one line."""
+    from cosim.runtime import build, fmudir
+
     try:
         return args.func(args)
     except fmudir.FmuFolderError as exc:  # a command that does not catch it itself
@@ -284,11 +330,10 @@ def main(argv: list[str] | None = None) -> int:
     except build.UnknownFmu as exc:
         return _user_error(str(exc))
     except build.BuildError as exc:  # building the default ./fmus on demand failed
+        if interrupt.requested():
+            raise KeyboardInterrupt from None
         print(f"error: building the FMUs failed: {build.one_line(exc)}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:  # outside a run (a run reports its own time and rows)
-        print("interrupted", file=sys.stderr)
-        return 130
 
 
 def version() -> str:
@@ -302,5 +347,24 @@ def version() -> str:
         return "unknown (not installed)"
 
 
+def entry() -> None:
+    """The ``softarm`` program (its console script, ``python -m cosim.cli``): :func:`main`
+    under the interrupt handler from the first line on, then exit with its code. Once main has
+    returned the outcome is decided: a later Ctrl-C (the interpreter's exit: atexit clean-ups,
+    worker pools) is ignored rather than shown as a traceback."""
+    with interrupt.handling():
+        try:
+            code = main()
+        except KeyboardInterrupt:  # a second Ctrl-C while main reported the first
+            code = 130
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # CPython remembers a KeyboardInterrupt that escaped an exec() of a string (the code that
+    # dataclasses and namedtuple generate while modules import, in the FMUs' Python too) even
+    # when it was caught afterwards, and then ends ``python -m`` by SIGINT (exit -2) instead
+    # of with this code; an exec that completes clears the mark
+    exec("pass")
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from cosim import cliargs
+from cosim.runtime import interrupt
 
 
 def _positive_int(text: str) -> int:
@@ -91,7 +92,9 @@ def run(args) -> int:
     except (SpecError, SchedulerError, FmuFolderError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except BaseException as exc:  # Ctrl-C, or an error it caused (a library interrupted)
+        if not (isinstance(exc, KeyboardInterrupt) or interrupt.requested()):
+            raise
         print(f"interrupted: the finished runs are kept in {out}; run again with --resume",
               file=sys.stderr)
         return 130

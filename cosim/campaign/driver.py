@@ -11,6 +11,7 @@ as failed with Dask's message.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 import threading
@@ -20,6 +21,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from fmpy import read_model_description
+
+from cosim.runtime import interrupt
 
 from . import design
 from .runner import (
@@ -173,22 +176,28 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
     todo = [t for t in everything if t.run_id not in done]
     tty = sys.stderr.isatty() if tty is None else tty
     start = time.perf_counter()
-    client, cluster = _client(workers, scheduler, local_directory) if todo else (None, None)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / SPEC_RECORD).write_text(json.dumps(fingerprint(spec), indent=1) + "\n")
-    progress = ProgressLog(out / LOG, len(todo), None if quiet else _stderr, log_every_s, tty)
+    client = cluster = None
     try:
+        if todo:
+            client, cluster = _client(workers, scheduler, local_directory)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / SPEC_RECORD).write_text(json.dumps(fingerprint(spec), indent=1) + "\n")
+        progress = ProgressLog(out / LOG, len(todo), None if quiet else _stderr, log_every_s,
+                               tty)
         if todo:
             progress.line(f"campaign {spec.source}: {len(todo)} runs to do "
                           f"({len(everything) - len(todo)} already in {out})", always=True)
             _submit(client, todo, spec, loop, targets, fmu_blobs(loop, fmu_dir), store,
                     progress, tty and not quiet, limits)
     finally:
+        if interrupt.requested():  # closing interrupted workers: Dask's warnings say nothing
+            logging.getLogger("distributed").setLevel(logging.ERROR)
         if client is not None:
             client.close()
         if cluster is not None:
             cluster.close()
-        store.combine()  # also on an interrupt: every finished run in runs.parquet
+        if out.is_dir():  # also on an interrupt: every finished run in runs.parquet
+            store.combine()
     return Outcome(store, len(todo), len(everything) - len(todo),
                    time.perf_counter() - start)
 
@@ -205,10 +214,19 @@ def _client(workers: int | None, scheduler: str | None, local_directory: str | N
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise SchedulerError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, dashboard_address=":0",
-                           local_directory=local_directory)
-    return Client(cluster), cluster
+    cluster = None
+    try:
+        # the workers never see a terminal's Ctrl-C (each printed a traceback): this process
+        # gets it and closes the cluster
+        with interrupt.sparing_children():
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                   threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", local_directory=local_directory)
+        return Client(cluster), cluster
+    except BaseException:
+        if cluster is not None:
+            cluster.close()
+        raise
 
 
 def _submit(client, todo: list[Task], spec: CampaignSpec, loop: Loop, targets: dict,

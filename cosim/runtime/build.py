@@ -52,10 +52,13 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import zipfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+
+from cosim.runtime import interrupt, scratch
 
 PACKAGE = "softarm"
 SHIM_SOURCE = Path(__file__).with_name("fmi_shim.c")
@@ -391,8 +394,11 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Pa
     name = script.stem
     module, bundled = bundled_names(script, package_dir)
     requirements = host_requirements(script, package_dir)
-    with tempfile.TemporaryDirectory(prefix=f"build_{name}_") as tmp:
-        stage = Path(tmp)
+    # a scratch folder, not a TemporaryDirectory: its removal is retried at exit when a
+    # Ctrl-C cuts it short, and pythonfmu's own temporary folder is made inside it
+    stage = scratch.make_dir(f"build_{name}_")
+    tempdir = tempfile.tempdir
+    try:
         staged_script = stage / f"{module}.py"
         staged_script.write_text(rewrite_imports(script.read_text(), bundled))
         shutil.copytree(package_dir, stage / bundled,
@@ -405,11 +411,15 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Pa
         importlib.invalidate_caches()
         kernels_env = os.environ.get(KERNELS_OFF_ENV)
         os.environ[KERNELS_OFF_ENV] = "1"
+        tempfile.tempdir = str(stage)
         try:
-            fmu = FmuBuilder.build_FMU(staged_script, dest=out_dir,
+            # into the staging folder: out_dir only ever sees whole, finished FMUs (renamed
+            # there last), whatever interrupts the build
+            fmu = FmuBuilder.build_FMU(staged_script, dest=stage / "fmu",
                                        project_files=[stage / bundled, stage / HOST_FILE],
                                        **FMU_OPTIONS)
         finally:
+            tempfile.tempdir = tempdir
             sys.path[:] = path_before
             sys.dont_write_bytecode = dont_write
             _forget_modules(module, bundled)
@@ -417,11 +427,21 @@ def build_fmu(script: Path, out_dir: Path, package_dir: Path, shim: dict[str, Pa
                 os.environ.pop(KERNELS_OFF_ENV, None)
             else:
                 os.environ[KERNELS_OFF_ENV] = kernels_env
-    fmu = Path(fmu)
-    if fmu.name != f"{name}.fmu":
-        raise BuildError(f"{script}: model name {fmu.stem!r} differs from the file name")
-    _install_shim(fmu, name, shim, requirements)
-    return fmu
+        fmu = Path(fmu)
+        if fmu.name != f"{name}.fmu":
+            raise BuildError(f"{script}: model name {fmu.stem!r} differs from the file name")
+        _install_shim(fmu, name, shim, requirements)
+        target = Path(out_dir) / fmu.name
+        staged = Path(out_dir) / f".{fmu.name}.{os.getpid()}.part"  # same filesystem as target
+        try:
+            shutil.copyfile(fmu, staged)
+            os.replace(staged, target)
+        finally:
+            staged.unlink(missing_ok=True)
+    finally:
+        tempfile.tempdir = tempdir
+        scratch.remove(stage)
+    return target
 
 
 def fmu_scripts(script_dir: Path) -> list[Path]:
@@ -464,21 +484,26 @@ def build_all(out_dir: str | os.PathLike = "fmus", names: Iterable[str] | None =
     from cosim.runtime.progress import Progress
 
     built = []
-    with tempfile.TemporaryDirectory(prefix="fmi_shim_") as tmp, \
-            Progress(len(scripts), f"building {len(scripts)} FMUs", "FMUs", quiet) as bar:
-        shim = compile_shim(Path(tmp))
-        for script in scripts:
-            fmu = build_fmu(script.resolve(), out, package_dir.resolve(), shim)
-            if validate:
-                from fmpy.validation import validate_fmu
+    shim_dir = scratch.make_dir("fmi_shim_")  # removed at exit if a Ctrl-C cuts this short
+    try:
+        with Progress(len(scripts), f"building {len(scripts)} FMUs", "FMUs", quiet) as bar:
+            shim = compile_shim(shim_dir)
+            for script in scripts:
+                fmu = build_fmu(script.resolve(), out, package_dir.resolve(), shim)
+                if validate:
+                    from fmpy.validation import validate_fmu
 
-                problems = validate_fmu(str(fmu))
-                if problems:
-                    raise BuildError(f"{fmu}: " + "; ".join(problems))
-            if verbose:
-                bar.note(f"built {fmu}" + (f" (status shim: {', '.join(shim)})" if shim else ""))
-            bar.update()
-            built.append(fmu)
+                    problems = validate_fmu(str(fmu))
+                    interrupt.check()  # fmpy's validation swallows a KeyboardInterrupt
+                    if problems:
+                        raise BuildError(f"{fmu}: " + "; ".join(problems))
+                if verbose:
+                    bar.note(f"built {fmu}"
+                             + (f" (status shim: {', '.join(shim)})" if shim else ""))
+                bar.update()
+                built.append(fmu)
+    finally:
+        scratch.remove(shim_dir)
     return built
 
 
@@ -583,8 +608,10 @@ def prefill_kernel_cache(package_dir: str | os.PathLike | None = None) -> dict:
 
 
 def run(args) -> int:
-    """``softarm build``: exit 0 built, 1 the build failed, 2 an unknown FMU name; the error
-    is one line."""
+    """``softarm build``: exit 0 built, 1 the build failed, 2 an unknown FMU name, 130
+    interrupted (the FMUs built before are kept, none is half-written); the error is one
+    line."""
+    start = time.time()
     try:
         build_all(args.out_dir, names=args.names or None, validate=not args.no_validate,
                   quiet=args.quiet)
@@ -592,10 +619,19 @@ def run(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except BuildError as exc:
+        from cosim.runtime import interrupt
+
+        if interrupt.requested():  # a compiler killed by the same Ctrl-C
+            return _interrupted(args.out_dir, start)
         print(f"error: {one_line(exc)}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        return _interrupted(args.out_dir, start)
     if not args.no_cache_fill:
-        filled = prefill_kernel_cache()
+        try:
+            filled = prefill_kernel_cache()
+        except KeyboardInterrupt:
+            return _interrupted(args.out_dir, start, " (the kernel cache was not filled)")
         if filled["compiled"] and filled["folder"]:
             print(f"kernel cache: ready in {filled['seconds']:.1f} s -> {filled['folder']}")
         elif filled["compiled"]:
@@ -604,6 +640,15 @@ def run(args) -> int:
             print(f"warning: kernel cache not filled, the FMUs will run uncompiled: "
                   f"{filled['reason']}", file=sys.stderr)
     return 0
+
+
+def _interrupted(out_dir: str | os.PathLike, start: float, note: str = "") -> int:
+    """``softarm build``'s line on Ctrl-C: the FMUs built until then (renamed into place
+    whole, so none is half-written); exit code 130."""
+    built = sorted(p.name for p in Path(out_dir).glob("*.fmu") if p.stat().st_mtime >= start)
+    print(f"interrupted: {len(built)} FMU(s) built into {out_dir} before Ctrl-C "
+          f"({', '.join(built) or 'none'}), none half-written{note}", file=sys.stderr)
+    return 130
 
 
 def one_line(exc: BaseException) -> str:

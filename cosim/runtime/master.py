@@ -30,9 +30,11 @@ substeps (inputs exchanged at each substep), up to ``max_halvings`` times.
 
 Failures: any other error status stops the run with :class:`CoSimulationError`, whose
 message names the instance, its FMU, the FMI call, the time and the FMU's log; its
-``result`` holds every row computed up to then. Ctrl-C (KeyboardInterrupt), or a
-``stop_requested`` callback returning True, stops it with :class:`Interrupted`
-("interrupted at t = ... s"), keeping every row too.
+``result`` holds every row computed up to then. Ctrl-C, or a ``stop_requested`` callback
+returning True, stops it with :class:`Interrupted` ("interrupted at t = ... s", or "interrupted
+before the first step" during instantiation and initialization), keeping every row too; Ctrl-C
+is never raised inside an FMU's Python (:mod:`cosim.runtime.interrupt`), so it is never taken
+for an FMU's failure.
 
 Before anything is instantiated, :meth:`Master.check` refuses a system that would run
 silently wrong (duplicate component names, two connections into one input, a parameter value
@@ -54,9 +56,7 @@ from __future__ import annotations
 import csv
 import ctypes
 import math
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
@@ -67,6 +67,7 @@ from fmpy import platform, sharedLibraryExtension
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
+from cosim.runtime import interrupt
 from cosim.runtime.fmu import DISCARD, STATUS_NAMES, FmuInstance, load_description
 from cosim.runtime.system import (
     ComponentSpec,
@@ -444,33 +445,6 @@ def undriven_inputs(system: SystemSpec, descriptions: dict) -> list[str]:
     return notes
 
 
-class _DeferredInterrupt:
-    """While a run steps, Ctrl-C sets a flag that the loop checks between steps instead of
-    raising KeyboardInterrupt inside an FMU's Python code (pythonfmu would turn it into
-    fmi2Fatal). A second Ctrl-C raises at once, so a run never becomes unstoppable. Only
-    Python's default SIGINT handler is replaced (an ignored SIGINT stays ignored), and only
-    in the main thread, where signal handlers live."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous = None
-
-    def __enter__(self) -> _DeferredInterrupt:
-        if (threading.current_thread() is threading.main_thread()
-                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __exit__(self, *exc) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-
-
 class Master:
     """Run a :class:`SystemSpec` with fixed communication steps.
 
@@ -547,7 +521,7 @@ class Master:
                                             for n, md in descriptions.items()})
         return undriven_inputs(self.system, descriptions)
 
-    def _instantiate(self, instances: dict[str, FmuInstance]):
+    def _instantiate(self, instances: dict[str, FmuInstance], stop_now: Callable[[], bool]):
         depends: dict[str, dict[str, set[str]]] = {}
         outputs: dict[str, list[str]] = {}
         for comp in self.system.components:
@@ -555,10 +529,14 @@ class Master:
                 inst = FmuInstance(self.system.fmu_path(comp, self.fmu_dir), comp.name,
                                    logging=self.logging)
             except Exception as exc:  # fmpy raises bare Exceptions (library, instantiate)
+                if stop_now():  # a Ctrl-C inside the FMU's Python failed it: not its fault
+                    raise KeyboardInterrupt from None
                 raise SetupError(f"{comp.name} ({Path(comp.fmu).name}) failed to "
                                  f"instantiate: {exc}", Result(["time"])) from None
             instances[comp.name] = inst
             outputs[comp.name], depends[comp.name] = real_interface(inst.description)
+            if stop_now():
+                raise KeyboardInterrupt
         return depends, outputs
 
     def run(self, stop_time: float | None = None, start_time: float | None = None,
@@ -570,11 +548,18 @@ class Master:
             sink: receives ``header(columns)`` once, then ``write(row)`` for every row as it
                 is computed (e.g. ``cosim.runtime.outputs.CsvStream``).
             keep_rows: also keep the rows in ``Result.rows`` (the in-memory API).
-            stop_requested: polled before every step; True stops the run as Ctrl-C does.
+            stop_requested: polled before every step and between the FMU calls of the
+                set-up; True stops the run as Ctrl-C does.
 
         Raises ValueError (InvalidSystem) for a system or times that cannot run,
         CoSimulationError when an FMU fails (SetupError before the first step),
         Interrupted on Ctrl-C; each carries the rows computed up to then.
+
+        Ctrl-C is deferred from the first instantiation to the last fmi2FreeInstance
+        (:func:`cosim.runtime.interrupt.deferred`): never raised inside an FMU's Python, it
+        stops the run at the next check between two FMU calls; an FMU call that fails after
+        it (a second Ctrl-C raises at once) is reported as the interruption, not as a
+        failure of the FMU.
         """
         t0 = self.system.start_time if start_time is None else start_time
         stop = self.system.stop_time if stop_time is None else stop_time
@@ -587,43 +572,44 @@ class Master:
         instances: dict[str, FmuInstance] = {}
         self._time = t0
         self._stepping = False
-        try:
-            depends, outputs = self._instantiate(instances)
-            result.columns += [f"{n}.{o}" for n in names for o in outputs[n]]
-            if sink is not None:
-                sink.header(result.columns)
-            blocks, visit = self._wire(instances, depends, outputs)
-            self._initialize(blocks, visit, t0, stop)
-            loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
-            self._stepping = True
-            with _DeferredInterrupt() as interrupt:
-                def stop_now() -> bool:
-                    return interrupt.requested or (stop_requested is not None
-                                                   and stop_requested())
 
+        def stop_now() -> bool:
+            return interrupt.requested() or (stop_requested is not None and stop_requested())
+
+        with interrupt.deferred():
+            try:
+                depends, outputs = self._instantiate(instances, stop_now)
+                result.columns += [f"{n}.{o}" for n in names for o in outputs[n]]
+                if sink is not None:
+                    sink.header(result.columns)
+                blocks, visit = self._wire(instances, depends, outputs)
+                self._initialize(blocks, visit, t0, stop, stop_now)
+                loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
+                self._stepping = True
                 self._loop(blocks, visit, time_grid(t0, stop, self.step), stop, result,
                            sink, keep_rows, stop_now)
-            result.loop_time = time.perf_counter() - loop_start
-            result.loop_cpu_time = time.thread_time() - loop_cpu_start
-        except _CallFailed as failure:
-            if self._stepping:
-                result.error = self._describe_failure(failure)
-                raise CoSimulationError(result.error, result) from None
-            result.error = self._describe_failure(failure, brief=True)
-            raise SetupError(result.error, result) from None
-        except SetupError as exc:
-            exc.result = result
-            raise
-        except KeyboardInterrupt:
-            result.error = f"interrupted at t = {self._time:.9g} s"
-            raise Interrupted(result.error, result) from None
-        finally:
-            result.wall_time = time.perf_counter() - wall
-            for inst in instances.values():
-                try:
-                    inst.close()
-                except Exception:  # freeing must not hide the original error
-                    pass
+                result.loop_time = time.perf_counter() - loop_start
+                result.loop_cpu_time = time.thread_time() - loop_cpu_start
+            except (_CallFailed, SetupError, KeyboardInterrupt) as exc:
+                if not (isinstance(exc, KeyboardInterrupt) or stop_now()):
+                    if isinstance(exc, SetupError):
+                        exc.result = result
+                        raise
+                    if self._stepping:
+                        result.error = self._describe_failure(exc)
+                        raise CoSimulationError(result.error, result) from None
+                    result.error = self._describe_failure(exc, brief=True)
+                    raise SetupError(result.error, result) from None
+                result.error = (f"interrupted at t = {self._time:.9g} s" if result.count
+                                else "interrupted before the first step")
+                raise Interrupted(result.error, result) from None
+            finally:
+                result.wall_time = time.perf_counter() - wall
+                for inst in instances.values():
+                    try:
+                        inst.close()
+                    except Exception:  # freeing must not hide the original error
+                        pass
         return result
 
     def _wire(self, instances, depends, outputs):
@@ -673,19 +659,23 @@ class Master:
         log = inst.log_text()
         return head + (f"; FMU log:\n{log}" if log else "; the FMU logged nothing")
 
-    def _initialize(self, blocks, visit, t0, stop):
+    def _initialize(self, blocks, visit, t0, stop, stop_now):
         for comp, block in zip(self.system.components, blocks):
             fmu = block.fmu
             block.call("fmi2SetupExperiment", fmu.setupExperiment, None, t0, stop)
             block.call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
             if comp.parameters:
                 block.call("fmi2Set (parameters)", block.instance.set, comp.parameters)
+            if stop_now():
+                raise KeyboardInterrupt
         # in initialization mode (outputs are valid there): feedthrough, sources first, once;
         # Jacobi as libcosim does, N exchanges (read all, write all) for N blocks
         for _ in range(len(blocks) if self.ordering == JACOBI else 1):
             self._exchange(blocks, visit)
         for block in blocks:
             block.call("fmi2ExitInitializationMode", block.fmu.exitInitializationMode)
+            if stop_now():
+                raise KeyboardInterrupt
 
     def _exchange(self, blocks, visit, record: bool = True):
         """Exchange the values of one communication point. ``record``: read every output

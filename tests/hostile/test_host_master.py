@@ -62,14 +62,14 @@ def test_lossless_values_are_accepted(type_, value):
 
 
 def test_stop_request_keeps_every_row_and_streams_the_same_rows(built_fmus, tmp_path):
-    """Stopped after 25 steps: Interrupted at t = 25 ms with 26 rows, in memory and in the
+    """Stopped once 26 rows are out (the request is polled before every step, and between
+    the FMU calls of the set-up): Interrupted at t = 25 ms with 26 rows, in memory and in the
     streamed CSV alike; without keep_rows the memory holds none and the file all."""
     system = scenarios.system(1, "pdfl")
-    calls = itertools.count(1)
     stream = CsvStream(tmp_path / "r.csv")
     with pytest.raises(Interrupted) as info:
         Master(system, built_fmus, progress=False).run(
-            sink=stream, stop_requested=lambda: next(calls) > 25)
+            sink=stream, stop_requested=lambda: stream.rows >= 26)
     result = info.value.result
     assert str(info.value) == "interrupted at t = 0.025 s"
     assert (result.count, len(result.rows), result.last_time) == (26, 26, 0.025)
