@@ -3,6 +3,7 @@ real FMUs, short horizons: rows, columns and statuses; reproducibility across wo
 a worker killed mid-campaign and a campaign killed and resumed, each losing nothing; a Sobol
 design on the Ishigami function (a tiny test FMU) recovering its known indices."""
 
+import contextlib
 import math
 import os
 import re
@@ -72,6 +73,20 @@ def campaign_cli(*args):
     env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{ROOT / 'components'}")
     return subprocess.run([sys.executable, "-m", "cosim.cli", "campaign", *map(str, args)],
                           capture_output=True, text=True, env=env, timeout=300)
+
+
+@contextlib.contextmanager
+def local_cluster(folder):
+    """A LocalCluster of 2 worker processes and its client, every file of Dask's (the
+    scheduler's workspace too) in ``folder``."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    with dask.config.set({"temporary-directory": str(folder)}), \
+            LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                         dashboard_address=":0", local_directory=str(folder)) as cluster, \
+            Client(cluster) as client:
+        yield cluster, client
 
 
 def rows(out):
@@ -281,13 +296,9 @@ def test_bit_identical_with_one_worker_and_no_fmu_folders_left(two_workers, buil
 
 def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(two_workers, built_fmus,
                                                                    spec_file, tmp_path):
-    from distributed import Client, LocalCluster
-
     spec = load_spec(spec_file)
     out = tmp_path / "killed"
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=":0", local_directory=str(tmp_path / "scratch")
-                      ) as cluster, Client(cluster) as client:
+    with local_cluster(tmp_path / "scratch") as (cluster, client):
         outcome = {}
 
         def campaign():
@@ -487,8 +498,6 @@ def test_a_draw_outside_the_declared_range_is_a_failed_run_not_a_crash(ishigami_
     one is made by hand and sent down the same path (the driver's submission, the workers'
     FMUs, the store): its row is a failed run with the reason, not simulated (the Ishigami FMU
     would compute it), and the run beside it is ok."""
-    from distributed import Client, LocalCluster
-
     from cosim.campaign.driver import ProgressLog, _checked, _submit
     from cosim.campaign.runner import Task, fmu_blobs
     from cosim.campaign.store import Store, schema
@@ -496,9 +505,7 @@ def test_a_draw_outside_the_declared_range_is_a_failed_run_not_a_crash(ishigami_
     spec, loop = ishigami(samples=8)
     spec = replace(spec, design="monte-carlo", parameters=(
         Parameter("f.x1", "normal", (0.0, math.pi / 6.2)), *spec.parameters[1:]))
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=":0", local_directory=str(tmp_path / "scratch")
-                      ) as cluster, Client(cluster) as client:
+    with local_cluster(tmp_path / "scratch") as (cluster, client):
         outcome = run_campaign(spec, loop, ishigami_fmus, tmp_path / "normal",
                                scheduler=cluster.scheduler_address, quiet=True)
         runs = outcome.store.rows().to_pandas()

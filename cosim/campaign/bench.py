@@ -46,14 +46,17 @@ def bench_spec(draws: int, stop: float, seed: int = 1):
 
 def measure(workers: int, draws: int, stop: float, fmu_dir: Path) -> dict:
     """One campaign on a fresh LocalCluster of ``workers`` processes: runs/min and times."""
+    import dask
     from distributed import Client, LocalCluster
 
     spec = bench_spec(draws, stop)
     loop = study_loop(spec.study, spec.controllers, spec.step, spec.stop)
     with tempfile.TemporaryDirectory(prefix="softarm_bench_") as tmp:
         start = time.perf_counter()
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          dashboard_address=":0", local_directory=tmp) as cluster, \
+        # every file of Dask's in tmp: the scheduler's workspace goes to temporary-directory
+        with dask.config.set({"temporary-directory": tmp}), \
+                LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                             dashboard_address=":0", local_directory=tmp) as cluster, \
                 Client(cluster):
             startup = time.perf_counter() - start
             outcome = run_campaign(spec, loop, fmu_dir, Path(tmp) / "out",

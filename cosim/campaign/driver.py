@@ -2,7 +2,9 @@
 (draw, controller), store each row as it finishes, report progress.
 
 ``workers=N`` starts a ``LocalCluster`` of N single-threaded worker processes (default: the
-machine's cores); ``scheduler="tcp://host:8786"`` uses an existing cluster instead. A worker
+machine's cores), their folders in a scratch folder of this process (removed after them)
+unless ``local_directory`` names one; ``scheduler="tcp://host:8786"`` uses an existing
+cluster instead. A worker
 that dies has its running task rerun elsewhere by Dask (``distributed.scheduler.
 allowed-failures``, 3 by default); a task that kills workers more often than that is recorded
 as failed with Dask's message.
@@ -22,7 +24,7 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from cosim.runtime import interrupt
+from cosim.runtime import interrupt, scratch
 
 from . import design
 from .runner import (
@@ -176,8 +178,13 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
     todo = [t for t in everything if t.run_id not in done]
     tty = sys.stderr.isatty() if tty is None else tty
     start = time.perf_counter()
-    client = cluster = None
+    client = cluster = own = None
     try:
+        if todo and scheduler is None and local_directory is None:
+            # the local workers' folders in a scratch folder of this process, removed after
+            # them (Dask's default, TMPDIR/dask-scratch-space, stays behind)
+            own = scratch.make_dir("softarm_dask_")
+            local_directory = str(own)
         if todo:
             client, cluster = _client(workers, scheduler, local_directory)
         out.mkdir(parents=True, exist_ok=True)
@@ -196,6 +203,8 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
             client.close()
         if cluster is not None:
             cluster.close()
+        if own is not None:
+            scratch.remove(own)
         if out.is_dir():  # also on an interrupt: every finished run in runs.parquet
             store.combine()
     return Outcome(store, len(todo), len(everything) - len(todo),
@@ -214,11 +223,15 @@ def _client(workers: int | None, scheduler: str | None, local_directory: str | N
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise SchedulerError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+    import dask
+
     cluster = None
+    # the scheduler's workspace too (its lock files) where the workers' folders go
+    folder = {"temporary-directory": local_directory} if local_directory else {}
     try:
         # the workers never see a terminal's Ctrl-C (each printed a traceback): this process
         # gets it and closes the cluster
-        with interrupt.sparing_children():
+        with interrupt.sparing_children(), dask.config.set(folder):
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
                                    threads_per_worker=1, processes=True,
                                    dashboard_address=":0", local_directory=local_directory)

@@ -39,6 +39,7 @@ wheel with the environment the project's FMUs need (see :func:`ecos_environment`
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import math
@@ -50,12 +51,13 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from cosim.runtime import scratch
 from cosim.runtime.build import BuildError, c_compiler, compile_library
 from cosim.runtime.ssp import PARAMETER_SET
 from cosim.runtime.system import vector
@@ -289,11 +291,35 @@ def run_ecospy(ssp: str | os.PathLike, steps: int, h: float,
     sample ``k`` is read with ``get_real`` after the ``k``-th ``step()`` (after ``init`` for
     ``k = 0``) and labelled with ``get_time()``.
     """
-    from ecospy import EcosLib, EcosSimulation
-
     _check_steps(steps, h)
     path = _ssp_path(ssp)
     names = [f"{i}::{n}" for i, n in _split(variables)]
+    # Ecos extracts the SSP and its FMUs into TMPDIR (ecos_ssp_*) and never removes them
+    with _tmpdir_of_own("softarm_ecospy_"):
+        return _run_ecospy(path, steps, names, list(variables), parameter_set, h)
+
+
+@contextlib.contextmanager
+def _tmpdir_of_own(prefix: str) -> Iterator[Path]:
+    """TMPDIR pointed at a new scratch folder while inside (for a host library that extracts
+    into TMPDIR and leaves it there); then restored, the folder removed."""
+    folder = scratch.make_dir(prefix)
+    before = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(folder)
+    try:
+        yield folder
+    finally:
+        if before is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = before
+        scratch.remove(folder)
+
+
+def _run_ecospy(path: Path, steps: int, names: list[str], variables: list[str],
+                parameter_set: str | None, h: float) -> Trajectory:
+    from ecospy import EcosLib, EcosSimulation
+
     try:
         sim = EcosSimulation(ssp_path=str(path), step_size=h)
     except Exception as exc:  # ecospy raises bare Exception with Ecos's message
@@ -316,7 +342,7 @@ def run_ecospy(ssp: str | os.PathLike, steps: int, h: float,
         sim.terminate()
     finally:
         sim.free()
-    return Trajectory("ecospy", np.arange(steps + 1), np.array(times), list(variables),
+    return Trajectory("ecospy", np.arange(steps + 1), np.array(times), variables,
                       np.array(rows, dtype=float))
 
 
