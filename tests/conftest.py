@@ -1,16 +1,45 @@
-"""Shared fixtures: the project's FMUs, built once per test session into a temporary folder."""
+"""Shared fixtures: the project's FMUs, built once per test run into a folder every worker
+of the run shares (the first worker to need them builds, under a file lock). The rules of a
+parallel run (serial tests, the run's own TMPDIR, checked empty at the end) are
+tests/suite_rules.py's."""
+
+from __future__ import annotations
+
+import fcntl
+import shutil
+from pathlib import Path
 
 import pytest
 from fmi_testing import TEST_FMU_SCRIPTS
+from suite_rules import (  # noqa: F401 - the rules' hooks, found here by pytest
+    flock,
+    pytest_configure,
+    pytest_runtest_protocol,
+    pytest_sessionfinish,
+    pytest_terminal_summary,
+    worker,
+)
 
 from cosim.runtime.build import build_all
 
 
+def _shared_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder of this test run that every worker sees: the workers' common basetemp."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if worker() else base
+
+
 @pytest.fixture(scope="session")
-def built_fmus(tmp_path_factory):
+def built_fmus(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Folder holding ``<Name>.fmu`` for every project FMU script (components/fmus) and every
-    test FMU (tests/test_fmus: Gain)."""
-    out = tmp_path_factory.mktemp("fmus")
-    build_all(out, verbose=False)
-    build_all(out, script_dir=TEST_FMU_SCRIPTS, verbose=False)
+    test FMU (tests/test_fmus: Gain), built once per run whatever the number of workers."""
+    shared = _shared_dir(tmp_path_factory)
+    out = shared / "fmus"
+    with flock(shared / "fmus.lock", fcntl.LOCK_EX):
+        if not (shared / "fmus.built").is_file():
+            shutil.rmtree(out, ignore_errors=True)
+            out.mkdir()
+            build_all(out, verbose=False)
+            build_all(out, script_dir=TEST_FMU_SCRIPTS, verbose=False)
+            (shared / "fmus.built").write_text("")
     return out

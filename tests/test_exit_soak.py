@@ -60,6 +60,10 @@ def test_memcheck_records_are_kept_only_when_fmu_code_is_innermost():
         " Address 0x7e8eb18 is 8 bytes inside a block of size 128 free'd"]
 
 
+# both below: minutes of valgrind or of 44 launches; a soak of exits is a matter of timing,
+# so it runs alone on the machine
+@pytest.mark.slow
+@pytest.mark.serial
 def test_exit_touches_no_freed_memory_in_fmu_code(built_fmus, tmp_path):
     """Before the fix: "Invalid read of size 4 at finalizePythonInterpreter ... 8 bytes inside
     a block of size 128 free'd" in every run, abort or not."""
@@ -71,6 +75,8 @@ def test_exit_touches_no_freed_memory_in_fmu_code(built_fmus, tmp_path):
     assert errors == []
 
 
+@pytest.mark.slow
+@pytest.mark.serial
 @pytest.mark.parametrize("setting", exit_soak.SETTINGS)
 def test_repeated_exits_never_abort(built_fmus, tmp_path, setting):
     if setting == "numba":

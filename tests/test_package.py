@@ -30,7 +30,8 @@ except ModuleNotFoundError:  # Python 3.10: the test extra's tomli
 from cosim.runtime.build import fmu_scripts
 from cosim.runtime.system import vector
 
-pytestmark = pytest.mark.package
+# a fresh venv from pip's indexes and its own HOME and TMPDIR: alone on the machine
+pytestmark = [pytest.mark.package, pytest.mark.slow, pytest.mark.serial]
 
 ROOT = Path(__file__).resolve().parents[1]
 #: what a wheel is built from (the rest of the checkout is not part of the package)
