@@ -23,7 +23,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 
-from cosim.runtime import scratch
+from cosim.runtime import interrupt, scratch
 
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
 STATUS_NAMES = ("fmi2OK", "fmi2Warning", "fmi2Discard", "fmi2Error", "fmi2Fatal", "fmi2Pending")
@@ -120,11 +120,21 @@ class FmuInstance:
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         addLoggerProxy(ctypes.byref(self._callbacks))
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging)
-        self._closed = False
+        self._closed = True
+        # Ctrl-C deferred while the FMU's Python instantiates (a KeyboardInterrupt raised in
+        # there fails the instantiation, and was seen to crash it); raised once it is done,
+        # unless an enclosing deferral (the master's) acts on it
+        with interrupt.deferred():
+            before = interrupt.arrivals()
+            self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self.unzipdir,
+                                 modelIdentifier=md.coSimulation.modelIdentifier,
+                                 instanceName=instance_name)
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging)
+            self._closed = False
+            interrupted = interrupt.arrivals() > before
+        if interrupted and not interrupt.deferring():
+            self.close()
+            raise KeyboardInterrupt
 
     # -- variables ---------------------------------------------------------------------
     def refs(self, names: Iterable[str]) -> list[int]:

@@ -52,6 +52,16 @@ def requested() -> bool:
     return _State.count > 0
 
 
+def arrivals() -> int:
+    """How many SIGINTs the handler has seen (to tell whether one came during a call)."""
+    return _State.count
+
+
+def deferring() -> bool:
+    """Whether a :func:`deferred` block encloses the caller (it will act on a SIGINT)."""
+    return _State.depth > 0
+
+
 def check() -> None:
     """Raise KeyboardInterrupt if a SIGINT was recorded (and perhaps swallowed since)."""
     if _State.count:
@@ -120,4 +130,5 @@ def sparing_children() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-__all__ = ["requested", "check", "handling", "deferred", "sparing_children"]
+__all__ = ["requested", "arrivals", "deferring", "check", "handling", "deferred",
+           "sparing_children"]
