@@ -10,6 +10,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import pythonfmu  # noqa: F401 - see below
 from fmi_testing import TEST_FMU_SCRIPTS
 from suite_rules import (  # noqa: F401 - the rules' hooks, found here by pytest
     flock,
@@ -21,6 +22,11 @@ from suite_rules import (  # noqa: F401 - the rules' hooks, found here by pytest
 )
 
 from cosim.runtime.build import build_all
+
+# pythonfmu is imported above from its installation, before any test loads an FMU: the first
+# FMU loaded in a process would otherwise make the FMU's bundled copy (without the builder's
+# binaries) the process's pythonfmu, and a later test's in-process build fail. Each process
+# used to import it by building the FMUs itself; under xdist one worker builds for all.
 
 
 def _shared_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:

@@ -10,6 +10,7 @@ requirements").
 from __future__ import annotations
 
 import csv
+import os
 import platform
 import re
 import shutil
@@ -190,6 +191,7 @@ def run_ecos(fmu: Path, env_changes: dict[str, str]) -> tuple[subprocess.Complet
 
 @needs_shim
 @pytest.mark.skipif(not SHARED, reason="this Python has no shared libpython for a C++ host")
+@pytest.mark.slow
 def test_ecos_cli_runs_the_moved_fmu(moved_fmu):
     proc, rows = run_ecos(moved_fmu, {})
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -215,6 +217,7 @@ def assert_no_values(rows: list[dict[str, str]]) -> None:
 
 
 @needs_shim
+@pytest.mark.slow
 def test_ecos_cli_without_a_findable_libpython_fails_clearly(moved_fmu):
     """The FMU's Python (3.99 here: no such library anywhere) is not in the host, not found by
     soname, and SOFTARM_LIBPYTHON names a missing file."""
@@ -231,6 +234,7 @@ def test_ecos_cli_without_a_findable_libpython_fails_clearly(moved_fmu):
 
 @needs_shim
 @pytest.mark.skipif(not SHARED, reason="this Python has no shared libpython")
+@pytest.mark.slow
 def test_ecos_cli_with_another_python_version_fails_clearly(moved_fmu):
     fmu = with_python_version(moved_fmu, moved_fmu.with_name("Gain398.fmu"), "3.98")
     proc, rows = run_ecos(fmu, {"SOFTARM_LIBPYTHON": str(LIBPYTHON)})
@@ -242,6 +246,7 @@ def test_ecos_cli_with_another_python_version_fails_clearly(moved_fmu):
 
 @needs_shim
 @pytest.mark.skipif(not SHARED, reason="this Python has no shared libpython for a C++ host")
+@pytest.mark.slow
 def test_ecos_cli_with_a_python_that_cannot_start_fails_clearly(moved_fmu):
     """CPython's own initialization fails (no standard library under PYTHONHOME): before, its
     Py_FatalError aborted the host."""
@@ -290,6 +295,7 @@ print("instantiated" if component else "fmi2Instantiate returned NULL")
 
 @needs_shim
 @pytest.mark.skipif(not SHARED, reason="the expected message names the shared libpython")
+@pytest.mark.slow
 def test_python_host_without_numpy_gets_a_clear_error(moved_fmu, tmp_path):
     venv = tmp_path / "venv"  # a fresh venv: the standard library, no numpy
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True,
@@ -311,12 +317,14 @@ def test_python_host_without_numpy_gets_a_clear_error(moved_fmu, tmp_path):
 
 @needs_shim
 @pytest.mark.skipif(not SHARED, reason="the expected message names the shared libpython")
+@pytest.mark.slow
 def test_python_host_of_another_version_gets_a_clear_error(moved_fmu, tmp_path):
     """(a) finds the host's own Python; of another version, nothing else is tried."""
     fmu = with_python_version(moved_fmu, tmp_path / "Gain.fmu", "3.99")
     (tmp_path / "host.py").write_text(CTYPES_HOST)
     proc = subprocess.run([sys.executable, str(tmp_path / "host.py"), str(fmu)],
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, TMPDIR=str(tmp_path)))  # the host extracts there
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "numpy is importable\n" + (
         "[3] gain: fmi2Instantiate: no usable Python for this FMU, which needs CPython 3.99 "
@@ -367,6 +375,7 @@ def test_win64_and_linux64_shims_carry_the_same_error_messages(built_fmus):
     assert b"python%d%d.dll" in win and b"libpython%d.%d.so.1.0" in linux
 
 
+@pytest.mark.slow
 def test_build_without_mingw_keeps_pythonfmus_dll_and_says_so(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MINGW_CC", "")
     fmu, = build_all(tmp_path, names=["Gain"], script_dir=TEST_FMU_SCRIPTS, verbose=False)

@@ -18,6 +18,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -111,11 +112,14 @@ def outputs(inst: FmuInstance) -> np.ndarray:
 # ---------------------------------------------------------------- subprocess cases
 def run_case(case: str, *args, timeout: float = 60.0) -> tuple[int, dict | None, str]:
     """Run ``case_<case>(*args)`` in a fresh interpreter: (exit code, its JSON result or
-    None, stderr). A crash shows as a negative exit code (the signal)."""
+    None, stderr). A crash shows as a negative exit code (the signal). The child's TMPDIR is
+    a folder of its own, removed after it: what a case or a crash leaves there goes too."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "components")]))
-    proc = subprocess.run([sys.executable, __file__, case, json.dumps([str(a) if isinstance(
-        a, Path) else a for a in args])], capture_output=True, text=True, timeout=timeout,
-        env=env)
+    with tempfile.TemporaryDirectory(prefix="fmu_case_") as tmpdir:
+        env["TMPDIR"] = tmpdir
+        proc = subprocess.run([sys.executable, __file__, case, json.dumps(
+            [str(a) if isinstance(a, Path) else a for a in args])], capture_output=True,
+            text=True, timeout=timeout, env=env)
     lines = proc.stdout.strip().splitlines()
     result = json.loads(lines[-1]) if proc.returncode == 0 and lines else None
     return proc.returncode, result, proc.stderr
