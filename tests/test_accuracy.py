@@ -30,6 +30,8 @@ from softarm.observer import HighGainObserver
 from softarm.parameters import ArmParameters
 from softarm.plant import SoftArmModel
 
+pytestmark = pytest.mark.slow  # whole trajectories against Radau at rtol 1e-10
+
 H = 1e-3  # s, the studies' communication step
 TAU = [f"tau[{i}]" for i in (1, 2, 3)]
 Q = [f"q[{i}]" for i in (1, 2, 3)]

@@ -28,6 +28,7 @@ def test_direct_loop_reproduces_the_cosimulation(built_fmus):
 
 
 @pytest.mark.parametrize("kind", ["base", "stock", "null"])
+@pytest.mark.slow
 def test_floor_fmus_have_the_interface_of_the_real_ones(built_fmus, tmp_path, kind):
     system = heaviest_system(stop=0.01)
     floor = floor_system(system, built_fmus, tmp_path, kind=kind)
@@ -115,6 +116,7 @@ def test_bench_jit_without_numba_says_so_before_measuring(monkeypatch, capsys, t
     assert not (tmp_path / "none").exists()
 
 
+@pytest.mark.slow
 def test_the_yardstick_is_the_cosimulated_loop(built_fmus):
     """The compiled whole loop (``softarm bench``'s yardstick) steps the same physics through
     the same exchange: the plant's q over 0.3 s equals the co-simulation's to rounding (the

@@ -37,6 +37,8 @@ from cosim.cli import main
 from cosim.runtime.build import build_all
 from cosim.runtime.system import ComponentSpec, SystemSpec
 
+pytestmark = pytest.mark.slow  # local Dask clusters and real campaigns
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # Statuses of every kind at a 0.3 s horizon, each run as cheap as a normal one: a circle

@@ -45,6 +45,7 @@ def set_controller_inputs(s, ref, q, qd, h=None):
 
 
 @pytest.mark.parametrize("name", FMUS)
+@pytest.mark.slow
 def test_every_fmu_validates_with_units_and_descriptions(built_fmus, name):
     path = str(built_fmus / f"{name}.fmu")
     assert validate_fmu(path) == []
@@ -275,6 +276,7 @@ def test_state_restore_of_stateful_blocks_is_bit_identical(built_fmus, name):
     s.close()
 
 
+@pytest.mark.slow
 def test_observer_fmu_error_decays_at_the_rate_of_its_gains(built_fmus):
     """Exact model, constant y and tau of a static equilibrium: e'' + g1 e' + g2 e = 0."""
     from softarm.plant import SoftArmModel

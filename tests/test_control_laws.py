@@ -133,6 +133,7 @@ def test_adaptive_lyapunov_function_does_not_increase(model):
     assert np.abs(thetas[-1] - thetas[0]).max() > 1.0  # the estimates did move
 
 
+@pytest.mark.slow
 def test_adaptive_tracks_better_than_passivity_under_uncertainty():
     plant = SoftArmModel(EXACT)
     errors = {}
@@ -148,6 +149,7 @@ def test_adaptive_tracks_better_than_passivity_under_uncertainty():
     assert errors["adaptive"] < 0.6 * errors["passivity"]
 
 
+@pytest.mark.slow
 def test_sigma_modification_keeps_the_estimates_bounded_under_noise():
     """Regulation with 1e-4 m noise: plain adaptation random-walks away, sigma stays put."""
     hold = TipPath(mode=HOLD, hold_tip=(0.0, 0.1, 0.147))

@@ -122,6 +122,7 @@ def test_the_ssd_is_what_every_tool_accepts(ssp_files, name):
 
 @pytest.mark.parametrize("tool", TOOLS)
 @pytest.mark.parametrize("name", SYSTEMS)
+@pytest.mark.slow
 def test_the_plant_trajectory_agrees_with_the_master(ssp_files, master_runs, name, tool):
     other = run(tool, ssp_files[name], STEPS, H)
     reference = master_runs(name)
@@ -178,6 +179,7 @@ def test_jacobi_initialization_propagates_through_feedthrough_chains(gain_chain)
 
 
 @pytest.mark.parametrize("tool", TOOLS)
+@pytest.mark.slow
 def test_time_mapping_of_state_and_feedthrough_outputs(gain_chain, tool):
     """libcosim samples every output as the master does. Ecos agrees on state outputs, and
     reports a feedthrough output at t_k with the inputs of t_k: the master's value at t_{k+1}

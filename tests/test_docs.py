@@ -49,6 +49,7 @@ def site(built_fmus, study_out, tmp_path_factory):
     return site
 
 
+@pytest.mark.slow
 def test_the_site_builds_strict_with_every_page(site):
     nav = re.findall(r":\s*([\w/-]+)\.md$", (ROOT / "mkdocs.yml").read_text(), re.M)
     assert len(nav) == 12
@@ -58,6 +59,7 @@ def test_the_site_builds_strict_with_every_page(site):
     assert not (site / "hooks.py").exists()
 
 
+@pytest.mark.slow
 def test_the_fmu_reference_is_generated_from_the_built_fmus(site, built_fmus):
     html = (site / "fmus" / "index.html").read_text()
     models = [s.stem for s in fmu_scripts(ROOT / "components" / "fmus")]
@@ -85,6 +87,7 @@ def test_an_fmu_section_has_one_row_per_variable(built_fmus):
         reference_page(built_fmus, ["Nothing"])
 
 
+@pytest.mark.slow
 def test_the_studies_page_shows_the_figures_of_the_given_output(site, study_out):
     html = (site / "studies" / "index.html").read_text()
     for kind in ("tracking", "path3d", "effort", "error"):
@@ -105,6 +108,7 @@ def test_the_readme_sections_the_pages_include_exist():
     assert "## Documentation" in readme and "mkdocs build --strict" in readme
 
 
+@pytest.mark.slow
 def test_the_fmpy_example_runs_as_written(built_fmus, tmp_path):
     """docs/examples/plant_fmpy.py (on the hosts page), from a folder with fmus/: the arm
     settles where the springs carry the push less the weight share."""
@@ -127,6 +131,7 @@ def test_the_docs_dependencies_are_in_the_docs_and_test_extras():
         assert {"mkdocs", "mkdocs-material", "mkdocstrings"} <= names, extra
 
 
+@pytest.mark.slow
 def test_the_master_example_runs_as_written(built_fmus, tmp_path):
     """The Python block of docs/master.md, from a folder with fmus/: study 1's PD+FL loop
     for 1 s writes an SSP, reads it back and follows the circle (0.029 mm measured)."""

@@ -155,6 +155,7 @@ def test_dynamics_are_continuous_through_the_straight_arm():
         assert np.abs(near - at_straight).max() <= 1e-9 * 1e4 * np.abs(at_straight).max()
 
 
+@pytest.mark.slow
 def test_energy_is_conserved_without_damping_and_hysteresis():
     """D = 0, H = 0, tau = 0: T + U + q^T K q / 2 drifts by < 1e-8 (relative) over 2 s."""
     model = SoftArmModel(ArmParameters(D=0.0, hysteresis=False))

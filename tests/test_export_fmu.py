@@ -60,6 +60,7 @@ def _worst(reference: dict, other, columns) -> tuple[float, str]:
     return max((float(np.max(np.abs(reference[c] - other[c]))), c) for c in columns)
 
 
+@pytest.mark.slow
 def test_the_loop_fmu_declares_the_contract_and_validates(tmp_path, built_fmus):
     path = _export(tmp_path, built_fmus, 1, "pdfl")
     md = read_model_description(str(path))
@@ -83,6 +84,7 @@ def test_the_loop_fmu_declares_the_contract_and_validates(tmp_path, built_fmus):
     assert "No semantic error" in check.stdout + check.stderr
 
 
+@pytest.mark.slow
 def test_simulate_fmu_reproduces_softarm_run_over_the_whole_trajectory(tmp_path, built_fmus):
     """Study 1, PD+FL, the DefaultExperiment's 10 s: every contract output at every
     communication point."""
@@ -99,6 +101,7 @@ def test_simulate_fmu_reproduces_softarm_run_over_the_whole_trajectory(tmp_path,
 
 
 @pytest.mark.parametrize("study, controller", [(2, "adaptive"), (4, "adaptive_sigma")])
+@pytest.mark.slow
 def test_stateful_loops_match_softarm_run_in_simulate_fmu(tmp_path, built_fmus, study,
                                                           controller):
     """The adaptive estimates, the observer and the noisy sensor: the container exchanges in
@@ -115,6 +118,7 @@ def test_stateful_loops_match_softarm_run_in_simulate_fmu(tmp_path, built_fmus, 
 
 
 @pytest.mark.parametrize("run", [hosts.run_libcosim, hosts.run_ecospy])
+@pytest.mark.slow
 def test_the_loop_fmu_runs_in_libcosim_and_ecos(tmp_path, built_fmus, run):
     """Each host runs the one FMU alone (an SSP of one component, no parameter set)."""
     path = _export(tmp_path, built_fmus, 2, "adaptive")
@@ -164,6 +168,7 @@ def _plant_q(result) -> np.ndarray:
     return np.column_stack([result[c] for c in vector("plant.q")])
 
 
+@pytest.mark.slow
 def test_simulate_ssp_runs_the_studys_loop_from_the_embedded_parameters(tmp_path, built_fmus):
     """fmpy's simulate_ssp ignores ParameterBindings: on the plain SSP it runs the plant with
     hysteresis (its default) and is > 1 mm off within 0.3 s; on the embedded SSP it runs
@@ -188,6 +193,7 @@ def test_simulate_ssp_runs_the_studys_loop_from_the_embedded_parameters(tmp_path
     assert np.max(np.abs(built_in["plant.h[1]"])) == 0.0  # no hysteresis force
 
 
+@pytest.mark.slow
 def test_the_embedded_fmus_alone_reproduce_softarm_run(tmp_path, built_fmus):
     """The master given the embedded SSP's FMUs and connections but none of its parameter
     values (a host that ignores ParameterSets) computes exactly softarm run's loop."""

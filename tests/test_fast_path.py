@@ -98,6 +98,7 @@ def _cases():
 
 
 @pytest.mark.parametrize(("study", "controller"), list(_cases()))
+@pytest.mark.slow
 def test_every_study_loop_is_bit_identical_on_both_paths(built_fmus, monkeypatch, study,
                                                         controller):
     # 1.5 s: past the sensor's first block of 1024 samples drawn ahead

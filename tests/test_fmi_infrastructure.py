@@ -186,6 +186,7 @@ def test_step_rejected_gives_discard_with_time_and_reason(gain):
     gain.fmu.doStep(0.25, 0.25)  # the master may retry
 
 
+@pytest.mark.slow
 def test_unexpected_exceptions_give_error_with_time_and_message(extra_fmus):
     s = Slave(extra_fmus / "Faulty.fmu")
     s.fmu.exitInitializationMode()

@@ -60,6 +60,7 @@ def test_the_convergence_tool_too(cwd, capsys):
     assert not (cwd / "no_fmus").exists()
 
 
+@pytest.mark.slow
 def test_relative_fmus_is_taken_from_the_working_directory(cwd, capsys, built_fmus):
     (cwd / "mine").mkdir()
     for name in ("SoftArmPlant", "PDFLController", "TrajectoryGenerator"):
@@ -80,6 +81,7 @@ def test_relative_fmus_is_taken_from_the_working_directory(cwd, capsys, built_fm
                                               "folder;")
 
 
+@pytest.mark.slow
 def test_without_fmus_the_default_folder_is_built_in_the_working_directory(cwd, capsys):
     assert main([*COMMANDS["export-ssp"], "--quiet"]) == 0
     assert capsys.readouterr().err == (f"building {len(PROJECT)} FMUs into {cwd / 'fmus'} "

@@ -19,6 +19,8 @@ import pytest
 from cosim.runtime import build
 from softarm import kernels
 
+pytestmark = pytest.mark.slow  # numba compiles from an empty cache
+
 ROOT = Path(__file__).resolve().parents[1]
 ENTRY_POINTS = ("plant_advance", "observer_advance", "pdfl_force", "passivity_force",
                 "adaptive_advance", "tip_reference")

@@ -79,6 +79,7 @@ def run_loop(fmu_dir, number, controller, settings, stop=0.6):
 
 
 @pytest.mark.parametrize("number, controller, settings", LOOPS)
+@pytest.mark.slow
 def test_closed_loops_agree_with_the_reference(built_fmus, compiled, monkeypatch, number,
                                                controller, settings):
     columns, fast = run_loop(built_fmus, number, controller, settings)
@@ -120,6 +121,7 @@ REPLAYED = {"trajectory", "controller", "plant", "observer"}
 
 
 @pytest.mark.parametrize("controller", ["adaptive_sigma", "pdfl_hc", "passivity"])
+@pytest.mark.slow
 def test_every_fmu_replayed_on_study4_inputs_agrees(built_fmus, compiled, monkeypatch,
                                                     controller):
     """Each compiled FMU against the reference on identical inputs: those of study 4's loop
@@ -200,6 +202,7 @@ def run_host(tmp_path, fmu_dir, name, env_extra, blocker: bool):
     return json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_without_numba_the_fmus_say_so_once_and_agree(built_fmus, compiled, tmp_path):
     blocked = run_host(tmp_path, built_fmus, "blocked", {}, blocker=True)
     disabled = run_host(tmp_path, built_fmus, "disabled", {kernels.DISABLE_ENV: "1"}, False)

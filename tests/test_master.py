@@ -117,6 +117,7 @@ def test_rollback_on_discard_reproduces_the_unrejected_run(built_fmus):
         Master(integrator_loop(0.5, 2e-3, 0.1, h_max=1e-3), built_fmus).run()
 
 
+@pytest.mark.slow
 def test_failure_keeps_the_partial_results_and_names_the_fmu(built_fmus, tmp_path):
     """x grows as e^(t/2)*2; A refuses |u| > 3 (fmi2Discard) about 3 s in."""
     system = integrator_loop(0.5, 0.01, 10.0, u_max=3.0)
@@ -166,6 +167,7 @@ def test_output_interval_must_be_a_positive_integer(built_fmus, value):
                                "(record every k-th step)")
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers(built_fmus):
     runs = []
     for seed in (3, 3, 4):
@@ -176,6 +178,7 @@ def test_same_seed_same_numbers(built_fmus):
     assert not np.array_equal(runs[0], runs[2])
 
 
+@pytest.mark.slow
 def test_ssp_round_trip_and_cli_run(built_fmus, tmp_path):
     system = scenarios.system(2, "adaptive")
     path = write_ssp(system, built_fmus, tmp_path / "s2.ssp")
@@ -217,6 +220,7 @@ def test_bare_ssd_with_fmus_beside_it_runs_like_the_archive(built_fmus, tmp_path
     np.testing.assert_array_equal(from_ssd.data, Master(archive, built_fmus).run().data)
 
 
+@pytest.mark.slow
 def test_bad_system_files_get_clear_errors(built_fmus, tmp_path):
     bad = tmp_path / "bad.ssd"
     bad.write_text("<not xml")

@@ -273,6 +273,7 @@ def test_fmpy_validate_is_clean(built_fmus, name):
 
 
 @pytest.mark.parametrize("name", FMUS)
+@pytest.mark.slow
 def test_fmu_manipulation_toolbox_check_is_clean(built_fmus, name):
     tool = shutil.which("fmutool") or pytest.fail("fmutool not found: pip install -e '.[test]'")
     done = subprocess.run([tool, "-input", str(built_fmus / f"{name}.fmu"), "-check"],

@@ -27,6 +27,7 @@ def run(model, x0, tau, T, interval):
 
 
 @pytest.mark.parametrize("hysteresis", [False, True])
+@pytest.mark.slow
 def test_ros2_converges_at_its_documented_order(hysteresis):
     """The fixed-step method (method = 2): order 2 in the substep."""
     params = ArmParameters(hysteresis=hysteresis)
@@ -43,6 +44,7 @@ def test_ros2_converges_at_its_documented_order(hysteresis):
 
 
 @pytest.mark.parametrize("interval", [1e-4, 1e-3, 1e-2])
+@pytest.mark.slow
 def test_stable_and_accurate_at_every_communication_step(interval):
     """0.1 ms to 10 ms with the default accuracy setting: bounded, and close to the reference
     (explicit RK4 diverges above ~0.2 ms on this plant)."""

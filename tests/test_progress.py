@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from cosim.runtime.progress import Progress
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,6 +58,7 @@ def _study(tmp_path: Path, built_fmus: Path, *args: str) -> subprocess.Completed
     return result
 
 
+@pytest.mark.slow
 def test_a_study_logs_its_progress_in_simulated_seconds(tmp_path, built_fmus):
     """Two runs in two worker processes (their simulated times summed through shared
     memory), stderr a pipe: progress lines from 0 to 100 % of 0.6 s simulated."""
@@ -66,6 +69,7 @@ def test_a_study_logs_its_progress_in_simulated_seconds(tmp_path, built_fmus):
     assert "\r" not in result.stderr
 
 
+@pytest.mark.slow
 def test_a_quiet_study_prints_no_progress(tmp_path, built_fmus):
     result = _study(tmp_path, built_fmus, "--controllers", "pdfl", "--quiet")
     assert result.stderr == ""

@@ -120,6 +120,7 @@ def test_study_parameters_come_from_the_study():
     assert (p["gamma[1]"], p["sigma[3]"], p["sigma_toward_initial"]) == (1e6, 1e3, False)
 
 
+@pytest.mark.slow
 def test_a_users_controller_is_wired_by_signal_name(tmp_path, monkeypatch):
     _script(tmp_path, "ProbeController", PROBE)
     monkeypatch.setenv(registry.FMU_PATH_ENV, str(tmp_path))
@@ -147,6 +148,7 @@ def test_a_users_controller_is_wired_by_signal_name(tmp_path, monkeypatch):
     assert scenarios.unconnected_inputs(scenarios.system(4, "pdfl_hc")) == []
 
 
+@pytest.mark.slow
 def test_export_ssp_builds_a_users_controller_and_warns_of_its_loose_inputs(tmp_path,
                                                                              fmu_copy):
     _script(tmp_path / "mine", "ProbeController", PROBE)
@@ -188,6 +190,7 @@ def test_clashes_name_both_files(tmp_path, monkeypatch, files, message):
         registry.controllers()
 
 
+@pytest.mark.slow
 def test_a_bad_registration_or_path_is_one_clear_line(tmp_path, monkeypatch):
     _script(tmp_path, "Typo", PROBE.replace("ProbeController", "Typo")
             .replace('"probe", hysteresis_compensation=True', '"typo", Kq=1.0'))
@@ -204,6 +207,7 @@ def test_a_bad_registration_or_path_is_one_clear_line(tmp_path, monkeypatch):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_broken_user_script_is_named_not_a_traceback(tmp_path):
     _script(tmp_path / "mine", "Broken", "class Broken(:\n")
     done = subprocess.run([sys.executable, "-m", "cosim.cli", "export-ssp", "--study", "1",
@@ -262,6 +266,7 @@ def test_the_tutorial_page_includes_the_file_the_tests_run():
     assert f'--8<-- "{TUTORIAL_SCRIPT.relative_to(ROOT)}"' in TUTORIAL.read_text()
 
 
+@pytest.mark.slow
 def test_the_tutorial_runs_as_written(tmp_path, fmu_copy):
     """The page's commands, from a folder that has the checkout's docs/ and the built-in FMUs
     in ./fmus (a private copy): the new controller is built there, runs in study 1,

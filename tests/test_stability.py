@@ -53,6 +53,7 @@ def block(a, name):
 
 
 # ---------------------------------------------------------------------------- one source
+@pytest.mark.slow
 def test_signal_names_map_one_to_one():
     assert pc_name("q[1]") == "q_1"
     assert pc_name("theta_hat[6]") == "theta_hat_6"
@@ -67,6 +68,7 @@ def test_signal_names_map_one_to_one():
 
 
 @pytest.mark.parametrize("step", [1e-4, 1e-3, 1e-2])
+@pytest.mark.slow
 def test_zoh_through_python_control_gives_the_matrix_exponential(study1, step):
     """``zoh`` (python-control's ``sample``) gives the A and B of the hand-written ZOH it
     replaced, exp([[A, B], [0, 0]] h), to 1e-12, on every block of the loop (the plant, the
@@ -86,6 +88,7 @@ def test_zoh_through_python_control_gives_the_matrix_exponential(study1, step):
     assert np.abs(zoh(plant, step).A - np.eye(plant.nstates)).max() > 1e3 * 1e-12
 
 
+@pytest.mark.slow
 def test_interconnect_wiring_is_the_systems_connections(study1):
     a = study1["kinematic"]
     # one entry of interconnect's connection map per system connection, nothing else
@@ -131,6 +134,7 @@ def test_adaptive_rate_is_the_adaptation_law(sigma):
     assert np.allclose(rate, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
 
 
+@pytest.mark.slow
 def test_closed_loop_linearisation_equals_interconnected_block_linearisations():
     for n, c in [(1, "pdfl"), (4, "adaptive")]:
         a = analyse(n, c)
@@ -149,6 +153,7 @@ def test_closed_loop_linearisation_equals_interconnected_block_linearisations():
                                np.sort_complex(np.linalg.eigvals(A2)), atol=1e-10)
 
 
+@pytest.mark.slow
 def test_ssp_gives_the_same_loop(built_fmus, tmp_path):
     system = scenarios.system(4, "pdfl")
     path = write_ssp(system, built_fmus, tmp_path / "s4.ssp")
@@ -206,6 +211,7 @@ def test_adaptive_parameter_states_near_zero_without_sigma_left_with_it():
     assert np.sum(np.isclose(p, -sigma, atol=1e-6)) == 3  # D_hat decays at exactly -sigma
 
 
+@pytest.mark.slow
 def test_hysteresis_branches_and_frozen():
     qd, h = [0.2, -0.1, 0.3], [1.0, 2.0, -0.5]
     bw = ([23.705] * 3, [1.7267] * 3, [-42.593] * 3)
@@ -231,6 +237,7 @@ def test_hysteresis_branches_and_frozen():
 
 
 @pytest.mark.parametrize("pair", PAIRS, ids=[f"{n}-{c}" for n, c in PAIRS])
+@pytest.mark.slow
 def test_every_pair_has_an_operating_point_and_margins(pair):
     a = analyse(*pair)
     assert np.all(np.isfinite(a.q_star)) and np.all(a.tau_star >= 0)
@@ -250,6 +257,7 @@ def _steps(a, h, ordering, plant_map):
 @pytest.mark.parametrize("controller, plant_map, margin",
                          [("kinematic", INTEGRATOR, 0.10), ("passivity", "zoh", 0.05),
                           ("pdfl", "zoh", 0.05)])
+@pytest.mark.slow
 def test_max_step_prediction_against_the_real_cosimulation(built_fmus, study1, controller,
                                                            plant_map, margin):
     """Just below the predicted largest stable step the real co-simulation converges, just
@@ -270,6 +278,7 @@ def test_max_step_prediction_against_the_real_cosimulation(built_fmus, study1, c
                 assert abs(run.observed_rho - rho) < 0.01, (ordering, h, rho, run)
 
 
+@pytest.mark.slow
 def test_study4_sigma_modification_is_unstable_at_the_studys_step(built_fmus):
     """The loop with observer, hysteresis and fast adaptation (gamma = 1e6, sigma = 1e3): the
     analysis says the 1 ms step of study 4 is too long (limit ~0.38 ms); the real
@@ -318,6 +327,7 @@ def test_fmu_linearisation_agrees_with_the_model(built_fmus, study1):
 
 
 # ---------------------------------------------------------------------------- command line
+@pytest.mark.slow
 def test_cli_json(capsys, tmp_path):
     assert main(["stability", "--study", "1", "--controller", "kinematic", "--json",
                  "--out", str(tmp_path)]) == 0
@@ -333,6 +343,7 @@ def test_cli_json(capsys, tmp_path):
         assert (tmp_path / f"study1_kinematic_{kind}.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_cli_table_and_errors(capsys, tmp_path):
     assert main(["stability", "--study", "3", "--controller", "pdfl_hc", "--no-plots",
                  "--out", str(tmp_path)]) == 0

@@ -13,6 +13,8 @@ from cosim.studies import scenarios
 from cosim.studies.paper import METRIC_COLUMNS, run_study
 from cosim.studies.report import write_report
 
+pytestmark = pytest.mark.slow  # every study run once for the module
+
 ROOT = Path(__file__).resolve().parents[1]
 #: the CLI children run this checkout's code (the editable install may point elsewhere)
 CHILD_ENV = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "components")]))

@@ -10,6 +10,8 @@ import pytest
 
 from cosim.studies import convergence
 
+pytestmark = pytest.mark.slow  # studies at two tolerances
+
 STOP = 3.0  # s
 
 

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # a pytest run of its own per test
+
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
 

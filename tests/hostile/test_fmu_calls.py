@@ -50,6 +50,7 @@ def _started(built_fmus, closing, model, values=None):
 
 @pytest.mark.parametrize("h", [0.0, -1e-3, math.nan, math.inf])
 @pytest.mark.parametrize("model", MODELS)
+@pytest.mark.slow
 def test_step_size_not_positive_and_finite_is_a_calling_sequence_error(built_fmus, closing,
                                                                       model, h):
     inst = _started(built_fmus, closing, model)
@@ -295,6 +296,7 @@ def test_trajectory_parameters_giving_a_non_finite_path_are_refused(built_fmus, 
 
 # ---------------------------------------------------------------- 11: two builds, one process
 
+@pytest.mark.slow
 def test_two_builds_of_one_fmu_each_run_their_own_code(built_fmus, tmp_path, closing):
     """A second build of Gain whose law differs (y = 3 k u) loaded next to the first one."""
     from cosim.runtime.build import build_all
@@ -318,6 +320,7 @@ def test_two_builds_of_one_fmu_each_run_their_own_code(built_fmus, tmp_path, clo
     assert len(modules) >= 2
 
 
+@pytest.mark.slow
 def test_state_of_one_build_is_refused_by_the_other(built_fmus, tmp_path, closing):
     out = tmp_path / "copy"
     out.mkdir()

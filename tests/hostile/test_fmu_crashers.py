@@ -19,6 +19,8 @@ from fmu_cases import DISCARD, ERROR, OK, run_case, started, state_bytes
 
 from softarm import fmustate
 
+pytestmark = pytest.mark.slow  # each case in a fresh interpreter
+
 # ---------------------------------------------------------------- 1: format strings
 
 HOSTILE_NAMES = ["plant%n%n%n%n", "p%d.%d.%d.%d", "%s%s%s%s%s", "%999999999d", "100%",

@@ -48,6 +48,7 @@ def _finite_or_refused(inst, where):
 @pytest.mark.parametrize("model", MODELS)
 @settings(max_examples=20, **SETTINGS)
 @given(data=st.data())
+@pytest.mark.slow
 def test_random_inputs_and_steps(built_fmus, model, data):
     inst = started(built_fmus, model)
     try:
@@ -73,6 +74,7 @@ def test_random_inputs_and_steps(built_fmus, model, data):
 @pytest.mark.parametrize("model", MODELS)
 @settings(max_examples=20, **SETTINGS)
 @given(data=st.data())
+@pytest.mark.slow
 def test_random_parameters(built_fmus, model, data):
     inst = instance(built_fmus, model)
     try:
@@ -164,6 +166,7 @@ class FmiCalls(RuleBasedStateMachine):
 
 
 @pytest.mark.parametrize("model", MODELS)
+@pytest.mark.slow
 def test_random_fmi_call_sequences(built_fmus, model):
     machine = type(f"FmiCalls_{model}", (FmiCalls,), {"model": model, "fmu_dir": built_fmus})
     machine.TestCase.settings = settings(max_examples=10, stateful_step_count=15, **SETTINGS)

@@ -220,6 +220,7 @@ def test_stability_refuses_bad_arguments(extra, message, tmp_path, capsys):
     assert _refusal(argv, capsys) == message
 
 
+@pytest.mark.slow
 def test_run_keeps_the_rows_when_the_out_folder_vanishes(built_fmus, tmp_path):
     """--out removed while the run streams into it: the rows are saved in the temporary
     folder instead, and the run says where (in a child: it simulates)."""
@@ -243,6 +244,7 @@ def test_run_keeps_the_rows_when_the_out_folder_vanishes(built_fmus, tmp_path):
     os.unlink(rescued)
 
 
+@pytest.mark.slow
 def test_run_cli_reports_an_fmu_refusing_its_parameters_in_one_line(built_fmus, tmp_path):
     """Kp[1] = -1 is refused by the FMU during initialization: a user mistake (exit 2, one
     line with the FMU's last error line), no results file."""

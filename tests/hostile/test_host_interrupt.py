@@ -23,6 +23,8 @@ from host_cases import (
     wait_for,
 )
 
+pytestmark = pytest.mark.slow  # long runs in children, interrupted
+
 
 @pytest.fixture(scope="module")
 def study4_ssp(built_fmus, tmp_path_factory):
@@ -64,7 +66,6 @@ def test_run_to_1e9_s_starts_at_once_and_ctrl_c_keeps_every_row(study4_ssp, tmp_
 
 
 @pytest.mark.serial  # the master's VmRSS, read while the machine's memory is not shared
-@pytest.mark.slow
 def test_memory_stays_flat_while_the_streamed_csv_grows(study4_ssp, tmp_path):
     """VmRSS at two horizons (CSV of 2 MB and of 12 MB, ~0.8 kB a row, ~12000 rows apart):
     kept in memory those rows would take ~17 MB (43 Python floats, ~1.4 kB a row); streamed,

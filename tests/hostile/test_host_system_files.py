@@ -175,6 +175,7 @@ ARCHIVE_CASES = [
 
 
 @pytest.mark.parametrize("case", ARCHIVE_CASES, ids=[c[0] for c in ARCHIVE_CASES])
+@pytest.mark.slow
 def test_bad_fmu_inside_an_ssp_is_a_one_line_error_exit_2(case, built_fmus, tmp_path):
     name, replace, pattern = case
     if replace == "truncated":
@@ -243,6 +244,7 @@ def test_extraction_is_bounded_by_what_is_written_not_what_the_zip_claims(tmp_pa
     assert str(info.value) == f"{archive}: extracting a.bin exceeds the limit of 2000 bytes"
 
 
+@pytest.mark.slow
 def test_undriven_input_is_warned_about(built_fmus, tmp_path):
     """plant.tau[2] without its connection: the run goes on (exit 0), with one warning."""
     ssd = loop_ssd(built_fmus, 1, "pdfl")
@@ -269,6 +271,7 @@ COMMANDS = {
 
 
 @pytest.mark.parametrize("command", list(COMMANDS))
+@pytest.mark.slow
 def test_no_temporary_folder_is_left_behind(command, built_fmus, tmp_path):
     """Each command with its own empty TMPDIR: empty again when it has ended."""
     tmpdir = tmp_path / "tmp"
@@ -310,6 +313,7 @@ def _loop_connections(links):
     return "; ".join(f"{a}.y[{i}] -> {b}.u[{i}]" for a, b in links for i in (1, 2, 3))
 
 
+@pytest.mark.slow
 def test_algebraic_loop_in_a_system_file_is_one_line_exit_2_before_instantiation(
         built_fmus, tmp_path):
     """Two Gains feeding each other's u: one line naming the blocks and every connection of
