@@ -2,7 +2,9 @@
 (draw, controller), store each row as it finishes, report progress.
 
 ``workers=N`` starts a ``LocalCluster`` of N single-threaded worker processes (default: the
-machine's cores); ``scheduler="tcp://host:8786"`` uses an existing cluster instead. A worker
+machine's cores), their folders in a scratch folder of this process (removed after them)
+unless ``local_directory`` names one; ``scheduler="tcp://host:8786"`` uses an existing
+cluster instead. A worker
 that dies has its running task rerun elsewhere by Dask (``distributed.scheduler.
 allowed-failures``, 3 by default); a task that kills workers more often than that is recorded
 as failed with Dask's message.
@@ -11,6 +13,7 @@ as failed with Dask's message.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 import threading
@@ -20,6 +23,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from fmpy import read_model_description
+
+from cosim.runtime import interrupt, scratch
 
 from . import design
 from .runner import (
@@ -33,7 +38,7 @@ from .runner import (
     run_id,
     run_on_worker,
 )
-from .spec import CampaignSpec, SpecError, check_against, resolve
+from .spec import CampaignSpec, SpecError, check_against, declared_range, resolve
 from .store import Store, schema
 
 SPEC_RECORD = "spec.json"
@@ -44,9 +49,18 @@ def check_parameters(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path
                      ) -> dict[str, tuple[str, tuple[str, ...]]]:
     """Check every spec parameter against the model description of its instance's FMU in
     every controller's system; returns name -> (instance, FMI variable names). SpecError
-    (one line) on an unknown instance or variable, a non-parameter, a type or range clash."""
+    (one line) on an unknown instance or variable, a non-parameter, a type clash, or a
+    distribution that falls outside a declared range with a probability above
+    :data:`~cosim.campaign.spec.OUTSIDE_PROBABILITY_MAX`."""
+    return _checked(spec, loop, fmu_dir)[0]
+
+
+def _checked(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path):
+    """(:func:`check_parameters`'s targets, the limits of :func:`~cosim.campaign.spec.
+    outside_range` per controller: name -> [(FMU.variable, min, max), ...])."""
     descriptions: dict[str, dict] = {}
     targets: dict[str, tuple[str, tuple[str, ...]]] = {}
+    limits: dict[str, dict[str, list[tuple[str, float, float]]]] = {}
     for controller, system in loop.systems.items():
         names = [c.name for c in system.components]
         for p in spec.parameters:
@@ -69,7 +83,9 @@ def check_parameters(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path
                 raise SpecError(f"{spec.source}: parameter {p.name!r} names different "
                                 f"variables for different controllers: {targets[p.name]} "
                                 f"and {found}")
-    return targets
+            limits.setdefault(controller, {})[p.name] = [
+                (f"{Path(fmu).stem}.{v.name}", *declared_range(v)) for v in resolve(p, variables)]
+    return targets, limits
 
 
 def tasks(spec: CampaignSpec) -> list[Task]:
@@ -153,7 +169,7 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
     Everything that can be refused is checked before anything is written: the spec against
     the FMUs, ``out`` against ``resume``, the scheduler's address (SpecError, SchedulerError).
     """
-    targets = check_parameters(spec, loop, fmu_dir)
+    targets, limits = _checked(spec, loop, fmu_dir)
     out = Path(out)
     factors = [(p.name, p.dist == "integers") for p in spec.factors]
     store = Store(out, schema(factors, list(loop.metric_names)), list(spec.controllers))
@@ -163,22 +179,35 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
     todo = [t for t in everything if t.run_id not in done]
     tty = sys.stderr.isatty() if tty is None else tty
     start = time.perf_counter()
-    client, cluster = _client(workers, scheduler, local_directory) if todo else (None, None)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / SPEC_RECORD).write_text(json.dumps(fingerprint(spec), indent=1) + "\n")
-    progress = ProgressLog(out / LOG, len(todo), None if quiet else _stderr, log_every_s, tty)
+    client = cluster = own = None
     try:
+        if todo and scheduler is None and local_directory is None:
+            # the local workers' folders in a scratch folder of this process, removed after
+            # them (Dask's default, TMPDIR/dask-scratch-space, stays behind)
+            own = scratch.make_dir("softarm_dask_")
+            local_directory = str(own)
+        if todo:
+            client, cluster = _client(workers, scheduler, local_directory)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / SPEC_RECORD).write_text(json.dumps(fingerprint(spec), indent=1) + "\n")
+        progress = ProgressLog(out / LOG, len(todo), None if quiet else _stderr, log_every_s,
+                               tty)
         if todo:
             progress.line(f"campaign {spec.source}: {len(todo)} runs to do "
                           f"({len(everything) - len(todo)} already in {out})", always=True)
             _submit(client, todo, spec, loop, targets, fmu_blobs(loop, fmu_dir), store,
-                    progress, tty and not quiet)
+                    progress, tty and not quiet, limits)
     finally:
+        if interrupt.requested():  # closing interrupted workers: Dask's warnings say nothing
+            logging.getLogger("distributed").setLevel(logging.ERROR)
         if client is not None:
             client.close()
         if cluster is not None:
             cluster.close()
-        store.combine()  # also on an interrupt: every finished run in runs.parquet
+        if own is not None:
+            scratch.remove(own)
+        if out.is_dir():  # also on an interrupt: every finished run in runs.parquet
+            store.combine()
     return Outcome(store, len(todo), len(everything) - len(todo),
                    time.perf_counter() - start)
 
@@ -195,15 +224,30 @@ def _client(workers: int | None, scheduler: str | None, local_directory: str | N
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise SchedulerError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, dashboard_address=":0",
-                           local_directory=local_directory)
-    return Client(cluster), cluster
+    import dask
+
+    cluster = None
+    # the scheduler's workspace too (its lock files) where the workers' folders go
+    folder = {"temporary-directory": local_directory} if local_directory else {}
+    try:
+        # the workers never see a terminal's Ctrl-C (each printed a traceback): this process
+        # gets it and closes the cluster
+        with interrupt.sparing_children(), dask.config.set(folder):
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                   threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", local_directory=local_directory)
+        return Client(cluster), cluster
+    except BaseException:
+        if cluster is not None:
+            cluster.close()
+        raise
 
 
 def _submit(client, todo: list[Task], spec: CampaignSpec, loop: Loop, targets: dict,
-            blobs: dict[str, bytes], store: Store, progress: ProgressLog, tty: bool) -> None:
-    """Submit one task per run, store each row as its task finishes."""
+            blobs: dict[str, bytes], store: Store, progress: ProgressLog, tty: bool,
+            limits: dict | None = None) -> None:
+    """Submit one task per run, store each row as its task finishes; ``limits``: the
+    declared ranges per controller (a draw outside is a failed run, not simulated)."""
     from distributed import as_completed
 
     progress.line(f"dashboard: {client.dashboard_link}", always=True)
@@ -212,6 +256,7 @@ def _submit(client, todo: list[Task], spec: CampaignSpec, loop: Loop, targets: d
     tag = design_tag(spec)
     loop = by_model_name(loop)
     futures = [client.submit(run_on_worker, t, loop, targets, spec.fixed, shipment.name,
+                             (limits or {}).get(t.controller),
                              key=f"softarm-run-{tag}-{t.run_id}", pure=False)
                for t in todo]
     by_key = {f.key: t for f, t in zip(futures, todo)}
