@@ -31,6 +31,8 @@ N = 6
 STEPS = 400  # 0.4 s
 TAU = [f"tau[{i}]" for i in range(1, N + 1)]
 TIP = [f"tip[{i}]" for i in (1, 2, 3)]
+pytestmark = pytest.mark.slow  # a family's build and 24 runs of 0.4 s
+
 BOUND = 1e-6  # m
 LARGE = 5e-6  # m: the fast, large sinusoid (module doc)
 

@@ -61,6 +61,7 @@ def relative(a, b) -> float:
     return float(np.abs(np.asarray(a) - b).max() / np.abs(b).max())
 
 
+@pytest.mark.slow  # the reference's finite differences: seconds per state
 @pytest.mark.parametrize("name", list(ARMS))
 def test_terms_match_the_independent_derivation(module, name):
     arm = ARMS[name]
@@ -124,6 +125,7 @@ def test_mdot_minus_2c_is_skew_symmetric(module, n):
     assert np.abs(C @ qd - dyn.coriolis_force(q, qd)).max() <= 1e-12 * np.abs(C @ qd).max()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [2, 3])
 def test_energy_is_conserved_without_damping_hysteresis_and_forces(n):
     """D = 0, H = 0, tau = 0 from a bent, moving start: T + U + q^T K q / 2 stays at its
