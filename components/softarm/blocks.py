@@ -16,7 +16,7 @@ from .fastpath import Plan
 from .fmi import BlockSlave, all_finite
 from .integrator import DEFAULT_ATOL, DEFAULT_RTOL, METHOD_ROS34PW2, METHODS
 from .parameters import ArmParameters
-from .sections import SectionedArm
+from .sections import SectionedArm, outside_model
 
 DEFAULTS = ArmParameters()
 
@@ -214,11 +214,25 @@ class ControllerBlock(BlockSlave):
         return self.h if self.uses_hysteresis_input else None
 
     def compute_outputs(self):
-        self.tau[:] = self.controller.force(self.reference(), self.q, self.qd,
-                                            self.hysteresis_input())
+        try:
+            self.tau[:] = self.controller.force(self.reference(), self.q, self.qd,
+                                                self.hysteresis_input())
+        except ValueError as exc:
+            raise self._named(exc) from None
 
     def step(self, t, h):
-        self.controller.advance(self.reference(), self.q, self.qd, h, self.hysteresis_input())
+        try:
+            self.controller.advance(self.reference(), self.q, self.qd, h,
+                                    self.hysteresis_input())
+        except ValueError as exc:
+            raise self._named(exc) from None
+
+    def _named(self, exc: ValueError) -> ValueError:
+        """``exc`` naming the input q when q is outside the n-section model (the chain's
+        refusal names the section only: "section 2: arc length L = -0.05 m must be > 0")."""
+        arm = getattr(self.controller.model, "arm", None)
+        why = outside_model(arm, self.q, strict=True) if isinstance(arm, SectionedArm) else ""
+        return ValueError(f"q = {self.q.tolist()}: {why}") if why else exc
 
     def internal_state(self):
         return {"controller": self.controller.state()}
