@@ -6,7 +6,8 @@
     softarm run SYSTEM.ssp [--ordering feedthrough|jacobi] [--step H] [--stop T] [--out DIR]
     softarm study N|all [--out DIR] [--step H] [--controllers a,b] [--seed S] [--seeds K]
                         [--quiet]
-    softarm export-ssp --study N --controller C --out FILE.ssp [--embed-parameters]
+    softarm export-ssp --study N --controller C --out FILE.ssp [--sections N]
+                       [--embed-parameters]
     softarm export-fmu --study N --controller C --out FILE.fmu
     softarm openloop [--out DIR]
     softarm bench [--json]
@@ -123,7 +124,8 @@ def _study_loop(args):
     from cosim.studies import scenarios
 
     system = scenarios.system(args.study, args.controller, step=args.step, seed=args.seed,
-                              sigma_toward_initial=args.sigma_toward_initial or None)
+                              sigma_toward_initial=args.sigma_toward_initial or None,
+                              sections=getattr(args, "sections", 1))
     out = check_file(args.out)
     fmu_dir = fmudir.fmu_folder(args.fmus, fmudir.models(system), quiet=args.quiet)
     for line in scenarios.unconnected_inputs(system):
@@ -232,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("export-ssp", help="write the SSP system file of a study's loop")
     _loop_arguments(p)
+    cliargs.add_sections(p)
     p.add_argument("--out", required=True, help="FILE.ssp")
     p.add_argument("--embed-parameters", action="store_true",
                    help="also build the parameter values into the FMUs' start values, for "

@@ -154,6 +154,8 @@ EXPORT_CASES = [
     (["--step", "0"], _arg("export-ssp", "--step", "'0' must be > 0")),
     (["--step", "inf"], _arg("export-ssp", "--step", "'inf' must be a finite number")),
     (["--study", "0"], _arg("export-ssp", "--study", "'0' must be >= 1")),
+    (["--sections", "0"], _arg("export-ssp", "--sections", "'0' must be >= 1")),
+    (["--sections", "2.5"], _arg("export-ssp", "--sections", "'2.5' is not an integer")),
     (["--study", "9"], "error: study 9 does not exist: choose one of [1, 2, 3, 4]"),
     (["--controller", "pid"], "error: study 4 has no controller 'pid': choose one of pdfl_hc, "
      "pdfl, passivity, adaptive, adaptive_sigma"),
