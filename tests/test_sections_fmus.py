@@ -427,19 +427,21 @@ def test_a_negative_mass_of_section_2_is_refused_naming_it(family, sections, blo
     assert lines == ["fmi2ExitInitializationMode: invalid parameters: m[2] = -1.0 must be > 0"]
 
 
+@pytest.mark.parametrize("section2", [[-0.2, -0.2, -0.2], [-0.15, -0.15, -0.15]],
+                         ids=["crushed", "zero-length"])
 @pytest.mark.parametrize("sections", SECTIONS)
 def test_a_start_whose_section_2_has_no_length_is_refused_naming_q0_and_the_section(
-        family, sections):
+        family, sections, section2):
     arm = SectionedArm.uniform(sections)
     q0 = arm.initial_q()
-    q0[3:6] = -0.2
-    L = 0.15 + (-0.2 + -0.2 + -0.2) / 3.0  # section 2's arc length, MODEL.md
+    q0[3:6] = section2
+    L = 0.15 + (section2[0] + section2[1] + section2[2]) / 3.0  # section 2's, MODEL.md
+    assert L <= 0
     lines = _refusal(_fmu(family(sections), "SoftArmPlant", sections),
                      {f"q0[{i}]": v for i, v in enumerate(q0.tolist(), start=1)},
                      f"q0_{sections}")
     assert lines == [f"fmi2ExitInitializationMode: invalid parameters: q0 = {q0.tolist()}: "
                      f"section 2: arc length L = {L} m must be > 0"]
-    assert L < 0
 
 
 @pytest.mark.parametrize("sections", SECTIONS)
@@ -469,3 +471,35 @@ def test_a_controller_input_outside_the_model_is_refused_naming_q(fmus_2s, block
                   f"length L = {L} m must be > 0 (") + r"blocks\.py:\d+ in compute_outputs\)",
         lines[0]), lines[0]
     inst.close()
+
+
+def _xml_bounds(v) -> tuple:
+    """(min, max) of a model variable as numbers (None when absent)."""
+    cast = int if v.type == "Integer" else float
+    return tuple(None if x is None else cast(x) for x in (v.min, v.max))
+
+
+def test_every_bounded_parameter_of_the_last_section_is_refused_outside_its_range(fmus_2s):
+    """As test_metadata for the one-section FMUs, on the 2-section family: the last element
+    of every bounded parameter (K[6], m[2], ...) and every bounded scalar, just outside each
+    side of its min/max, is refused at exitInitializationMode with the bound's message."""
+    from test_metadata import _bound, _outside
+
+    checked = 0
+    for block in BLOCKS:
+        md = read_model_description(str(_fmu(fmus_2s, block, 2)))
+        last: dict[str, object] = {}
+        for v in md.modelVariables:
+            if v.causality == "parameter" and _bound(v.name) is not None:
+                last[_split(v.name)[0]] = v  # the last element of each vector
+        for v in last.values():
+            bound = _bound(v.name)
+            assert _xml_bounds(v) == (bound.min, bound.max), v.name
+            for value in _outside(bound, v.type == "Integer"):
+                lines = _refusal(_fmu(fmus_2s, block, 2), {v.name: value},
+                                 f"bound_{block}_{v.name}_{value}")
+                assert lines == ["fmi2ExitInitializationMode: invalid parameters: "
+                                 f"{bound.message(v.name, value)}"], (block, v.name, lines)
+                checked += 1
+    print(f"{checked} refusals")
+    assert checked >= 60
