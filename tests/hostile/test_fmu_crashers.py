@@ -227,8 +227,9 @@ PAYLOAD_CASES = [
                                                      "FMU's is a int"),
     ("Gain", _set_at(["variables", "own_method"], 1.0),
      "state.variables has keys ['h_max', 'hold', 'integral', 'integral0', 'k', 'noise', "
-     "'own_method', 'seed', 'u', 'u_max', 'y'], this FMU's has ['h_max', 'hold', 'integral', "
-     "'integral0', 'k', 'noise', 'seed', 'u', 'u_max', 'y'] (unknown ['own_method'])"),
+     "'own_method', 'sections', 'seed', 'u', 'u_max', 'y'], this FMU's has ['h_max', 'hold', "
+     "'integral', 'integral0', 'k', 'noise', 'sections', 'seed', 'u', 'u_max', 'y'] (unknown "
+     "['own_method'])"),
     ("Gain", _delete(["internal", "rng"]),
      "state.internal has keys [], this FMU's has ['rng'] (missing ['rng'])"),
     ("AdaptivePassivityController", _set_at(["internal", "controller"],
