@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from cosim.runtime.build import build_all
 from cosim.studies import pictures
 from cosim.studies.figures import effort_figure
 from cosim.studies.paper import read_metrics, run_study, trace_columns
@@ -27,10 +26,9 @@ TOL = 1e-12  # m
 
 
 @pytest.fixture(scope="module")
-def two_sections(tmp_path_factory):
+def two_sections(fmus_2s, tmp_path_factory):
     """Study 1 of a 2-section arm, kinematic and PD+FL, 0.5 s."""
-    fmus = tmp_path_factory.mktemp("fmus_2s")
-    build_all(fmus, sections=2, verbose=False)
+    fmus = fmus_2s
     out = tmp_path_factory.mktemp("study_2s")
     run_study(1, out, controllers=["kinematic", "pdfl"], fmu_dir=fmus, stop=STOP, jobs=1,
               verbose=False, sections=2)

@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 from fmi_testing import Slave
 
-from cosim.runtime.build import build_all
 from softarm import kernels
 from softarm.integrator import DEFAULT_ATOL, DEFAULT_RTOL
 from softarm.plant import SectionedArmModel
@@ -49,9 +48,8 @@ PROFILES = {
 
 
 @pytest.fixture(scope="module")
-def plant_fmu(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmus_2s")
-    return build_all(out, names=["SoftArmPlant"], sections=2, verbose=False)[0]
+def plant_fmu(fmus_2s):
+    return fmus_2s / "SoftArmPlant_2s.fmu"
 
 
 def fmu_tips(fmu, profile, params) -> np.ndarray:

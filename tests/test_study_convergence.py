@@ -37,14 +37,10 @@ def test_the_old_fixed_step_was_not_converged(cells):
 
 
 @pytest.fixture(scope="module")
-def two_section_cells(tmp_path_factory):
+def two_section_cells(fmus_2s):
     """The same check on an arm of two sections (issue #19: the 10 s table at the defaults
     moved no steady RMS by more than 0.30 %)."""
-    from cosim.runtime.build import build_all
-
-    fmus = tmp_path_factory.mktemp("fmus_2s")
-    build_all(fmus, sections=2, verbose=False)
-    results = convergence.run(str(fmus), [1, 2, 3, 4], STOP, ["default", "tight"], workers=2,
+    results = convergence.run(str(fmus_2s), [1, 2, 3, 4], STOP, ["default", "tight"], workers=2,
                               sections=2)
     return {(r.study, r.controller, r.setting): r.rms_steady_m for r in results}
 
