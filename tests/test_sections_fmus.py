@@ -347,8 +347,8 @@ def test_fmu_states_of_the_two_section_blocks_restore_bit_identical_continuation
 
 
 def test_a_state_of_another_section_count_is_refused(built_fmus, fmus_2s, fmus_3s):
-    """A 3-section plant's serialized state set into a 2-section plant (and a 1-section
-    plant's): refused naming both models, nothing changed."""
+    """A 3-section plant's serialized state given to a 2-section plant (and a 1-section
+    plant): refused when deserialized, naming both models; nothing changed."""
     three = Slave(fmus_3s / "SoftArmPlant_3s.fmu", "state_3s")
     three.fmu.exitInitializationMode()
     data = bytes(three.fmu.serializeFMUstate(three.fmu.getFMUstate()))
@@ -356,10 +356,10 @@ def test_a_state_of_another_section_count_is_refused(built_fmus, fmus_2s, fmus_3
         inst = Slave(folder / f"{model}.fmu", f"state_into_{model}")
         inst.fmu.exitInitializationMode()
         before = inst.get(_outputs(inst))
-        assert status_of(inst.fmu.setFMUstate, inst.fmu.deSerializeFMUstate(data)) == ERROR
+        assert status_of(inst.fmu.deSerializeFMUstate, data) == ERROR
         assert inst.log_text(ERROR).splitlines()[-1] == (
-            "fmi2SetFMUstate: state refused, nothing changed: it is a state of the model "
-            f"'SoftArmPlant_3s', this FMU is '{model}'")
+            "fmi2DeSerializeFMUstate: state refused, no FMU state made: it is a state of the "
+            f"model 'SoftArmPlant_3s', this FMU is '{model}'")
         assert np.array_equal(inst.get(_outputs(inst)), before)
         inst.close()
     three.close()
