@@ -219,7 +219,8 @@ STABILITY_CASES = [
     (["--controller", "pid"], "error: study 1 has no controller 'pid': choose one of "
      "kinematic, pdfl, passivity"),
     (["--h-star", "1,a,3"], "error: --h-star '1,a,3': 'a' is not a number"),
-    (["--h-star", "1,2"], "error: --h-star '1,2': give path, zero or 3 forces h1,h2,... (one per actuator)"),
+    (["--h-star", "1,2"],
+     "error: --h-star '1,2': give path, zero or 3 forces h1,h2,... (one per actuator)"),
     (["--hysteresis", "up"], _arg("stability", "--hysteresis", "invalid choice: 'up' (choose "
                                   "from 'loading', 'unloading', 'frozen')")),
 ]
