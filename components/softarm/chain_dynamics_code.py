@@ -304,15 +304,11 @@ def _chain_setup(q, cc, series, w):
         ro, so = k * SEC_WIDTH, shape_offset(n, k)
         if not _section_arc(k, q, cc, w, ro):
             return False
-        S = w[ro + SS_]
-        if n == 1:  # the one-section terms only
-            _series_rows(S, series, 0, 16, w, so)
-        elif k < n - 1:
-            _series_rows(S, series, 0, 16 if k == 0 else 24, w, so)
-            _series_rows(S, series, 24, 8, w, so)
+        # every row (the vectorized loop does all 32 as fast as the 16 to 24 a section
+        # needs: the top one no tip, the base one no coupling, n = 1 neither)
+        _series_rows(w[ro + SS_], series, w, so)
+        if k < n - 1:
             _section_tip(w, ro, so)
-        else:
-            _series_rows(S, series, 0, 24, w, so)
     return True
 
 

@@ -68,8 +68,13 @@ H_C1, H_C1P = 14, 15
 H_S2, H_CHI, H_NU3, H_S2P, H_CHIP, H_NU3P, H_C1PP, H_U0PP = 16, 17, 18, 19, 20, 21, 22, 23
 H_SINC1, H_COSC2, H_SINC3, H_SINC1P, H_COSC2P, H_SINC3P, H_SINC1PP, H_COSC2PP = (
     24, 25, 26, 27, 28, 29, 30, 31)
-SHAPE_ROWS = 32  # the 33rd row of the series bounds each column (_series_rows)
-ROW_BLOCK = 8  # rows evaluated together (independent Horner chains)
+SHAPE_ROWS = 32
+# The series (softarm.sections.chain_series) is stored by powers of S: series[k, i] is the
+# coefficient of S**k in row i, and series[k, SHAPE_ROWS] the largest magnitude of those
+# (the truncation bound). SERIES_TERMS powers; evaluated with the fewest of SERIES_COUNTS
+# whose tail is negligible at S (_series_rows).
+SERIES_TERMS = 26
+SERIES_COUNTS = (12, 18, SERIES_TERMS)
 
 
 @_jit(inline=True)
@@ -86,34 +91,41 @@ def shape_offset(n, k):
 
 # --------------------------------------------------------------------------- series
 @_jit(inline=True)
-def _series_rows(S, series, first, count, out, o):
-    """Rows first .. first+count-1 (a multiple of ROW_BLOCK) of the chain's series at S
-    into out[o + first:o + first + count], by Horner's rule, eight independent chains at a
-    time. The terms from the first k where the bound row times S**k is below 1e-20 and
-    falls at least twofold per term are left out (as kernel_code._shape)."""
-    terms = series.shape[1]
-    n = terms
-    power = 1.0
-    for k in range(terms - 1):
-        if series[SHAPE_ROWS, k] * power < 1e-20 and \
-                S * series[SHAPE_ROWS, k + 1] < 0.5 * series[SHAPE_ROWS, k]:
-            n = k
-            break
-        power *= S
-    for i in range(first, first + count, ROW_BLOCK):
-        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
-        for k in range(n - 1, -1, -1):
-            a0 = a0 * S + series[i, k]
-            a1 = a1 * S + series[i + 1, k]
-            a2 = a2 * S + series[i + 2, k]
-            a3 = a3 * S + series[i + 3, k]
-            a4 = a4 * S + series[i + 4, k]
-            a5 = a5 * S + series[i + 5, k]
-            a6 = a6 * S + series[i + 6, k]
-            a7 = a7 * S + series[i + 7, k]
-        j = o + i
-        out[j], out[j + 1], out[j + 2], out[j + 3] = a0, a1, a2, a3
-        out[j + 4], out[j + 5], out[j + 6], out[j + 7] = a4, a5, a6, a7
+def _tail_negligible(series, k, Sk, S):
+    """Whether the series' terms from S**k on (Sk = S**k) may be left out: the bound of
+    term k times S**k is below 1e-20 and the bounds fall at least twofold per term from
+    there (kernel_code._shape's rule: their sum is below 2e-20, the smallest value at S = 0
+    is 3e-4). Terms the rule would drop before k stay in: they are below rounding."""
+    bound = series[k, SHAPE_ROWS]
+    return bound * Sk < 1e-20 and S * series[k + 1, SHAPE_ROWS] < 0.5 * bound
+
+
+@_jit(inline=True)
+def _horner_rows(S, series, terms, out, o):
+    """The SHAPE_ROWS rows of the series at S from its first ``terms`` powers, by Horner's
+    rule, into out[o:o + SHAPE_ROWS]. ``terms`` is a constant at each call: the loop over
+    the powers unrolls, and the one over the rows (contiguous in the series' layout) is a
+    loop of independent Horner chains that LLVM vectorizes."""
+    for i in range(SHAPE_ROWS):
+        a = series[terms - 1, i]
+        for k in range(terms - 2, -1, -1):
+            a = a * S + series[k, i]
+        out[o + i] = a
+
+
+@_jit(inline=True)
+def _series_rows(S, series, out, o):
+    """Every row of the series at S into out[o:o + SHAPE_ROWS] (the fewest of SERIES_COUNTS
+    terms whose tail is negligible: 12 up to S of about 1, the studies' bending)."""
+    S2 = S * S
+    S4 = S2 * S2
+    S12 = S4 * S4 * S4
+    if _tail_negligible(series, 12, S12, S):
+        _horner_rows(S, series, 12, out, o)
+    elif _tail_negligible(series, 18, S12 * S4 * S2, S):
+        _horner_rows(S, series, 18, out, o)
+    else:
+        _horner_rows(S, series, SERIES_TERMS, out, o)
 
 
 # --------------------------------------------------------------------------- 3-vectors

@@ -296,8 +296,9 @@ def tableau() -> np.ndarray:
                      *_M, *_E, GAMMA, float(MAX_TRIES_PER_CALL)], dtype=float)
 
 
-#: the shape series' columns (terms), the one section's and the chain's alike: the step
-#: path's callbacks take a series field as rows of this many (step_path_code.SERIES_COLUMNS)
+#: the shape series' terms, the one section's and the chain's alike: the step path's
+#: callbacks take a series field as rows of this many, or for the chain (26 x 33,
+#: sections.chain_series) as this many rows (step_path_code.SERIES_COLUMNS)
 SERIES_COLUMNS = 26
 
 

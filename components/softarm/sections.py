@@ -140,8 +140,10 @@ def chain_constants(arm: SectionedArm) -> np.ndarray:
 
 @functools.cache
 def chain_series() -> np.ndarray:
-    """The chain kernels' series matrix (33 x 26, read-only): the rows of
-    chain_kinematics_code's H_* layout as polynomials in S, then the bound row."""
+    """The chain kernels' series matrix (26 x 33, read-only), by powers of S: entry [k, i]
+    is the coefficient of S**k in row i of chain_kinematics_code's H_* layout (32 rows),
+    entry [k, 32] the largest magnitude of those (the truncation bound). Stored this way
+    the rows' Horner chains at one power are contiguous: the kernels vectorize over them."""
     from .dynamics import _shape_series
 
     terms = _SERIES_KEPT
@@ -155,7 +157,7 @@ def chain_series() -> np.ndarray:
     for name, order in TIP_KERNELS:
         rows.append(_derivative(smooth.taylor_coefficients(name, terms + 2), order)[:terms])
     matrix = np.array(rows)
-    matrix = np.vstack([matrix, np.abs(matrix).max(axis=0)])
+    matrix = np.ascontiguousarray(np.vstack([matrix, np.abs(matrix).max(axis=0)]).T)
     matrix.flags.writeable = False
     return matrix
 

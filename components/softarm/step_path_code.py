@@ -28,6 +28,7 @@ PASSIVITY_FIELDS = ("q_d", "qd_d", "qdd_d", "q", "qd", "tau", "theta_hat", "thet
                     "bounds", "c", "series", "adapt", "leak")
 KINEMATIC_FIELDS = ("q_d", "q", "tau", "gains", "bounds")
 SERIES_COLUMNS = 26  # the shape series' terms, one section's or the chain's (kernels.series)
+SERIES_ROWS = 15  # the one section's series: 15 rows of SERIES_COLUMNS terms
 ATANC_ROWS = 3
 
 
@@ -45,10 +46,13 @@ def _f(a, k):
 
 @_jit(inline=True)
 def _series_field(a, k):
-    """Field k as a shape series: the one-section's (15 rows) or the chain's (33)."""
+    """Field k as a shape series: the one section's (15 rows of 26 terms) or the chain's
+    (26 terms of 33 values, sections.chain_series)."""
     o = int(a[4 + 2 * k])
     n = int(a[5 + 2 * k])
-    return a[o:o + n].reshape((n // SERIES_COLUMNS, SERIES_COLUMNS))
+    if n == SERIES_ROWS * SERIES_COLUMNS:
+        return a[o:o + n].reshape((SERIES_ROWS, SERIES_COLUMNS))
+    return a[o:o + n].reshape((SERIES_COLUMNS, n // SERIES_COLUMNS))
 
 
 @_jit(inline=True)
