@@ -280,12 +280,19 @@ def _add_child_wrench(w, ro, co):
     F0, F1, F2 = w[co + SF_], w[co + SF_ + 1], w[co + SF_ + 2]
     F3, F4, F5 = w[co + SF_ + 3], w[co + SF_ + 4], w[co + SF_ + 5]
     T = ro + SST_
-    for c in range(3):
-        w[ro + SQ_ + c] += w[T + c] * F0 + w[T + 3 + c] * F1 + w[T + 6 + c] * F2 + \
-            w[T + 9 + c] * F3 + w[T + 12 + c] * F4 + w[T + 15 + c] * F5
-    f0, f1, f2 = _rot(w, ro + SR_, F0, F1, F2)
-    m0, m1, m2 = _rot(w, ro + SR_, F3, F4, F5)
+    q0 = w[T] * F0 + w[T + 3] * F1 + w[T + 6] * F2 + w[T + 9] * F3 + w[T + 12] * F4 + \
+        w[T + 15] * F5
+    q1 = w[T + 1] * F0 + w[T + 4] * F1 + w[T + 7] * F2 + w[T + 10] * F3 + w[T + 13] * F4 + \
+        w[T + 16] * F5
+    q2 = w[T + 2] * F0 + w[T + 5] * F1 + w[T + 8] * F2 + w[T + 11] * F3 + w[T + 14] * F4 + \
+        w[T + 17] * F5
+    R = _load9(w, ro + SR_)
+    f0, f1, f2 = _mat(R, F0, F1, F2)
+    m0, m1, m2 = _mat(R, F3, F4, F5)
     x0, x1, x2 = _cross(w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2], f0, f1, f2)
+    w[ro + SQ_] += q0
+    w[ro + SQ_ + 1] += q1
+    w[ro + SQ_ + 2] += q2
     w[ro + SF_] += f0
     w[ro + SF_ + 1] += f1
     w[ro + SF_ + 2] += f2

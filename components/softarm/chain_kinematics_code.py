@@ -33,7 +33,10 @@ g = -9.81 is the z component of gravity), as in recursive Newton-Euler.
 Layout. Everything per evaluation lives in one flat work array (no views: numba pays for
 each): per section a row of SEC_WIDTH values at ``k * SEC_WIDTH`` (offsets S*_ below), then
 per section its shape values (SHAPE_ROWS, offsets H_*) at ``shape_offset(n, k)``, then the
-dynamics' matrices (chain_dynamics_code).
+dynamics' matrices (chain_dynamics_code). The hot functions read a row's values into locals
+once and write their results once: between a store into the work array and a later load
+LLVM must assume they may alias, so values kept in registers are what makes the arithmetic
+fast.
 """
 
 import math
@@ -135,19 +138,31 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 @_jit(inline=True)
-def _rot_t(R, o, x0, x1, x2):
-    """R^T x for the row-major 3 x 3 matrix at R[o:o+9]."""
-    return (R[o] * x0 + R[o + 3] * x1 + R[o + 6] * x2,
-            R[o + 1] * x0 + R[o + 4] * x1 + R[o + 7] * x2,
-            R[o + 2] * x0 + R[o + 5] * x1 + R[o + 8] * x2)
-
-
-@_jit(inline=True)
 def _rot(R, o, x0, x1, x2):
     """R x for the row-major 3 x 3 matrix at R[o:o+9]."""
     return (R[o] * x0 + R[o + 1] * x1 + R[o + 2] * x2,
             R[o + 3] * x0 + R[o + 4] * x1 + R[o + 5] * x2,
             R[o + 6] * x0 + R[o + 7] * x1 + R[o + 8] * x2)
+
+
+@_jit(inline=True)
+def _load9(w, o):
+    """The nine values at w[o:o+9] (a row-major 3 x 3 matrix) as a tuple of locals."""
+    return w[o], w[o + 1], w[o + 2], w[o + 3], w[o + 4], w[o + 5], w[o + 6], w[o + 7], w[o + 8]
+
+
+@_jit(inline=True)
+def _mat_t(R, x0, x1, x2):
+    """R^T x for the row-major 3 x 3 matrix R (a tuple of nine)."""
+    return (R[0] * x0 + R[3] * x1 + R[6] * x2, R[1] * x0 + R[4] * x1 + R[7] * x2,
+            R[2] * x0 + R[5] * x1 + R[8] * x2)
+
+
+@_jit(inline=True)
+def _mat(R, x0, x1, x2):
+    """R x for the row-major 3 x 3 matrix R (a tuple of nine)."""
+    return (R[0] * x0 + R[1] * x1 + R[2] * x2, R[3] * x0 + R[4] * x1 + R[5] * x2,
+            R[6] * x0 + R[7] * x1 + R[8] * x2)
 
 
 # --------------------------------------------------------------------------- arc points
@@ -175,13 +190,11 @@ def _arc_point_curvature(L, u, w, Ld, ud, wd, f, f1, f2, g, g1, g2):
 
 
 @_jit(inline=True)
-def _arc_point_jacobian(L, u, w, f, f1, g, g1, out, o):
-    """dX/ds into out[o:o+9] (row-major: rows x y z, columns L u w)."""
-    out[o], out[o + 3], out[o + 6] = f * u, f * w, g
-    out[o + 1] = L * (f + 2.0 * f1 * u * u)
-    out[o + 2] = out[o + 4] = 2.0 * L * f1 * u * w
-    out[o + 5] = L * (f + 2.0 * f1 * w * w)
-    out[o + 7], out[o + 8] = 2.0 * L * g1 * u, 2.0 * L * g1 * w
+def _arc_point_jacobian(L, u, w, f, f1, g, g1):
+    """dX/ds (row-major: rows x y z, columns L u w) as a tuple of nine."""
+    uw = 2.0 * L * f1 * u * w
+    return (f * u, L * (f + 2.0 * f1 * u * u), uw, f * w, uw, L * (f + 2.0 * f1 * w * w),
+            g, 2.0 * L * g1 * u, 2.0 * L * g1 * w)
 
 
 # --------------------------------------------------------------------------- sections
@@ -216,27 +229,31 @@ def _section_tip(w, ro, so):
     tip kernels' shape values at w[so:]."""
     L, u, v, S = w[ro + SL_], w[ro + SU_], w[ro + SW_], w[ro + SS_]
     s1, c2, s3 = w[so + H_SINC1], w[so + H_COSC2], w[so + H_SINC3]
-    R = ro + SR_
     # R = I + sinc1 [psi]x + cosc2 [psi]x^2, psi = (-w, u, 0) (kinematics.backbone at xi = 1)
-    w[R], w[R + 1], w[R + 2] = 1.0 - c2 * u * u, -c2 * u * v, s1 * u
-    w[R + 3], w[R + 4], w[R + 5] = -c2 * u * v, 1.0 - c2 * v * v, s1 * v
-    w[R + 6], w[R + 7], w[R + 8] = -s1 * u, -s1 * v, 1.0 - c2 * S
-    w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2] = L * c2 * u, L * c2 * v, L * s1
-    _arc_point_jacobian(L, u, v, c2, w[so + H_COSC2P], s1, w[so + H_SINC1P], w, ro + SJP_)
+    R = (1.0 - c2 * u * u, -c2 * u * v, s1 * u, -c2 * u * v, 1.0 - c2 * v * v, s1 * v,
+         -s1 * u, -s1 * v, 1.0 - c2 * S)
+    JP = _arc_point_jacobian(L, u, v, c2, w[so + H_COSC2P], s1, w[so + H_SINC1P])
     # tip angular velocity (base axes): w_h = sinc1 J bd + sinc3 (b . bd) J b,
     # w_z = cosc2 (b x bd), J the quarter turn (x, y) -> (-y, x)
-    J = ro + SJW_
-    w[J], w[J + 1] = -s3 * u * v, -s1 - s3 * v * v
-    w[J + 2], w[J + 3] = s1 + s3 * u * u, s3 * u * v
-    w[J + 4], w[J + 5] = -c2 * v, c2 * u
-    # St = [R^T JP; R^T Jw]
+    Jw = (-s3 * u * v, -s1 - s3 * v * v, s1 + s3 * u * u, s3 * u * v, -c2 * v, c2 * u)
+    o = ro + SR_
+    for i in range(9):
+        w[o + i] = R[i]
+    w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2] = L * c2 * u, L * c2 * v, L * s1
+    o = ro + SJP_
+    for i in range(9):
+        w[o + i] = JP[i]
+    o = ro + SJW_
+    for i in range(6):
+        w[o + i] = Jw[i]
+    # St = [R^T JP; R^T Jw] (Jw's L column is zero)
     T = ro + SST_
     for c in range(3):
-        a, b, d = _rot_t(w, R, w[ro + SJP_ + c], w[ro + SJP_ + 3 + c], w[ro + SJP_ + 6 + c])
+        a, b, d = _mat_t(R, JP[c], JP[3 + c], JP[6 + c])
         w[T + c], w[T + 3 + c], w[T + 6 + c] = a, b, d
     w[T + 9] = w[T + 12] = w[T + 15] = 0.0
     for c in range(2):
-        a, b, d = _rot_t(w, R, w[J + c], w[J + 2 + c], w[J + 4 + c])
+        a, b, d = _mat_t(R, Jw[c], Jw[2 + c], Jw[4 + c])
         w[T + 10 + c], w[T + 13 + c], w[T + 16 + c] = a, b, d
 
 
@@ -269,40 +286,41 @@ def _propagate(w, ro, no, sdd0, sdd1, sdd2):
     section's base and tip (row at w[ro:]) and its sddot (module doc)."""
     V0, V1, V2 = w[ro + SV_], w[ro + SV_ + 1], w[ro + SV_ + 2]
     W0, W1, W2 = w[ro + SOM_], w[ro + SOM_ + 1], w[ro + SOM_ + 2]
+    A0, A1, A2 = w[ro + SA_], w[ro + SA_ + 1], w[ro + SA_ + 2]
+    al0, al1, al2 = w[ro + SAL_], w[ro + SAL_ + 1], w[ro + SAL_ + 2]
     P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
     Ld, ud, wd = w[ro + SLD_], w[ro + SUD_], w[ro + SWD_]
-    R = ro + SR_
-    j = ro + SJP_
-    # JP sdot and Jw sdot (the tip's velocity and angular velocity relative to the base)
-    pv0 = w[j] * Ld + w[j + 1] * ud + w[j + 2] * wd
-    pv1 = w[j + 3] * Ld + w[j + 4] * ud + w[j + 5] * wd
-    pv2 = w[j + 6] * Ld + w[j + 7] * ud + w[j + 8] * wd
-    pa0 = w[j] * sdd0 + w[j + 1] * sdd1 + w[j + 2] * sdd2 + w[ro + SCP_]
-    pa1 = w[j + 3] * sdd0 + w[j + 4] * sdd1 + w[j + 5] * sdd2 + w[ro + SCP_ + 1]
-    pa2 = w[j + 6] * sdd0 + w[j + 7] * sdd1 + w[j + 8] * sdd2 + w[ro + SCP_ + 2]
+    R = _load9(w, ro + SR_)
+    JP = _load9(w, ro + SJP_)
     j = ro + SJW_
-    wv0 = w[j] * ud + w[j + 1] * wd
-    wv1 = w[j + 2] * ud + w[j + 3] * wd
-    wv2 = w[j + 4] * ud + w[j + 5] * wd
-    wa0 = w[j] * sdd1 + w[j + 1] * sdd2 + w[ro + SCW_]
-    wa1 = w[j + 2] * sdd1 + w[j + 3] * sdd2 + w[ro + SCW_ + 1]
-    wa2 = w[j + 4] * sdd1 + w[j + 5] * sdd2 + w[ro + SCW_ + 2]
+    Jw = (w[j], w[j + 1], w[j + 2], w[j + 3], w[j + 4], w[j + 5])
+    # JP sdot and Jw sdot (the tip's velocity and angular velocity relative to the base)
+    pv0 = JP[0] * Ld + JP[1] * ud + JP[2] * wd
+    pv1 = JP[3] * Ld + JP[4] * ud + JP[5] * wd
+    pv2 = JP[6] * Ld + JP[7] * ud + JP[8] * wd
+    pa0 = JP[0] * sdd0 + JP[1] * sdd1 + JP[2] * sdd2 + w[ro + SCP_]
+    pa1 = JP[3] * sdd0 + JP[4] * sdd1 + JP[5] * sdd2 + w[ro + SCP_ + 1]
+    pa2 = JP[6] * sdd0 + JP[7] * sdd1 + JP[8] * sdd2 + w[ro + SCP_ + 2]
+    wv0 = Jw[0] * ud + Jw[1] * wd
+    wv1 = Jw[2] * ud + Jw[3] * wd
+    wv2 = Jw[4] * ud + Jw[5] * wd
+    wa0 = Jw[0] * sdd1 + Jw[1] * sdd2 + w[ro + SCW_]
+    wa1 = Jw[2] * sdd1 + Jw[3] * sdd2 + w[ro + SCW_ + 1]
+    wa2 = Jw[4] * sdd1 + Jw[5] * sdd2 + w[ro + SCW_ + 2]
     x0, x1, x2 = _cross(W0, W1, W2, P0, P1, P2)
-    a, b, c = _rot_t(w, R, V0 + x0 + pv0, V1 + x1 + pv1, V2 + x2 + pv2)
-    w[no + SV_], w[no + SV_ + 1], w[no + SV_ + 2] = a, b, c
-    a, b, c = _rot_t(w, R, W0 + wv0, W1 + wv1, W2 + wv2)
-    w[no + SOM_], w[no + SOM_ + 1], w[no + SOM_ + 2] = a, b, c
-    al0, al1, al2 = w[ro + SAL_], w[ro + SAL_ + 1], w[ro + SAL_ + 2]
+    nV = _mat_t(R, V0 + x0 + pv0, V1 + x1 + pv1, V2 + x2 + pv2)
+    nW = _mat_t(R, W0 + wv0, W1 + wv1, W2 + wv2)
     y0, y1, y2 = _cross(al0, al1, al2, P0, P1, P2)
     z0, z1, z2 = _cross(W0, W1, W2, x0, x1, x2)  # W x (W x P)
     c0, c1, c2 = _cross(W0, W1, W2, pv0, pv1, pv2)
-    a, b, c = _rot_t(w, R, w[ro + SA_] + y0 + z0 + 2.0 * c0 + pa0,
-                     w[ro + SA_ + 1] + y1 + z1 + 2.0 * c1 + pa1,
-                     w[ro + SA_ + 2] + y2 + z2 + 2.0 * c2 + pa2)
-    w[no + SA_], w[no + SA_ + 1], w[no + SA_ + 2] = a, b, c
+    nA = _mat_t(R, A0 + y0 + z0 + 2.0 * c0 + pa0, A1 + y1 + z1 + 2.0 * c1 + pa1,
+                A2 + y2 + z2 + 2.0 * c2 + pa2)
     d0, d1, d2 = _cross(W0, W1, W2, wv0, wv1, wv2)
-    a, b, c = _rot_t(w, R, al0 + d0 + wa0, al1 + d1 + wa1, al2 + d2 + wa2)
-    w[no + SAL_], w[no + SAL_ + 1], w[no + SAL_ + 2] = a, b, c
+    nal = _mat_t(R, al0 + d0 + wa0, al1 + d1 + wa1, al2 + d2 + wa2)
+    w[no + SV_], w[no + SV_ + 1], w[no + SV_ + 2] = nV
+    w[no + SOM_], w[no + SOM_ + 1], w[no + SOM_ + 2] = nW
+    w[no + SA_], w[no + SA_ + 1], w[no + SA_ + 2] = nA
+    w[no + SAL_], w[no + SAL_ + 1], w[no + SAL_ + 2] = nal
 
 
 @_jit(inline=True)
