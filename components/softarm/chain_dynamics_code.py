@@ -58,7 +58,7 @@ import numpy as np
 @_jit(inline=True)
 def _matrix_offset(n):
     """Where M (arc coordinates, 3n x 3n row-major) starts in the work array; after it the
-    composite inertia (6 x 6), G and F (6 x 3 each) and a 6 x 6 scratch."""
+    6 x 3 wrenches that _chain_mass carries down the chain."""
     return n * (SEC_WIDTH + SHAPE_ROWS)
 
 
@@ -66,7 +66,7 @@ def _matrix_offset(n):
 def chain_work_size(n):
     """Length of the work array of the chain's dynamics."""
     N = 3 * n
-    return _matrix_offset(n) + N * N + 36 + 18 + 18 + 36
+    return _matrix_offset(n) + N * N + 18
 
 
 @_jit(inline=True)
@@ -349,30 +349,16 @@ def _chain_forces(cc, w, sdd, with_velocity, g):
 
 
 @_jit(inline=True)
-def _section_inertia(w, ro, so, m, ixx, IC):
-    """Adds the section's spatial inertia at its base at fixed shape (force and moment per
-    (A, alpha)), [[m I, -m [Pbar]x], [m [Pbar]x, Theta]], to the upper triangle of the
-    6 x 6 matrix at w[IC:]."""
+def _section_inertia(w, ro, so, m, ixx):
+    """The section's own inertia at its base at fixed shape (force and moment per (A,
+    alpha): [[m I, -[h]x], [[h]x, Theta]]): its first moment h = m Pbar and the upper
+    triangle (00, 01, 02, 11, 12, 22) of Theta (its mass is m)."""
     L, u, v, S = w[ro + SL_], w[ro + SU_], w[ro + SW_], w[ro + SS_]
     c1 = w[so + H_C1]
     p0, p1, p2 = L * c1 * u, L * c1 * v, L * w[so + H_U0]
     ta, tb, tc, td = _theta(L, S, m, ixx, w, so)[:4]
-    # upper triangle; the caller mirrors
-    w[IC + 0] += m
-    w[IC + 7] += m
-    w[IC + 14] += m
-    w[IC + 4] += m * p2  # row 0: (m, 0, 0, 0, m p2, -m p1)
-    w[IC + 5] += -m * p1
-    w[IC + 9] += -m * p2  # row 1: (0, m, 0, -m p2, 0, m p0)
-    w[IC + 11] += m * p0
-    w[IC + 15] += m * p1  # row 2: (0, 0, m, m p1, -m p0, 0)
-    w[IC + 16] += -m * p0
-    w[IC + 21] += ta + tb * u * u
-    w[IC + 22] += tb * u * v
-    w[IC + 23] += tc * u
-    w[IC + 28] += ta + tb * v * v
-    w[IC + 29] += tc * v
-    w[IC + 35] += td
+    return (m * p0, m * p1, m * p2, ta + tb * u * u, tb * u * v, tc * u, ta + tb * v * v,
+            tc * v, td)
 
 
 @_jit(inline=True)
@@ -395,131 +381,165 @@ def _section_coupling(w, ro, so, m, ixx, F):
 
 
 @_jit(inline=True)
-def _wrench_to_base(w, ro, F, col):
-    """Column ``col`` of the wrenches at w[F:] (6 x 3 row-major, in the tip's axes, about
-    the tip) moved to the base: force R f, moment R n + P x R f."""
-    f0, f1, f2 = _rot(w, ro + SR_, w[F + col], w[F + 3 + col], w[F + 6 + col])
-    m0, m1, m2 = _rot(w, ro + SR_, w[F + 9 + col], w[F + 12 + col], w[F + 15 + col])
-    x0, x1, x2 = _cross(w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2], f0, f1, f2)
-    w[F + col], w[F + 3 + col], w[F + 6 + col] = f0, f1, f2
-    w[F + 9 + col], w[F + 12 + col], w[F + 15 + col] = m0 + x0, m1 + x1, m2 + x2
+def _wrenches_to_base(w, ro, F):
+    """The three wrenches at w[F:] (6 x 3 row-major, in the tip's axes, about the tip)
+    moved to the base, in place: force R f, moment R n + P x R f."""
+    R = _load9(w, ro + SR_)
+    P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
+    for col in range(3):
+        f0, f1, f2 = _mat(R, w[F + col], w[F + 3 + col], w[F + 6 + col])
+        m0, m1, m2 = _mat(R, w[F + 9 + col], w[F + 12 + col], w[F + 15 + col])
+        x0, x1, x2 = _cross(P0, P1, P2, f0, f1, f2)
+        w[F + col], w[F + 3 + col], w[F + 6 + col] = f0, f1, f2
+        w[F + 9 + col], w[F + 12 + col], w[F + 15 + col] = m0 + x0, m1 + x1, m2 + x2
 
 
 @_jit(inline=True)
-def _inertia_to_base(w, ro, IC, T):
-    """The composite inertia at w[IC:] (6 x 6 symmetric, at the tip, tip axes) seen at the
-    base, in place: X^T I X with X = [[R^T, -R^T [P]x], [0, R^T]] (the base's (A, alpha) to
-    the tip's at fixed shape). T: 36 values of scratch."""
-    R = ro + SR_
-    for a in range(2):  # the blocks R I_ab R^T, as R (I_ab R^T)
-        for b in range(a, 2):
-            for i in range(3):
-                for j in range(3):
-                    s = 0.0
-                    for p in range(3):
-                        s += w[IC + 6 * (3 * a + i) + 3 * b + p] * w[R + 3 * j + p]
-                    w[T + 6 * i + j] = s  # (I_ab R^T)[i, j]
-            for i in range(3):
-                for j in range(3):
-                    s = 0.0
-                    for p in range(3):
-                        s += w[R + 3 * i + p] * w[T + 6 * p + j]
-                    w[T + 18 + 6 * i + j] = s
-            for i in range(3):
-                for j in range(3):
-                    w[IC + 6 * (3 * a + i) + 3 * b + j] = w[T + 18 + 6 * i + j]
-    for i in range(3):  # the lower left block from the upper right
-        for j in range(3):
-            w[IC + 6 * (3 + i) + j] = w[IC + 6 * j + 3 + i]
-    # then Y^T I Y, Y = [[1, -[P]x], [0, 1]]: the reference point moved to the base
-    P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
-    for i in range(6):  # columns 3..5 -= (columns 0..2) [P]x
-        r = IC + 6 * i
-        a0, a1, a2 = w[r], w[r + 1], w[r + 2]
-        w[r + 3] -= a1 * P2 - a2 * P1
-        w[r + 4] -= a2 * P0 - a0 * P2
-        w[r + 5] -= a0 * P1 - a1 * P0
-    for j in range(6):  # rows 3..5 += [P]x (rows 0..2)
-        a0, a1, a2 = w[IC + j], w[IC + 6 + j], w[IC + 12 + j]
-        w[IC + 18 + j] += P1 * a2 - P2 * a1
-        w[IC + 24 + j] += P2 * a0 - P0 * a2
-        w[IC + 30 + j] += P0 * a1 - P1 * a0
+def _tip_power(w, ro, F, M, mo, N):
+    """St^T F (3 x 3) into M[mo:] (rows N apart): the virtual power of the three wrenches
+    at w[F:] (6 x 3, in the section's tip axes) through its tip Jacobians St (whose
+    moment rows have a zero L column)."""
+    T = ro + SST_
+    for col in range(3):
+        F0, F1, F2 = w[F + col], w[F + 3 + col], w[F + 6 + col]
+        F3, F4, F5 = w[F + 9 + col], w[F + 12 + col], w[F + 15 + col]
+        M[mo + col] = w[T] * F0 + w[T + 3] * F1 + w[T + 6] * F2
+        M[mo + N + col] = w[T + 1] * F0 + w[T + 4] * F1 + w[T + 7] * F2 + \
+            w[T + 10] * F3 + w[T + 13] * F4 + w[T + 16] * F5
+        M[mo + 2 * N + col] = w[T + 2] * F0 + w[T + 5] * F1 + w[T + 8] * F2 + \
+            w[T + 11] * F3 + w[T + 14] * F4 + w[T + 17] * F5
+
+
+@_jit(inline=True)
+def _body_to_base(R, P0, P1, P2, mc, h0, h1, h2, T00, T01, T02, T11, T12, T22):
+    """A rigid body's first moment h and rotational inertia T (upper triangle) about the
+    tip, in its axes, seen about the base origin in the base's axes (mass mc): the points
+    r' = P + R r give h' = g + mc P and T' = R T R^T + mc (|P|^2 I - P P^T)
+    + 2 (P . g) I - P g^T - g P^T, g = R h (the 6 x 6 X^T I X of the spatial inertia
+    [[mc I, -[h]x], [[h]x, T]], whose structure a rigid motion keeps)."""
+    g0, g1, g2 = _mat(R, h0, h1, h2)
+    # T R^T's columns are T times R's rows; R T R^T = R (T R^T), upper triangle
+    x00, x10, x20 = _theta_sym(T00, T01, T02, T11, T12, T22, R[0], R[1], R[2])
+    x01, x11, x21 = _theta_sym(T00, T01, T02, T11, T12, T22, R[3], R[4], R[5])
+    x02, x12, x22 = _theta_sym(T00, T01, T02, T11, T12, T22, R[6], R[7], R[8])
+    pp = P0 * P0 + P1 * P1 + P2 * P2
+    pg = 2.0 * (P0 * g0 + P1 * g1 + P2 * g2)
+    return (g0 + mc * P0, g1 + mc * P1, g2 + mc * P2,
+            R[0] * x00 + R[1] * x10 + R[2] * x20 + mc * (pp - P0 * P0) + pg - 2.0 * P0 * g0,
+            R[0] * x01 + R[1] * x11 + R[2] * x21 - mc * P0 * P1 - (P0 * g1 + g0 * P1),
+            R[0] * x02 + R[1] * x12 + R[2] * x22 - mc * P0 * P2 - (P0 * g2 + g0 * P2),
+            R[3] * x01 + R[4] * x11 + R[5] * x21 + mc * (pp - P1 * P1) + pg - 2.0 * P1 * g1,
+            R[3] * x02 + R[4] * x12 + R[5] * x22 - mc * P1 * P2 - (P1 * g2 + g1 * P2),
+            R[6] * x02 + R[7] * x12 + R[8] * x22 + mc * (pp - P2 * P2) + pg - 2.0 * P2 * g2)
+
+
+@_jit(inline=True)
+def _theta_sym(T00, T01, T02, T11, T12, T22, x0, x1, x2):
+    """T x for the symmetric 3 x 3 matrix T (upper triangle)."""
+    return (T00 * x0 + T01 * x1 + T02 * x2, T01 * x0 + T11 * x1 + T12 * x2,
+            T02 * x0 + T12 * x1 + T22 * x2)
 
 
 @_jit()
 def _chain_mass(cc, w):
-    """M in arc coordinates (3n x 3n) into w at _matrix_offset, by the composite-body
-    algorithm: from the top down, I is the inertia of the sections above the current base
-    (a rigid body while the shapes are held), M_kk = M_s,k + St_k^T I St_k, and the wrench
-    at section k's base per its sddot, U_k + X_k^T I St_k, carried down the chain gives the
-    blocks M_ik (i < k) through the tips' Jacobians St_i."""
+    """M in arc coordinates (3n x 3n) into w at _matrix_offset, its diagonal blocks whole
+    and the blocks above them (the rest is not written), by the composite-body algorithm:
+    from the top down, the sections above the current base are a rigid body while the
+    shapes are held, of mass mc, first moment h and rotational inertia T about the base
+    (its spatial inertia I = [[mc I, -[h]x], [[h]x, T]]; ten numbers, kept in locals);
+    M_kk = M_s,k + St_k^T I St_k, and the wrench at section k's base per its sddot,
+    U_k + X_k^T I St_k, carried down the chain gives the blocks M_ik (i < k) through the
+    tips' Jacobians St_i."""
     n = chain_sections(cc)
     N = 3 * n
     MS = _matrix_offset(n)
-    IC = MS + N * N
-    G = IC + 36
-    F = G + 18
-    T = F + 18
-    for i in range(36):
-        w[IC + i] = 0.0
+    F = MS + N * N
+    mc = h0 = h1 = h2 = 0.0
+    T00 = T01 = T02 = T11 = T12 = T22 = 0.0
     for k in range(n - 1, -1, -1):
         o = CH + NC * k
         m, ixx = cc[o + M_], cc[o + IXX_]
         ro, so = k * SEC_WIDTH, shape_offset(n, k)
         e, d, a, c_ = _section_local(w[ro + SL_], m, ixx, w, so)
         u, v = w[ro + SU_], w[ro + SW_]
-        j = 3 * k
-        r0 = MS + j * N + j
-        w[r0], w[r0 + 1], w[r0 + 2] = e, d * u, d * v
-        w[r0 + N + 1], w[r0 + N + 2] = a + c_ * u * u, c_ * u * v
-        w[r0 + 2 * N + 2] = a + c_ * v * v
+        m00, m01, m02 = e, d * u, d * v
+        m11, m12, m22 = a + c_ * u * u, c_ * u * v, a + c_ * v * v
         top = k == n - 1
-        St = ro + SST_
-        if not top:  # G = I St; M_kk += St^T G
-            for r in range(6):
-                for col in range(3):
-                    s = 0.0
-                    for p in range(6):
-                        s += w[IC + 6 * r + p] * w[St + 3 * p + col]
-                    w[G + 3 * r + col] = s
-            for i in range(3):
-                for col in range(i, 3):
-                    s = 0.0
-                    for p in range(6):
-                        s += w[St + 3 * p + i] * w[G + 3 * p + col]
-                    w[r0 + i * N + col] += s
+        if k > 0:  # the wrench at this section's base per its own sddot, U ...
+            _section_coupling(w, ro, so, m, ixx, F)
+        if not top:
+            # G = I St, column by column (St's columns (a, b): force and moment rows; b is
+            # zero in column L): force mc a + b x h, moment h x a + T b
+            t = ro + SST_
+            a00, a01, a02 = w[t], w[t + 1], w[t + 2]
+            a10, a11, a12 = w[t + 3], w[t + 4], w[t + 5]
+            a20, a21, a22 = w[t + 6], w[t + 7], w[t + 8]
+            b01, b02 = w[t + 10], w[t + 11]
+            b11, b12 = w[t + 13], w[t + 14]
+            b21, b22 = w[t + 16], w[t + 17]
+            gf00, gf10, gf20 = mc * a00, mc * a10, mc * a20
+            gm00, gm10, gm20 = _cross(h0, h1, h2, a00, a10, a20)
+            x0, x1, x2 = _cross(b01, b11, b21, h0, h1, h2)
+            gf01, gf11, gf21 = mc * a01 + x0, mc * a11 + x1, mc * a21 + x2
+            y0, y1, y2 = _cross(h0, h1, h2, a01, a11, a21)
+            z0, z1, z2 = _theta_sym(T00, T01, T02, T11, T12, T22, b01, b11, b21)
+            gm01, gm11, gm21 = y0 + z0, y1 + z1, y2 + z2
+            x0, x1, x2 = _cross(b02, b12, b22, h0, h1, h2)
+            gf02, gf12, gf22 = mc * a02 + x0, mc * a12 + x1, mc * a22 + x2
+            y0, y1, y2 = _cross(h0, h1, h2, a02, a12, a22)
+            z0, z1, z2 = _theta_sym(T00, T01, T02, T11, T12, T22, b02, b12, b22)
+            gm02, gm12, gm22 = y0 + z0, y1 + z1, y2 + z2
+            # M_kk += St^T G (upper triangle)
+            m00 += a00 * gf00 + a10 * gf10 + a20 * gf20
+            m01 += a00 * gf01 + a10 * gf11 + a20 * gf21
+            m02 += a00 * gf02 + a10 * gf12 + a20 * gf22
+            m11 += a01 * gf01 + a11 * gf11 + a21 * gf21 + b01 * gm01 + b11 * gm11 + b21 * gm21
+            m12 += a01 * gf02 + a11 * gf12 + a21 * gf22 + b01 * gm02 + b11 * gm12 + b21 * gm22
+            m22 += a02 * gf02 + a12 * gf12 + a22 * gf22 + b02 * gm02 + b12 * gm12 + b22 * gm22
+            if k > 0:  # ... + X^T G: the sections above move with this one's shape
+                R = _load9(w, ro + SR_)
+                P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
+                _add_to_base(w, F, 0, R, P0, P1, P2, gf00, gf10, gf20, gm00, gm10, gm20)
+                _add_to_base(w, F, 1, R, P0, P1, P2, gf01, gf11, gf21, gm01, gm11, gm21)
+                _add_to_base(w, F, 2, R, P0, P1, P2, gf02, gf12, gf22, gm02, gm12, gm22)
+        r0 = MS + 3 * k * N + 3 * k
+        w[r0], w[r0 + 1], w[r0 + 2] = m00, m01, m02
+        w[r0 + N], w[r0 + N + 1], w[r0 + N + 2] = m01, m11, m12
+        w[r0 + 2 * N], w[r0 + 2 * N + 1], w[r0 + 2 * N + 2] = m02, m12, m22
         if k == 0:
             break
-        # the wrench at this section's base per its sddot: U + X^T G
-        _section_coupling(w, ro, so, m, ixx, F)
-        if not top:
-            for col in range(3):
-                _wrench_to_base(w, ro, G, col)
-            for i in range(18):
-                w[F + i] += w[G + i]
         # down the chain: M_ik = St_i^T F, F = X_i^T F
         for i in range(k - 1, -1, -1):
             below = i * SEC_WIDTH
-            Sb = below + SST_
-            for a_ in range(3):
-                for col in range(3):
-                    s = 0.0
-                    for p in range(6):
-                        s += w[Sb + 3 * p + a_] * w[F + 3 * p + col]
-                    w[MS + (3 * i + a_) * N + j + col] = s
+            _tip_power(w, below, F, w, MS + 3 * i * N + 3 * k, N)
             if i > 0:
-                for col in range(3):
-                    _wrench_to_base(w, below, F, col)
+                _wrenches_to_base(w, below, F)
         # the composite inertia from this section up, at its base
         if not top:
-            _inertia_to_base(w, ro, IC, T)
-        _section_inertia(w, ro, so, m, ixx, IC)
-        for r in range(6):
-            for col in range(r):
-                w[IC + 6 * r + col] = w[IC + 6 * col + r]
-    for i in range(N):
-        for j in range(i):
-            w[MS + i * N + j] = w[MS + j * N + i]
+            R = _load9(w, ro + SR_)
+            h0, h1, h2, T00, T01, T02, T11, T12, T22 = _body_to_base(
+                R, w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2], mc, h0, h1, h2, T00, T01,
+                T02, T11, T12, T22)
+        s0, s1, s2, s00, s01, s02, s11, s12, s22 = _section_inertia(w, ro, so, m, ixx)
+        mc += m
+        h0, h1, h2 = h0 + s0, h1 + s1, h2 + s2
+        T00, T01, T02 = T00 + s00, T01 + s01, T02 + s02
+        T11, T12, T22 = T11 + s11, T12 + s12, T22 + s22
+
+
+@_jit(inline=True)
+def _add_to_base(w, F, col, R, P0, P1, P2, f0, f1, f2, n0, n1, n2):
+    """Adds the wrench (f, n) (tip axes, about the tip) moved to the base (R f,
+    R n + P x R f) to column ``col`` of the 6 x 3 wrenches at w[F:]."""
+    g0, g1, g2 = _mat(R, f0, f1, f2)
+    m0, m1, m2 = _mat(R, n0, n1, n2)
+    x0, x1, x2 = _cross(P0, P1, P2, g0, g1, g2)
+    w[F + col] += g0
+    w[F + 3 + col] += g1
+    w[F + 6 + col] += g2
+    w[F + 9 + col] += m0 + x0
+    w[F + 12 + col] += m1 + x1
+    w[F + 15 + col] += m2 + x2
 
 
 # ---------------------------------------------------------------- linear algebra
