@@ -302,45 +302,49 @@ def _add_child_wrench(w, ro, co):
 
 
 # ------------------------------------------------------------------------ the chain
-@_jit()
+@_jit(refcounted=False)
 def _chain_setup(q, cc, series, w):
     """Arc coordinates, shape values and tip poses of every section into w; False outside
     the model (a section's L <= 0, or its bending beyond the series' 4 rad)."""
     n = chain_sections(cc)
+    ok = True
     for k in range(n):
         ro, so = k * SEC_WIDTH, shape_offset(n, k)
         if not _section_arc(k, q, cc, w, ro):
-            return False
+            # no return inside a loop: numba would then count references to every array
+            # argument (atomic operations at each call)
+            ok = False
+            break
         # every row (the vectorized loop does all 32 as fast as the 16 to 24 a section
         # needs: the top one no tip, the base one no coupling, n = 1 neither)
         _series_rows(w[ro + SS_], series, w, so)
         if k < n - 1:
             _section_tip(w, ro, so)
-    return True
+    return ok
 
 
-@_jit()
-def _chain_rates(qd, cc, w):
-    """Every section's sdot from qd (3n) and its tip's velocity products."""
+@_jit(refcounted=False)
+def _chain_rates(qd, qo, cc, w):
+    """Every section's sdot from qd (3n, at qd[qo:]) and its tip's velocity products."""
     n = chain_sections(cc)
     for k in range(n):
-        _section_rates(k, qd, cc, w, k * SEC_WIDTH, shape_offset(n, k), k < n - 1)
+        _section_rates(k, qd, qo, cc, w, k * SEC_WIDTH, shape_offset(n, k), k < n - 1)
 
 
-@_jit()
-def _chain_forces(cc, w, sdd, with_velocity, g):
+@_jit(refcounted=False)
+def _chain_forces(cc, w, sdd, so, with_velocity, g):
     """Recursive Newton-Euler: the generalized forces on s (arc coordinates) into each
-    section's SQ_ for the sections' sddot ``sdd`` (3n, arc coordinates) at the rates in w,
-    with gravity g (m/s^2; 0: none). ``with_velocity`` False skips the velocity terms (the
-    rates in w must then be zero)."""
+    section's SQ_ for the sections' sddot (3n, arc coordinates, at sdd[so:]) at the rates
+    in w, with gravity g (m/s^2; 0: none). ``with_velocity`` False skips the velocity terms
+    (the rates in w must then be zero)."""
     n = chain_sections(cc)
     _ground(w, 0, g)
     for k in range(n - 1):
-        j = 3 * k
+        j = so + 3 * k
         _propagate(w, k * SEC_WIDTH, (k + 1) * SEC_WIDTH, sdd[j], sdd[j + 1], sdd[j + 2])
     for k in range(n - 1, -1, -1):
         o = CH + NC * k
-        j = 3 * k
+        j = so + 3 * k
         ro = k * SEC_WIDTH
         _section_forces(w, ro, shape_offset(n, k), cc[o + M_], cc[o + IXX_], sdd[j],
                         sdd[j + 1], sdd[j + 2], with_velocity, k == 0)
@@ -440,7 +444,7 @@ def _theta_sym(T00, T01, T02, T11, T12, T22, x0, x1, x2):
             T02 * x0 + T12 * x1 + T22 * x2)
 
 
-@_jit()
+@_jit(refcounted=False)
 def _chain_mass(cc, w):
     """M in arc coordinates (3n x 3n) into w at _matrix_offset, its diagonal blocks whole
     and the blocks above them (the rest is not written), by the composite-body algorithm:
@@ -548,13 +552,14 @@ def _ldl_factor(A, o, N):
     """A = L D L^T in place for the N x N row-major matrix at A[o:] (its upper triangle
     read; the strict lower triangle then holds L, the diagonal D), symmetric positive
     definite; False when a pivot is not positive and finite."""
+    ok = True
     for j in range(N):
         rj = o + j * N
         d = A[rj + j]
         for k in range(j):
             d -= A[rj + k] * A[rj + k] * A[o + k * N + k]
         if not (d > 0.0 and d < 1e300):
-            return False
+            ok = False  # no return inside the loop (see _chain_setup)
         A[rj + j] = d
         for i in range(j + 1, N):
             ri = o + i * N
@@ -562,7 +567,7 @@ def _ldl_factor(A, o, N):
             for k in range(j):
                 s -= A[ri + k] * A[rj + k] * A[o + k * N + k]
             A[ri + j] = s / d
-    return True
+    return ok
 
 
 @_jit(inline=True)
@@ -620,19 +625,20 @@ def _arc_to_actuator_force(Q0, Q1, Q2, r):
 
 
 # ------------------------------------------------------------------- the dynamics
-@_jit()
-def _chain_forward(q, qd, f, cc, series, w, with_mass, mass, qdd, qo):
-    """qdd[qo:qo+3n] solving M qdd + C qd + G = f for the generalized force f (3n, N: tau
-    - D qd - K q - H); with_mass: M in actuator coordinates into mass[0:N*N] (row-major,
-    before M_s is factored). The status."""
+@_jit(refcounted=False)
+def _chain_forward(x, cc, series, w, with_mass, mass, out):
+    """The accelerations solving M qdd + C qd + G = f at q = x[0:N], qd = x[N:2N] (N =
+    3n) for the generalized force f (tau - D qd - K q - H) in out[0:N]: qdd into
+    out[N:2N]; with_mass: M in actuator coordinates into mass[0:N*N] (row-major, before
+    M_s is factored). The status."""
     n = chain_sections(cc)
     N = 3 * n
-    if not _chain_setup(q, cc, series, w):
+    if not _chain_setup(x, cc, series, w):
         return STATUS_FAILED
-    _chain_rates(qd, cc, w)
-    for i in range(N):  # qdd is the zero sddot of the bias C qd + G, then the result
-        qdd[qo + i] = 0.0
-    _chain_forces(cc, w, qdd[qo:qo + N], True, cc[G_])
+    _chain_rates(x, N, cc, w)
+    for i in range(N):  # out[N:2N] is the zero sddot of the bias C qd + G, then the result
+        out[N + i] = 0.0
+    _chain_forces(cc, w, out, N, True, cc[G_])
     _chain_mass(cc, w)
     MS = _matrix_offset(n)
     if with_mass:
@@ -642,20 +648,20 @@ def _chain_forward(q, qd, f, cc, series, w, with_mass, mass, qdd, qo):
         r = cc[CH + NC * k + R_]
         j = 3 * k
         ro = k * SEC_WIDTH
-        f1, f2, f3 = f[j], f[j + 1], f[j + 2]
-        qdd[qo + j] = f1 + f2 + f3 - w[ro + SQ_]
-        qdd[qo + j + 1] = r * (0.5 * (f2 + f3) - f1) - w[ro + SQ_ + 1]
-        qdd[qo + j + 2] = r * SQRT3 / 2 * (f3 - f2) - w[ro + SQ_ + 2]
+        f1, f2, f3 = out[j], out[j + 1], out[j + 2]
+        out[N + j] = f1 + f2 + f3 - w[ro + SQ_]
+        out[N + j + 1] = r * (0.5 * (f2 + f3) - f1) - w[ro + SQ_ + 1]
+        out[N + j + 2] = r * SQRT3 / 2 * (f3 - f2) - w[ro + SQ_ + 2]
     if not _ldl_factor(w, MS, N):
         return STATUS_FAILED
-    _ldl_solve(w, MS, N, qdd, qo)
+    _ldl_solve(w, MS, N, out, N)
     for k in range(n):  # qdd = A^-1 sdd: l_i = dL - r b . d_i
         r = cc[CH + NC * k + R_]
-        j = qo + 3 * k
-        Ldd, udd, wdd = qdd[j], qdd[j + 1], qdd[j + 2]
-        qdd[j] = Ldd - r * udd
-        qdd[j + 1] = Ldd + r * (0.5 * udd - SQRT3 / 2 * wdd)
-        qdd[j + 2] = Ldd + r * (0.5 * udd + SQRT3 / 2 * wdd)
+        j = N + 3 * k
+        Ldd, udd, wdd = out[j], out[j + 1], out[j + 2]
+        out[j] = Ldd - r * udd
+        out[j + 1] = Ldd + r * (0.5 * udd - SQRT3 / 2 * wdd)
+        out[j + 2] = Ldd + r * (0.5 * udd + SQRT3 / 2 * wdd)
     return STATUS_OK
 
 
@@ -673,8 +679,7 @@ def _chain_plant_rhs(x, inp, c, series, work, with_mass, mass, out):
             out[a] = inp[a] - c[o + D_ + i] * x[N + a] - c[o + K_ + i] * x[a]
             if hyst:
                 out[a] -= x[2 * N + a]
-    status = _chain_forward(x[0:N], x[N:2 * N], out[0:N], c, series, work, with_mass, mass,
-                            out, N)
+    status = _chain_forward(x, c, series, work, with_mass, mass, out)
     for k in range(N // 3):
         o = CH + NC * k
         hyst = c[o + HYST_] != 0.0
@@ -748,8 +753,7 @@ def _chain_observer_rhs(x, inp, c, series, work, with_mass, mass, out):
             out[a] = inp[N + a] - c[o + D_ + i] * x[N + a] - c[o + K_ + i] * x[a]
             if use_h:
                 out[a] -= inp[2 * N + a]
-    status = _chain_forward(x[0:N], x[N:2 * N], out[0:N], c, series, work, with_mass, mass,
-                            out, N)
+    status = _chain_forward(x, c, series, work, with_mass, mass, out)
     for a in range(N):
         e = inp[a] - x[a]
         out[a] = x[N + a] + g1 * e
@@ -809,23 +813,23 @@ def chain_inverse_dynamics(q, qd, v, a, with_v, cc, series, work, out):
         return STATUS_FAILED
     sdd = np.empty(N)
     for k in range(n):
-        sdd[3 * k], sdd[3 * k + 1], sdd[3 * k + 2] = _arc_rates(k, a, cc)
+        sdd[3 * k], sdd[3 * k + 1], sdd[3 * k + 2] = _arc_rates(k, a, 0, cc)
     if not with_v:  # M a + C(q, qd) qd + G in one pass
-        _chain_rates(qd, cc, work)
-        _chain_forces(cc, work, sdd, True, cc[G_])
+        _chain_rates(qd, 0, cc, work)
+        _chain_forces(cc, work, sdd, 0, True, cc[G_])
         _collect_forces(cc, work, 1.0, out, False)
         return STATUS_OK
     z = np.zeros(N)
-    _chain_rates(z, cc, work)
-    _chain_forces(cc, work, sdd, False, cc[G_])  # M a + G
+    _chain_rates(z, 0, cc, work)
+    _chain_forces(cc, work, sdd, 0, False, cc[G_])  # M a + G
     _collect_forces(cc, work, 1.0, out, False)
     for i in range(N):
         sdd[i] = 0.0
     for sign in (1.0, -1.0):
         for i in range(N):
             z[i] = qd[i] + sign * v[i]
-        _chain_rates(z, cc, work)
-        _chain_forces(cc, work, sdd, True, 0.0)
+        _chain_rates(z, 0, cc, work)
+        _chain_forces(cc, work, sdd, 0, True, 0.0)
         _collect_forces(cc, work, 0.25 * sign, out, True)
     return STATUS_OK
 
@@ -858,11 +862,11 @@ def chain_terms(q, qd, cc, series, work, mass, bias, gravity):
     if not _chain_setup(q, cc, series, work):
         return STATUS_FAILED
     z = np.zeros(N)
-    _chain_rates(z, cc, work)
-    _chain_forces(cc, work, z, False, cc[G_])
+    _chain_rates(z, 0, cc, work)
+    _chain_forces(cc, work, z, 0, False, cc[G_])
     _collect_forces(cc, work, 1.0, gravity, False)
-    _chain_rates(qd, cc, work)
-    _chain_forces(cc, work, z, True, 0.0)
+    _chain_rates(qd, 0, cc, work)
+    _chain_forces(cc, work, z, 0, True, 0.0)
     _collect_forces(cc, work, 1.0, bias, False)
     _chain_mass(cc, work)
     _to_actuators(cc, work, mass, 0)

@@ -215,10 +215,11 @@ def _section_arc(k, q, cc, w, ro):
 
 
 @_jit(inline=True)
-def _arc_rates(k, x, cc):
-    """(xL, xu, xw) = A_k x_k: the arc-coordinate image of an actuator-space vector."""
+def _arc_rates(k, x, xo, cc):
+    """(xL, xu, xw) = A_k x_k: the arc-coordinate image of an actuator-space vector (at
+    x[xo:])."""
     r = cc[CH + NC * k + R_]
-    j = 3 * k
+    j = xo + 3 * k
     v1, v2, v3 = x[j], x[j + 1], x[j + 2]
     return (v1 + v2 + v3) / 3.0, (v2 + v3 - 2.0 * v1) / (3.0 * r), SQRT3 * (v3 - v2) / (3.0 * r)
 
@@ -258,9 +259,10 @@ def _section_tip(w, ro, so):
 
 
 @_jit(inline=True)
-def _section_rates(k, qd, cc, w, ro, so, tip):
-    """sdot_k of section k from qd, and (``tip``) its tip's velocity products cP, cw."""
-    Ld, ud, wd = _arc_rates(k, qd, cc)
+def _section_rates(k, qd, qo, cc, w, ro, so, tip):
+    """sdot_k of section k from qd (at qd[qo:]), and (``tip``) its tip's velocity products
+    cP, cw."""
+    Ld, ud, wd = _arc_rates(k, qd, qo, cc)
     w[ro + SLD_], w[ro + SUD_], w[ro + SWD_] = Ld, ud, wd
     if not tip:
         return

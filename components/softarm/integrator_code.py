@@ -21,7 +21,7 @@ def _kind(one_section_kind, c):
     return one_section_kind if c.shape[0] == NC else one_section_kind + 2
 
 
-@_jit()
+@_jit(refcounted=False)
 def _rhs(kind, x, inp, c, series, sh, with_mass, mass, out):
     if kind == PLANT:
         return _plant_rhs(x, inp, c, series, sh, with_mass, mass, out)
@@ -32,7 +32,7 @@ def _rhs(kind, x, inp, c, series, sh, with_mass, mass, out):
     return _chain_observer_rhs(x, inp, c, series, sh, with_mass, mass, out)
 
 
-@_jit()
+@_jit(refcounted=False)
 def _setup_w(kind, x, inp, gh, c, series, sh, wk, f0):
     """f(x) into f0 and W's solver at x into wk: the status."""
     status = _rhs(kind, x, inp, c, series, sh, True, wk, f0)
@@ -49,7 +49,7 @@ def _setup_w(kind, x, inp, gh, c, series, sh, wk, f0):
     return STATUS_OK if ok else STATUS_FAILED
 
 
-@_jit()
+@_jit(refcounted=False)
 def _solve(kind, wk, r, out):
     if kind == PLANT:
         _plant_solve(wk, r, out)
@@ -70,7 +70,7 @@ def _workspaces(kind, c):
     return np.empty(chain_work_size(n)), np.empty(chain_w_size(n))
 
 
-@_jit()
+@_jit(refcounted=False)
 def _ros34pw2(kind, y, inp, h, c, series, tab, sh, wk, ws, y_new, err):
     """One ROS34PW2 step (integrator.ros34pw2_step) into y_new, err: the status.
     ws holds 6 rows of len(y): u1..u4, a stage state and a right-hand side."""

@@ -34,7 +34,8 @@ import numpy as np
 
 # ``softarm.kernels`` puts numba's decorator factory here before the module runs; run plainly
 # (no numba) the functions stay Python, which the tests use to read the code, not to time it.
-_jit = globals().get("KERNEL_JIT") or (lambda signature=None, inline=False: (lambda f: f))
+_jit = globals().get("KERNEL_JIT") or (
+    lambda signature=None, inline=False, refcounted=True: (lambda f: f))
 # and the factory of the step path's C callbacks (``"step"`` or ``"outputs"``), and
 # numba.carray; run plainly they leave the functions as they are
 _cfunc = globals().get("KERNEL_CFUNC") or (lambda kind: (lambda f: f))

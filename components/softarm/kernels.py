@@ -135,12 +135,19 @@ def load():
 
         typed, callbacks = [], []  # compiled once every source has run (see below)
 
-        def jit(signature=None, inline=False):
+        def jit(signature=None, inline=False, refcounted=True):
             # without a writable cache folder: compiled for this process only
             options = {"cache": bool(folder), "error_model": "numpy", "nogil": True}
             if inline:  # a leaf: inlined where it is called (numba's IR), so LLVM optimises
                 # across the call and drops the reference counting of its array arguments
                 options["inline"] = "always"
+            if not refcounted:  # a hot function that allocates nothing and keeps no array
+                # past its call: compiled without numba's runtime (NRT), whose atomic
+                # reference counts of every array argument and view (where numba's pruning
+                # of them fails: a return or break in a loop, several exits) cost more than
+                # the arithmetic of the chain's small functions; an allocation there is a
+                # compile error
+                options["_nrt"] = False
             if signature is None:
                 return numba.njit(**options)
 
