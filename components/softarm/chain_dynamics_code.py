@@ -670,7 +670,7 @@ def _chain_forward(x, cc, series, w, with_mass, mass, out):
 def _chain_plant_rhs(x, inp, c, series, work, with_mass, mass, out):
     """The plant's dx/dt, x = (q, qd, h) (9n), inp = tau (3n) (SoftArmModel._derivative for
     n sections): the status."""
-    N = inp.shape[0]
+    N = bounded_size(inp.shape[0])
     for k in range(N // 3):  # the generalized force tau - D qd - K q - H, in out[0:N]
         o = CH + NC * k
         hyst = c[o + HYST_] != 0.0
@@ -695,7 +695,7 @@ def _chain_plant_rhs(x, inp, c, series, work, with_mass, mass, out):
 def _chain_plant_w(x, gh, c, wk):
     """The W-solver's set-up at x (M in wk[0:N*N] already): (M + gh D + gh^2 (K + s n))'s
     LDL^T, with the Bouc-Wen slopes as in kernel_code._plant_w; False when singular."""
-    N = x.shape[0] // 3
+    N = bounded_size(x.shape[0] // 3)
     W = N * N
     C = 2 * N * N  # gk, gn, gs, n per actuator
     gh2 = gh * gh
@@ -726,7 +726,7 @@ def _chain_plant_w(x, gh, c, wk):
 @_jit(inline=True)
 def _chain_plant_solve(wk, r, out):
     """(I - gh W)^-1 r for the chain's plant (kernel_code._plant_solve for 3n actuators)."""
-    N = r.shape[0] // 3
+    N = bounded_size(r.shape[0] // 3)
     C = 2 * N * N
     gh = wk[C + 4 * N]
     for a in range(N):  # kv = W^-1 (M rv - gh K rq - gh n rh), into out[N:2N]
@@ -744,7 +744,7 @@ def _chain_plant_solve(wk, r, out):
 def _chain_observer_rhs(x, inp, c, series, work, with_mass, mass, out):
     """The observer's dx_hat/dt, x = (q_hat, qd_hat) (6n), inp = (y, tau, h, g1, g2,
     use_hysteresis) (9n + 3) (HighGainObserver._derivative for n sections)."""
-    N = x.shape[0] // 2
+    N = bounded_size(x.shape[0] // 2)
     g1, g2, use_h = inp[3 * N], inp[3 * N + 1], inp[3 * N + 2] != 0.0
     for k in range(N // 3):  # the generalized force, in out[0:N]
         o = CH + NC * k
@@ -765,7 +765,7 @@ def _chain_observer_rhs(x, inp, c, series, work, with_mass, mass, out):
 def _chain_observer_w(inp, gh, c, wk):
     """kernel_code._observer_w for 3n actuators: ((1 + gh^2 c g2) M + gh D + gh^2 c K)'s
     LDL^T with c = 1 / (1 + gh g1)."""
-    N = (inp.shape[0] - 3) // 3
+    N = bounded_size((inp.shape[0] - 3) // 3)
     W = N * N
     C = 2 * N * N
     cc_ = 1.0 / (1.0 + gh * inp[3 * N])
@@ -787,7 +787,7 @@ def _chain_observer_w(inp, gh, c, wk):
 @_jit(inline=True)
 def _chain_observer_solve(wk, r, out):
     """kernel_code._observer_solve for 3n actuators."""
-    N = r.shape[0] // 2
+    N = bounded_size(r.shape[0] // 2)
     C = 2 * N * N
     gh, cc_, gcg2 = wk[C + 4 * N], wk[C + 4 * N + 1], wk[C + 4 * N + 2]
     for a in range(N):

@@ -80,10 +80,24 @@ SERIES_TERMS = 26
 SERIES_COUNTS = (12, 18, SERIES_TERMS)
 
 
+#: more sections than any arm has (chain_sections)
+MAX_SECTIONS = 1024
+
+
 @_jit(inline=True)
 def chain_sections(cc):
-    """The number of sections n of a chain constants vector."""
-    return int(cc[0])
+    """The number of sections n of a chain constants vector, clamped to 1 .. MAX_SECTIONS
+    (a no-op for any arm): with n bounded LLVM proves the work array's offsets
+    non-negative, which drops numba's wraparound of negative indices (a compare and a
+    select in the address of every access, the bulk of the small loops' instructions)."""
+    return min(max(int(cc[0]), 1), MAX_SECTIONS)
+
+
+@_jit(inline=True)
+def bounded_size(N):
+    """An array's length N, clamped to 0 .. 9 MAX_SECTIONS (a no-op: the chain's vectors
+    are at most 9n long) for the same reason as chain_sections."""
+    return min(max(N, 0), 9 * MAX_SECTIONS)
 
 
 @_jit(inline=True)
