@@ -547,52 +547,127 @@ def _add_to_base(w, F, col, R, P0, P1, P2, f0, f1, f2, n0, n1, n2):
 
 
 # ---------------------------------------------------------------- linear algebra
+# The matrices are N x N row-major (N = 3n) at an offset in a flat array, handled in 3 x 3
+# blocks (a section's coordinates): the loops run over sections and each block's
+# arithmetic is straight-line code on locals. Loops over the N = 6 or 9 entries spend their
+# time in loop control and address arithmetic, not in the few flops each does.
+@_jit(inline=True)
+def _pivot_ok(d):
+    return d > 0.0 and d < 1e300
+
+
 @_jit(inline=True)
 def _ldl_factor(A, o, N):
     """A = L D L^T in place for the N x N row-major matrix at A[o:] (its upper triangle
-    read; the strict lower triangle then holds L, the diagonal D), symmetric positive
-    definite; False when a pivot is not positive and finite."""
+    read; the strict lower triangle then holds L, the diagonal 1/D), symmetric positive
+    definite; False when a pivot is not positive and finite. Right-looking, by 3 x 3
+    blocks: a block column's three pivots, its blocks of L below, their update of the
+    trailing upper triangle."""
+    n = N // 3
     ok = True
-    for j in range(N):
-        rj = o + j * N
-        d = A[rj + j]
-        for k in range(j):
-            d -= A[rj + k] * A[rj + k] * A[o + k * N + k]
-        if not (d > 0.0 and d < 1e300):
+    for bj in range(n):
+        jj = o + 3 * bj * (N + 1)  # the diagonal block
+        a00, a01, a02 = A[jj], A[jj + 1], A[jj + 2]
+        a11, a12, a22 = A[jj + N + 1], A[jj + N + 2], A[jj + 2 * N + 2]
+        d0 = a00
+        i0 = 1.0 / d0
+        l10, l20 = a01 * i0, a02 * i0
+        d1 = a11 - l10 * a01
+        i1 = 1.0 / d1
+        w21 = a12 - l20 * a01  # l21 d1
+        l21 = w21 * i1
+        d2 = a22 - l20 * a02 - l21 * w21
+        i2 = 1.0 / d2
+        if not (_pivot_ok(d0) and _pivot_ok(d1) and _pivot_ok(d2)):
             ok = False  # no return inside the loop (see _chain_setup)
-        A[rj + j] = d
-        for i in range(j + 1, N):
-            ri = o + i * N
-            s = A[rj + i]
-            for k in range(j):
-                s -= A[ri + k] * A[rj + k] * A[o + k * N + k]
-            A[ri + j] = s / d
+        A[jj], A[jj + N + 1], A[jj + 2 * N + 2] = i0, i1, i2
+        A[jj + N], A[jj + 2 * N], A[jj + 2 * N + 1] = l10, l20, l21
+        for bi in range(bj + 1, n):
+            # block (J, I) holds A_IJ^T; row c of W = L_IJ D_J solves L_JJ W[c]^T =
+            # A_IJ[c]^T: it replaces column c there (the update below reads it), and
+            # L_IJ = W D_J^-1 goes to block (I, J)
+            ji = o + 3 * bj * N + 3 * bi
+            ij = o + 3 * bi * N + 3 * bj
+            for c in range(3):
+                w0 = A[ji + c]
+                w1 = A[ji + N + c] - l10 * w0
+                w2 = A[ji + 2 * N + c] - l20 * w0 - l21 * w1
+                A[ji + N + c], A[ji + 2 * N + c] = w1, w2
+                A[ij + c * N], A[ij + c * N + 1], A[ij + c * N + 2] = w0 * i0, w1 * i1, w2 * i2
+        for bi in range(bj + 1, n):  # A_IK -= L_IJ W_KJ^T for K >= I (the upper blocks)
+            ij = o + 3 * bi * N + 3 * bj
+            L0, L1, L2 = A[ij], A[ij + 1], A[ij + 2]
+            L3, L4, L5 = A[ij + N], A[ij + N + 1], A[ij + N + 2]
+            L6, L7, L8 = A[ij + 2 * N], A[ij + 2 * N + 1], A[ij + 2 * N + 2]
+            for bk in range(bi, n):
+                jk = o + 3 * bj * N + 3 * bk  # W_KJ^T
+                ik = o + 3 * bi * N + 3 * bk
+                for c in range(3):  # (a diagonal block's lower part is written, never read)
+                    x0, x1, x2 = A[jk + c], A[jk + N + c], A[jk + 2 * N + c]
+                    A[ik + c] -= L0 * x0 + L1 * x1 + L2 * x2
+                    A[ik + N + c] -= L3 * x0 + L4 * x1 + L5 * x2
+                    A[ik + 2 * N + c] -= L6 * x0 + L7 * x1 + L8 * x2
     return ok
 
 
 @_jit(inline=True)
 def _ldl_solve(A, o, N, b, bo):
-    """b[bo:bo+N] <- A^-1 b with A's L D L^T (_ldl_factor) at A[o:]."""
-    for i in range(N):
-        ri = o + i * N
-        s = b[bo + i]
-        for k in range(i):
-            s -= A[ri + k] * b[bo + k]
-        b[bo + i] = s
-    for i in range(N):
-        b[bo + i] /= A[o + i * N + i]
-    for i in range(N - 1, -1, -1):
-        s = b[bo + i]
-        for k in range(i + 1, N):
-            s -= A[o + k * N + i] * b[bo + k]
-        b[bo + i] = s
+    """b[bo:bo+N] <- A^-1 b with A's L D L^T (_ldl_factor) at A[o:], by 3 x 3 blocks."""
+    n = N // 3
+    for bi in range(n):  # y = L^-1 b
+        ii = o + 3 * bi * (N + 1)
+        i = bo + 3 * bi
+        y0, y1, y2 = b[i], b[i + 1], b[i + 2]
+        for bj in range(bi):
+            ij = o + 3 * bi * N + 3 * bj
+            j = bo + 3 * bj
+            x0, x1, x2 = b[j], b[j + 1], b[j + 2]
+            y0 -= A[ij] * x0 + A[ij + 1] * x1 + A[ij + 2] * x2
+            y1 -= A[ij + N] * x0 + A[ij + N + 1] * x1 + A[ij + N + 2] * x2
+            y2 -= A[ij + 2 * N] * x0 + A[ij + 2 * N + 1] * x1 + A[ij + 2 * N + 2] * x2
+        y1 -= A[ii + N] * y0
+        y2 -= A[ii + 2 * N] * y0 + A[ii + 2 * N + 1] * y1
+        b[i], b[i + 1], b[i + 2] = y0, y1, y2
+    for bi in range(n - 1, -1, -1):  # x = L^-T D^-1 y
+        ii = o + 3 * bi * (N + 1)
+        i = bo + 3 * bi
+        y0, y1, y2 = b[i] * A[ii], b[i + 1] * A[ii + N + 1], b[i + 2] * A[ii + 2 * N + 2]
+        for bj in range(bi + 1, n):
+            ji = o + 3 * bj * N + 3 * bi
+            j = bo + 3 * bj
+            x0, x1, x2 = b[j], b[j + 1], b[j + 2]
+            y0 -= A[ji] * x0 + A[ji + N] * x1 + A[ji + 2 * N] * x2
+            y1 -= A[ji + 1] * x0 + A[ji + N + 1] * x1 + A[ji + 2 * N + 1] * x2
+            y2 -= A[ji + 2] * x0 + A[ji + N + 2] * x1 + A[ji + 2 * N + 2] * x2
+        y1 -= A[ii + 2 * N + 1] * y2
+        y0 -= A[ii + N] * y1 + A[ii + 2 * N] * y2
+        b[i], b[i + 1], b[i + 2] = y0, y1, y2
+
+
+@_jit(inline=True)
+def _sym_times(A, o, N, x, xo, out, oo):
+    """out[oo:oo+N] = A x[xo:xo+N] for the N x N matrix at A[o:] (whole), by 3 x 3
+    blocks."""
+    n = N // 3
+    for bi in range(n):
+        y0 = y1 = y2 = 0.0
+        for bj in range(n):
+            ij = o + 3 * bi * N + 3 * bj
+            j = xo + 3 * bj
+            x0, x1, x2 = x[j], x[j + 1], x[j + 2]
+            y0 += A[ij] * x0 + A[ij + 1] * x1 + A[ij + 2] * x2
+            y1 += A[ij + N] * x0 + A[ij + N + 1] * x1 + A[ij + N + 2] * x2
+            y2 += A[ij + 2 * N] * x0 + A[ij + 2 * N + 1] * x1 + A[ij + 2 * N + 2] * x2
+        i = oo + 3 * bi
+        out[i], out[i + 1], out[i + 2] = y0, y1, y2
 
 
 @_jit(inline=True)
 def _to_actuators(cc, w, Mq, mo):
-    """Mq[mo:] = A^T M_s A (actuator coordinates, N x N row-major), M_s at w's matrix
-    offset, A = blockdiag(A_k) (kinematics.actuator_to_arc(r_k)): with A_k's columns
-    a_j = (1/3, d_j/(3r), e_j sqrt3/(3r)), d = (-2, 1, 1), e = (0, -1, 1)."""
+    """Mq[mo:] = A^T M_s A (actuator coordinates, N x N row-major, whole and exactly
+    symmetric), M_s's diagonal and upper blocks at w's matrix offset, A = blockdiag(A_k)
+    (kinematics.actuator_to_arc(r_k)): with A_k's columns a_j = (1/3, d_j/(3r),
+    e_j sqrt3/(3r)), d = (-2, 1, 1), e = (0, -1, 1)."""
     n = chain_sections(cc)
     N = 3 * n
     MS = _matrix_offset(n)
@@ -600,21 +675,32 @@ def _to_actuators(cc, w, Mq, mo):
         ri = 1.0 / (3.0 * cc[CH + NC * bi + R_])
         for bj in range(bi, n):
             rj = 1.0 / (3.0 * cc[CH + NC * bj + R_])
+            r = MS + 3 * bi * N + 3 * bj
+            # (M_s,ij A_j) row by row, then A_i^T (.) column by column
+            x0, x1, x2 = w[r] / 3.0, w[r + 1] * rj, w[r + 2] * SQRT3 * rj
+            b00, b01, b02 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = w[r + N] / 3.0, w[r + N + 1] * rj, w[r + N + 2] * SQRT3 * rj
+            b10, b11, b12 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = w[r + 2 * N] / 3.0, w[r + 2 * N + 1] * rj, \
+                w[r + 2 * N + 2] * SQRT3 * rj
+            b20, b21, b22 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = b00 / 3.0, b10 * ri, b20 * SQRT3 * ri
+            c00, c10, c20 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = b01 / 3.0, b11 * ri, b21 * SQRT3 * ri
+            c01, c11, c21 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = b02 / 3.0, b12 * ri, b22 * SQRT3 * ri
+            c02, c12, c22 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
             t = mo + 3 * bi * N + 3 * bj
-            for p in range(3):  # (M_s,ij A_j)[p, :] into Mq's block
-                r = MS + (3 * bi + p) * N + 3 * bj
-                x0, x1, x2 = w[r] / 3.0, w[r + 1] * rj, w[r + 2] * SQRT3 * rj
-                Mq[t + p * N] = x0 - 2.0 * x1
-                Mq[t + p * N + 1] = x0 + x1 - x2
-                Mq[t + p * N + 2] = x0 + x1 + x2
-            for c in range(3):  # then A_i^T (.) in place, column by column
-                x0, x1, x2 = Mq[t + c] / 3.0, Mq[t + N + c] * ri, Mq[t + 2 * N + c] * SQRT3 * ri
-                Mq[t + c] = x0 - 2.0 * x1
-                Mq[t + N + c] = x0 + x1 - x2
-                Mq[t + 2 * N + c] = x0 + x1 + x2
-    for i in range(N):
-        for j in range(i):
-            Mq[mo + i * N + j] = Mq[mo + j * N + i]
+            Mq[t], Mq[t + 1], Mq[t + 2] = c00, c01, c02
+            t = mo + 3 * bj * N + 3 * bi  # and the block's transpose below the diagonal
+            if bi == bj:  # (the diagonal block: its upper triangle mirrored)
+                c10, c20, c21 = c01, c02, c12
+            Mq[t], Mq[t + N], Mq[t + 2 * N] = c00, c01, c02
+            Mq[t + 1], Mq[t + N + 1], Mq[t + 2 * N + 1] = c10, c11, c12
+            Mq[t + 2], Mq[t + N + 2], Mq[t + 2 * N + 2] = c20, c21, c22
+            t = mo + 3 * bi * N + 3 * bj
+            Mq[t + N], Mq[t + N + 1], Mq[t + N + 2] = c10, c11, c12
+            Mq[t + 2 * N], Mq[t + 2 * N + 1], Mq[t + 2 * N + 2] = c20, c21, c22
 
 
 @_jit(inline=True)
@@ -729,11 +815,9 @@ def _chain_plant_solve(wk, r, out):
     N = bounded_size(r.shape[0] // 3)
     C = 2 * N * N
     gh = wk[C + 4 * N]
-    for a in range(N):  # kv = W^-1 (M rv - gh K rq - gh n rh), into out[N:2N]
-        s = 0.0
-        for j in range(N):
-            s += wk[a * N + j] * r[N + j]
-        out[N + a] = s - wk[C + a] * r[a] - wk[C + N + a] * r[2 * N + a]
+    _sym_times(wk, 0, N, r, N, out, N)  # kv = W^-1 (M rv - gh K rq - gh n rh) in out[N:2N]
+    for a in range(N):
+        out[N + a] = out[N + a] - wk[C + a] * r[a] - wk[C + N + a] * r[2 * N + a]
     _ldl_solve(wk, N * N, N, out, N)
     for a in range(N):
         out[a] = r[a] + gh * out[N + a]
@@ -790,11 +874,11 @@ def _chain_observer_solve(wk, r, out):
     N = bounded_size(r.shape[0] // 2)
     C = 2 * N * N
     gh, cc_, gcg2 = wk[C + 4 * N], wk[C + 4 * N + 1], wk[C + 4 * N + 2]
+    for a in range(N):  # out[0:N] as scratch until the end
+        out[a] = r[N + a] - gcg2 * r[a]
+    _sym_times(wk, 0, N, out, 0, out, N)
     for a in range(N):
-        s = 0.0
-        for j in range(N):
-            s += wk[a * N + j] * (r[N + j] - gcg2 * r[j])
-        out[N + a] = s - wk[C + a] * r[a]
+        out[N + a] = out[N + a] - wk[C + a] * r[a]
     _ldl_solve(wk, N * N, N, out, N)
     for a in range(N):
         out[a] = cc_ * (r[a] + gh * out[N + a])
