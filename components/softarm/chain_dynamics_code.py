@@ -58,7 +58,7 @@ import numpy as np
 @_jit(inline=True)
 def _matrix_offset(n):
     """Where M (arc coordinates, 3n x 3n row-major) starts in the work array; after it the
-    composite inertia (6 x 6), G and F (6 x 3 each) and a 6 x 6 scratch."""
+    6 x 3 wrenches that _chain_mass carries down the chain."""
     return n * (SEC_WIDTH + SHAPE_ROWS)
 
 
@@ -66,7 +66,7 @@ def _matrix_offset(n):
 def chain_work_size(n):
     """Length of the work array of the chain's dynamics."""
     N = 3 * n
-    return _matrix_offset(n) + N * N + 36 + 18 + 18 + 36
+    return _matrix_offset(n) + N * N + 18
 
 
 @_jit(inline=True)
@@ -280,12 +280,19 @@ def _add_child_wrench(w, ro, co):
     F0, F1, F2 = w[co + SF_], w[co + SF_ + 1], w[co + SF_ + 2]
     F3, F4, F5 = w[co + SF_ + 3], w[co + SF_ + 4], w[co + SF_ + 5]
     T = ro + SST_
-    for c in range(3):
-        w[ro + SQ_ + c] += w[T + c] * F0 + w[T + 3 + c] * F1 + w[T + 6 + c] * F2 + \
-            w[T + 9 + c] * F3 + w[T + 12 + c] * F4 + w[T + 15 + c] * F5
-    f0, f1, f2 = _rot(w, ro + SR_, F0, F1, F2)
-    m0, m1, m2 = _rot(w, ro + SR_, F3, F4, F5)
+    q0 = w[T] * F0 + w[T + 3] * F1 + w[T + 6] * F2 + w[T + 9] * F3 + w[T + 12] * F4 + \
+        w[T + 15] * F5
+    q1 = w[T + 1] * F0 + w[T + 4] * F1 + w[T + 7] * F2 + w[T + 10] * F3 + w[T + 13] * F4 + \
+        w[T + 16] * F5
+    q2 = w[T + 2] * F0 + w[T + 5] * F1 + w[T + 8] * F2 + w[T + 11] * F3 + w[T + 14] * F4 + \
+        w[T + 17] * F5
+    R = _load9(w, ro + SR_)
+    f0, f1, f2 = _mat(R, F0, F1, F2)
+    m0, m1, m2 = _mat(R, F3, F4, F5)
     x0, x1, x2 = _cross(w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2], f0, f1, f2)
+    w[ro + SQ_] += q0
+    w[ro + SQ_ + 1] += q1
+    w[ro + SQ_ + 2] += q2
     w[ro + SF_] += f0
     w[ro + SF_ + 1] += f1
     w[ro + SF_ + 2] += f2
@@ -295,49 +302,49 @@ def _add_child_wrench(w, ro, co):
 
 
 # ------------------------------------------------------------------------ the chain
-@_jit()
+@_jit(refcounted=False)
 def _chain_setup(q, cc, series, w):
     """Arc coordinates, shape values and tip poses of every section into w; False outside
     the model (a section's L <= 0, or its bending beyond the series' 4 rad)."""
     n = chain_sections(cc)
+    ok = True
     for k in range(n):
         ro, so = k * SEC_WIDTH, shape_offset(n, k)
         if not _section_arc(k, q, cc, w, ro):
-            return False
-        S = w[ro + SS_]
-        if n == 1:  # the one-section terms only
-            _series_rows(S, series, 0, 16, w, so)
-        elif k < n - 1:
-            _series_rows(S, series, 0, 16 if k == 0 else 24, w, so)
-            _series_rows(S, series, 24, 8, w, so)
+            # no return inside a loop: numba would then count references to every array
+            # argument (atomic operations at each call)
+            ok = False
+            break
+        # every row (the vectorized loop does all 32 as fast as the 16 to 24 a section
+        # needs: the top one no tip, the base one no coupling, n = 1 neither)
+        _series_rows(w[ro + SS_], series, w, so)
+        if k < n - 1:
             _section_tip(w, ro, so)
-        else:
-            _series_rows(S, series, 0, 24, w, so)
-    return True
+    return ok
 
 
-@_jit()
-def _chain_rates(qd, cc, w):
-    """Every section's sdot from qd (3n) and its tip's velocity products."""
+@_jit(refcounted=False)
+def _chain_rates(qd, qo, cc, w):
+    """Every section's sdot from qd (3n, at qd[qo:]) and its tip's velocity products."""
     n = chain_sections(cc)
     for k in range(n):
-        _section_rates(k, qd, cc, w, k * SEC_WIDTH, shape_offset(n, k), k < n - 1)
+        _section_rates(k, qd, qo, cc, w, k * SEC_WIDTH, shape_offset(n, k), k < n - 1)
 
 
-@_jit()
-def _chain_forces(cc, w, sdd, with_velocity, g):
+@_jit(refcounted=False)
+def _chain_forces(cc, w, sdd, so, with_velocity, g):
     """Recursive Newton-Euler: the generalized forces on s (arc coordinates) into each
-    section's SQ_ for the sections' sddot ``sdd`` (3n, arc coordinates) at the rates in w,
-    with gravity g (m/s^2; 0: none). ``with_velocity`` False skips the velocity terms (the
-    rates in w must then be zero)."""
+    section's SQ_ for the sections' sddot (3n, arc coordinates, at sdd[so:]) at the rates
+    in w, with gravity g (m/s^2; 0: none). ``with_velocity`` False skips the velocity terms
+    (the rates in w must then be zero)."""
     n = chain_sections(cc)
     _ground(w, 0, g)
     for k in range(n - 1):
-        j = 3 * k
+        j = so + 3 * k
         _propagate(w, k * SEC_WIDTH, (k + 1) * SEC_WIDTH, sdd[j], sdd[j + 1], sdd[j + 2])
     for k in range(n - 1, -1, -1):
         o = CH + NC * k
-        j = 3 * k
+        j = so + 3 * k
         ro = k * SEC_WIDTH
         _section_forces(w, ro, shape_offset(n, k), cc[o + M_], cc[o + IXX_], sdd[j],
                         sdd[j + 1], sdd[j + 2], with_velocity, k == 0)
@@ -346,30 +353,16 @@ def _chain_forces(cc, w, sdd, with_velocity, g):
 
 
 @_jit(inline=True)
-def _section_inertia(w, ro, so, m, ixx, IC):
-    """Adds the section's spatial inertia at its base at fixed shape (force and moment per
-    (A, alpha)), [[m I, -m [Pbar]x], [m [Pbar]x, Theta]], to the upper triangle of the
-    6 x 6 matrix at w[IC:]."""
+def _section_inertia(w, ro, so, m, ixx):
+    """The section's own inertia at its base at fixed shape (force and moment per (A,
+    alpha): [[m I, -[h]x], [[h]x, Theta]]): its first moment h = m Pbar and the upper
+    triangle (00, 01, 02, 11, 12, 22) of Theta (its mass is m)."""
     L, u, v, S = w[ro + SL_], w[ro + SU_], w[ro + SW_], w[ro + SS_]
     c1 = w[so + H_C1]
     p0, p1, p2 = L * c1 * u, L * c1 * v, L * w[so + H_U0]
     ta, tb, tc, td = _theta(L, S, m, ixx, w, so)[:4]
-    # upper triangle; the caller mirrors
-    w[IC + 0] += m
-    w[IC + 7] += m
-    w[IC + 14] += m
-    w[IC + 4] += m * p2  # row 0: (m, 0, 0, 0, m p2, -m p1)
-    w[IC + 5] += -m * p1
-    w[IC + 9] += -m * p2  # row 1: (0, m, 0, -m p2, 0, m p0)
-    w[IC + 11] += m * p0
-    w[IC + 15] += m * p1  # row 2: (0, 0, m, m p1, -m p0, 0)
-    w[IC + 16] += -m * p0
-    w[IC + 21] += ta + tb * u * u
-    w[IC + 22] += tb * u * v
-    w[IC + 23] += tc * u
-    w[IC + 28] += ta + tb * v * v
-    w[IC + 29] += tc * v
-    w[IC + 35] += td
+    return (m * p0, m * p1, m * p2, ta + tb * u * u, tb * u * v, tc * u, ta + tb * v * v,
+            tc * v, td)
 
 
 @_jit(inline=True)
@@ -392,179 +385,289 @@ def _section_coupling(w, ro, so, m, ixx, F):
 
 
 @_jit(inline=True)
-def _wrench_to_base(w, ro, F, col):
-    """Column ``col`` of the wrenches at w[F:] (6 x 3 row-major, in the tip's axes, about
-    the tip) moved to the base: force R f, moment R n + P x R f."""
-    f0, f1, f2 = _rot(w, ro + SR_, w[F + col], w[F + 3 + col], w[F + 6 + col])
-    m0, m1, m2 = _rot(w, ro + SR_, w[F + 9 + col], w[F + 12 + col], w[F + 15 + col])
-    x0, x1, x2 = _cross(w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2], f0, f1, f2)
-    w[F + col], w[F + 3 + col], w[F + 6 + col] = f0, f1, f2
-    w[F + 9 + col], w[F + 12 + col], w[F + 15 + col] = m0 + x0, m1 + x1, m2 + x2
+def _wrenches_to_base(w, ro, F):
+    """The three wrenches at w[F:] (6 x 3 row-major, in the tip's axes, about the tip)
+    moved to the base, in place: force R f, moment R n + P x R f."""
+    R = _load9(w, ro + SR_)
+    P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
+    for col in range(3):
+        f0, f1, f2 = _mat(R, w[F + col], w[F + 3 + col], w[F + 6 + col])
+        m0, m1, m2 = _mat(R, w[F + 9 + col], w[F + 12 + col], w[F + 15 + col])
+        x0, x1, x2 = _cross(P0, P1, P2, f0, f1, f2)
+        w[F + col], w[F + 3 + col], w[F + 6 + col] = f0, f1, f2
+        w[F + 9 + col], w[F + 12 + col], w[F + 15 + col] = m0 + x0, m1 + x1, m2 + x2
 
 
 @_jit(inline=True)
-def _inertia_to_base(w, ro, IC, T):
-    """The composite inertia at w[IC:] (6 x 6 symmetric, at the tip, tip axes) seen at the
-    base, in place: X^T I X with X = [[R^T, -R^T [P]x], [0, R^T]] (the base's (A, alpha) to
-    the tip's at fixed shape). T: 36 values of scratch."""
-    R = ro + SR_
-    for a in range(2):  # the blocks R I_ab R^T, as R (I_ab R^T)
-        for b in range(a, 2):
-            for i in range(3):
-                for j in range(3):
-                    s = 0.0
-                    for p in range(3):
-                        s += w[IC + 6 * (3 * a + i) + 3 * b + p] * w[R + 3 * j + p]
-                    w[T + 6 * i + j] = s  # (I_ab R^T)[i, j]
-            for i in range(3):
-                for j in range(3):
-                    s = 0.0
-                    for p in range(3):
-                        s += w[R + 3 * i + p] * w[T + 6 * p + j]
-                    w[T + 18 + 6 * i + j] = s
-            for i in range(3):
-                for j in range(3):
-                    w[IC + 6 * (3 * a + i) + 3 * b + j] = w[T + 18 + 6 * i + j]
-    for i in range(3):  # the lower left block from the upper right
-        for j in range(3):
-            w[IC + 6 * (3 + i) + j] = w[IC + 6 * j + 3 + i]
-    # then Y^T I Y, Y = [[1, -[P]x], [0, 1]]: the reference point moved to the base
-    P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
-    for i in range(6):  # columns 3..5 -= (columns 0..2) [P]x
-        r = IC + 6 * i
-        a0, a1, a2 = w[r], w[r + 1], w[r + 2]
-        w[r + 3] -= a1 * P2 - a2 * P1
-        w[r + 4] -= a2 * P0 - a0 * P2
-        w[r + 5] -= a0 * P1 - a1 * P0
-    for j in range(6):  # rows 3..5 += [P]x (rows 0..2)
-        a0, a1, a2 = w[IC + j], w[IC + 6 + j], w[IC + 12 + j]
-        w[IC + 18 + j] += P1 * a2 - P2 * a1
-        w[IC + 24 + j] += P2 * a0 - P0 * a2
-        w[IC + 30 + j] += P0 * a1 - P1 * a0
+def _tip_power(w, ro, F, M, mo, N):
+    """St^T F (3 x 3) into M[mo:] (rows N apart): the virtual power of the three wrenches
+    at w[F:] (6 x 3, in the section's tip axes) through its tip Jacobians St (whose
+    moment rows have a zero L column)."""
+    T = ro + SST_
+    for col in range(3):
+        F0, F1, F2 = w[F + col], w[F + 3 + col], w[F + 6 + col]
+        F3, F4, F5 = w[F + 9 + col], w[F + 12 + col], w[F + 15 + col]
+        M[mo + col] = w[T] * F0 + w[T + 3] * F1 + w[T + 6] * F2
+        M[mo + N + col] = w[T + 1] * F0 + w[T + 4] * F1 + w[T + 7] * F2 + \
+            w[T + 10] * F3 + w[T + 13] * F4 + w[T + 16] * F5
+        M[mo + 2 * N + col] = w[T + 2] * F0 + w[T + 5] * F1 + w[T + 8] * F2 + \
+            w[T + 11] * F3 + w[T + 14] * F4 + w[T + 17] * F5
 
 
-@_jit()
+@_jit(inline=True)
+def _body_to_base(R, P0, P1, P2, mc, h0, h1, h2, T00, T01, T02, T11, T12, T22):
+    """A rigid body's first moment h and rotational inertia T (upper triangle) about the
+    tip, in its axes, seen about the base origin in the base's axes (mass mc): the points
+    r' = P + R r give h' = g + mc P and T' = R T R^T + mc (|P|^2 I - P P^T)
+    + 2 (P . g) I - P g^T - g P^T, g = R h (the 6 x 6 X^T I X of the spatial inertia
+    [[mc I, -[h]x], [[h]x, T]], whose structure a rigid motion keeps)."""
+    g0, g1, g2 = _mat(R, h0, h1, h2)
+    # T R^T's columns are T times R's rows; R T R^T = R (T R^T), upper triangle
+    x00, x10, x20 = _theta_sym(T00, T01, T02, T11, T12, T22, R[0], R[1], R[2])
+    x01, x11, x21 = _theta_sym(T00, T01, T02, T11, T12, T22, R[3], R[4], R[5])
+    x02, x12, x22 = _theta_sym(T00, T01, T02, T11, T12, T22, R[6], R[7], R[8])
+    pp = P0 * P0 + P1 * P1 + P2 * P2
+    pg = 2.0 * (P0 * g0 + P1 * g1 + P2 * g2)
+    return (g0 + mc * P0, g1 + mc * P1, g2 + mc * P2,
+            R[0] * x00 + R[1] * x10 + R[2] * x20 + mc * (pp - P0 * P0) + pg - 2.0 * P0 * g0,
+            R[0] * x01 + R[1] * x11 + R[2] * x21 - mc * P0 * P1 - (P0 * g1 + g0 * P1),
+            R[0] * x02 + R[1] * x12 + R[2] * x22 - mc * P0 * P2 - (P0 * g2 + g0 * P2),
+            R[3] * x01 + R[4] * x11 + R[5] * x21 + mc * (pp - P1 * P1) + pg - 2.0 * P1 * g1,
+            R[3] * x02 + R[4] * x12 + R[5] * x22 - mc * P1 * P2 - (P1 * g2 + g1 * P2),
+            R[6] * x02 + R[7] * x12 + R[8] * x22 + mc * (pp - P2 * P2) + pg - 2.0 * P2 * g2)
+
+
+@_jit(inline=True)
+def _theta_sym(T00, T01, T02, T11, T12, T22, x0, x1, x2):
+    """T x for the symmetric 3 x 3 matrix T (upper triangle)."""
+    return (T00 * x0 + T01 * x1 + T02 * x2, T01 * x0 + T11 * x1 + T12 * x2,
+            T02 * x0 + T12 * x1 + T22 * x2)
+
+
+@_jit(refcounted=False)
 def _chain_mass(cc, w):
-    """M in arc coordinates (3n x 3n) into w at _matrix_offset, by the composite-body
-    algorithm: from the top down, I is the inertia of the sections above the current base
-    (a rigid body while the shapes are held), M_kk = M_s,k + St_k^T I St_k, and the wrench
-    at section k's base per its sddot, U_k + X_k^T I St_k, carried down the chain gives the
-    blocks M_ik (i < k) through the tips' Jacobians St_i."""
+    """M in arc coordinates (3n x 3n) into w at _matrix_offset, its diagonal blocks whole
+    and the blocks above them (the rest is not written), by the composite-body algorithm:
+    from the top down, the sections above the current base are a rigid body while the
+    shapes are held, of mass mc, first moment h and rotational inertia T about the base
+    (its spatial inertia I = [[mc I, -[h]x], [[h]x, T]]; ten numbers, kept in locals);
+    M_kk = M_s,k + St_k^T I St_k, and the wrench at section k's base per its sddot,
+    U_k + X_k^T I St_k, carried down the chain gives the blocks M_ik (i < k) through the
+    tips' Jacobians St_i."""
     n = chain_sections(cc)
     N = 3 * n
     MS = _matrix_offset(n)
-    IC = MS + N * N
-    G = IC + 36
-    F = G + 18
-    T = F + 18
-    for i in range(36):
-        w[IC + i] = 0.0
+    F = MS + N * N
+    mc = h0 = h1 = h2 = 0.0
+    T00 = T01 = T02 = T11 = T12 = T22 = 0.0
     for k in range(n - 1, -1, -1):
         o = CH + NC * k
         m, ixx = cc[o + M_], cc[o + IXX_]
         ro, so = k * SEC_WIDTH, shape_offset(n, k)
         e, d, a, c_ = _section_local(w[ro + SL_], m, ixx, w, so)
         u, v = w[ro + SU_], w[ro + SW_]
-        j = 3 * k
-        r0 = MS + j * N + j
-        w[r0], w[r0 + 1], w[r0 + 2] = e, d * u, d * v
-        w[r0 + N + 1], w[r0 + N + 2] = a + c_ * u * u, c_ * u * v
-        w[r0 + 2 * N + 2] = a + c_ * v * v
+        m00, m01, m02 = e, d * u, d * v
+        m11, m12, m22 = a + c_ * u * u, c_ * u * v, a + c_ * v * v
         top = k == n - 1
-        St = ro + SST_
-        if not top:  # G = I St; M_kk += St^T G
-            for r in range(6):
-                for col in range(3):
-                    s = 0.0
-                    for p in range(6):
-                        s += w[IC + 6 * r + p] * w[St + 3 * p + col]
-                    w[G + 3 * r + col] = s
-            for i in range(3):
-                for col in range(i, 3):
-                    s = 0.0
-                    for p in range(6):
-                        s += w[St + 3 * p + i] * w[G + 3 * p + col]
-                    w[r0 + i * N + col] += s
+        if k > 0:  # the wrench at this section's base per its own sddot, U ...
+            _section_coupling(w, ro, so, m, ixx, F)
+        if not top:
+            # G = I St, column by column (St's columns (a, b): force and moment rows; b is
+            # zero in column L): force mc a + b x h, moment h x a + T b
+            t = ro + SST_
+            a00, a01, a02 = w[t], w[t + 1], w[t + 2]
+            a10, a11, a12 = w[t + 3], w[t + 4], w[t + 5]
+            a20, a21, a22 = w[t + 6], w[t + 7], w[t + 8]
+            b01, b02 = w[t + 10], w[t + 11]
+            b11, b12 = w[t + 13], w[t + 14]
+            b21, b22 = w[t + 16], w[t + 17]
+            gf00, gf10, gf20 = mc * a00, mc * a10, mc * a20
+            gm00, gm10, gm20 = _cross(h0, h1, h2, a00, a10, a20)
+            x0, x1, x2 = _cross(b01, b11, b21, h0, h1, h2)
+            gf01, gf11, gf21 = mc * a01 + x0, mc * a11 + x1, mc * a21 + x2
+            y0, y1, y2 = _cross(h0, h1, h2, a01, a11, a21)
+            z0, z1, z2 = _theta_sym(T00, T01, T02, T11, T12, T22, b01, b11, b21)
+            gm01, gm11, gm21 = y0 + z0, y1 + z1, y2 + z2
+            x0, x1, x2 = _cross(b02, b12, b22, h0, h1, h2)
+            gf02, gf12, gf22 = mc * a02 + x0, mc * a12 + x1, mc * a22 + x2
+            y0, y1, y2 = _cross(h0, h1, h2, a02, a12, a22)
+            z0, z1, z2 = _theta_sym(T00, T01, T02, T11, T12, T22, b02, b12, b22)
+            gm02, gm12, gm22 = y0 + z0, y1 + z1, y2 + z2
+            # M_kk += St^T G (upper triangle)
+            m00 += a00 * gf00 + a10 * gf10 + a20 * gf20
+            m01 += a00 * gf01 + a10 * gf11 + a20 * gf21
+            m02 += a00 * gf02 + a10 * gf12 + a20 * gf22
+            m11 += a01 * gf01 + a11 * gf11 + a21 * gf21 + b01 * gm01 + b11 * gm11 + b21 * gm21
+            m12 += a01 * gf02 + a11 * gf12 + a21 * gf22 + b01 * gm02 + b11 * gm12 + b21 * gm22
+            m22 += a02 * gf02 + a12 * gf12 + a22 * gf22 + b02 * gm02 + b12 * gm12 + b22 * gm22
+            if k > 0:  # ... + X^T G: the sections above move with this one's shape
+                R = _load9(w, ro + SR_)
+                P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
+                _add_to_base(w, F, 0, R, P0, P1, P2, gf00, gf10, gf20, gm00, gm10, gm20)
+                _add_to_base(w, F, 1, R, P0, P1, P2, gf01, gf11, gf21, gm01, gm11, gm21)
+                _add_to_base(w, F, 2, R, P0, P1, P2, gf02, gf12, gf22, gm02, gm12, gm22)
+        r0 = MS + 3 * k * N + 3 * k
+        w[r0], w[r0 + 1], w[r0 + 2] = m00, m01, m02
+        w[r0 + N], w[r0 + N + 1], w[r0 + N + 2] = m01, m11, m12
+        w[r0 + 2 * N], w[r0 + 2 * N + 1], w[r0 + 2 * N + 2] = m02, m12, m22
         if k == 0:
             break
-        # the wrench at this section's base per its sddot: U + X^T G
-        _section_coupling(w, ro, so, m, ixx, F)
-        if not top:
-            for col in range(3):
-                _wrench_to_base(w, ro, G, col)
-            for i in range(18):
-                w[F + i] += w[G + i]
         # down the chain: M_ik = St_i^T F, F = X_i^T F
         for i in range(k - 1, -1, -1):
             below = i * SEC_WIDTH
-            Sb = below + SST_
-            for a_ in range(3):
-                for col in range(3):
-                    s = 0.0
-                    for p in range(6):
-                        s += w[Sb + 3 * p + a_] * w[F + 3 * p + col]
-                    w[MS + (3 * i + a_) * N + j + col] = s
+            _tip_power(w, below, F, w, MS + 3 * i * N + 3 * k, N)
             if i > 0:
-                for col in range(3):
-                    _wrench_to_base(w, below, F, col)
+                _wrenches_to_base(w, below, F)
         # the composite inertia from this section up, at its base
         if not top:
-            _inertia_to_base(w, ro, IC, T)
-        _section_inertia(w, ro, so, m, ixx, IC)
-        for r in range(6):
-            for col in range(r):
-                w[IC + 6 * r + col] = w[IC + 6 * col + r]
-    for i in range(N):
-        for j in range(i):
-            w[MS + i * N + j] = w[MS + j * N + i]
+            R = _load9(w, ro + SR_)
+            h0, h1, h2, T00, T01, T02, T11, T12, T22 = _body_to_base(
+                R, w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2], mc, h0, h1, h2, T00, T01,
+                T02, T11, T12, T22)
+        s0, s1, s2, s00, s01, s02, s11, s12, s22 = _section_inertia(w, ro, so, m, ixx)
+        mc += m
+        h0, h1, h2 = h0 + s0, h1 + s1, h2 + s2
+        T00, T01, T02 = T00 + s00, T01 + s01, T02 + s02
+        T11, T12, T22 = T11 + s11, T12 + s12, T22 + s22
+
+
+@_jit(inline=True)
+def _add_to_base(w, F, col, R, P0, P1, P2, f0, f1, f2, n0, n1, n2):
+    """Adds the wrench (f, n) (tip axes, about the tip) moved to the base (R f,
+    R n + P x R f) to column ``col`` of the 6 x 3 wrenches at w[F:]."""
+    g0, g1, g2 = _mat(R, f0, f1, f2)
+    m0, m1, m2 = _mat(R, n0, n1, n2)
+    x0, x1, x2 = _cross(P0, P1, P2, g0, g1, g2)
+    w[F + col] += g0
+    w[F + 3 + col] += g1
+    w[F + 6 + col] += g2
+    w[F + 9 + col] += m0 + x0
+    w[F + 12 + col] += m1 + x1
+    w[F + 15 + col] += m2 + x2
 
 
 # ---------------------------------------------------------------- linear algebra
+# The matrices are N x N row-major (N = 3n) at an offset in a flat array, handled in 3 x 3
+# blocks (a section's coordinates): the loops run over sections and each block's
+# arithmetic is straight-line code on locals. Loops over the N = 6 or 9 entries spend their
+# time in loop control and address arithmetic, not in the few flops each does.
+@_jit(inline=True)
+def _pivot_ok(d):
+    return d > 0.0 and d < 1e300
+
+
 @_jit(inline=True)
 def _ldl_factor(A, o, N):
     """A = L D L^T in place for the N x N row-major matrix at A[o:] (its upper triangle
-    read; the strict lower triangle then holds L, the diagonal D), symmetric positive
-    definite; False when a pivot is not positive and finite."""
-    for j in range(N):
-        rj = o + j * N
-        d = A[rj + j]
-        for k in range(j):
-            d -= A[rj + k] * A[rj + k] * A[o + k * N + k]
-        if not (d > 0.0 and d < 1e300):
-            return False
-        A[rj + j] = d
-        for i in range(j + 1, N):
-            ri = o + i * N
-            s = A[rj + i]
-            for k in range(j):
-                s -= A[ri + k] * A[rj + k] * A[o + k * N + k]
-            A[ri + j] = s / d
-    return True
+    read; the strict lower triangle then holds L, the diagonal 1/D), symmetric positive
+    definite; False when a pivot is not positive and finite. Right-looking, by 3 x 3
+    blocks: a block column's three pivots, its blocks of L below, their update of the
+    trailing upper triangle."""
+    n = N // 3
+    ok = True
+    for bj in range(n):
+        jj = o + 3 * bj * (N + 1)  # the diagonal block
+        a00, a01, a02 = A[jj], A[jj + 1], A[jj + 2]
+        a11, a12, a22 = A[jj + N + 1], A[jj + N + 2], A[jj + 2 * N + 2]
+        d0 = a00
+        i0 = 1.0 / d0
+        l10, l20 = a01 * i0, a02 * i0
+        d1 = a11 - l10 * a01
+        i1 = 1.0 / d1
+        w21 = a12 - l20 * a01  # l21 d1
+        l21 = w21 * i1
+        d2 = a22 - l20 * a02 - l21 * w21
+        i2 = 1.0 / d2
+        if not (_pivot_ok(d0) and _pivot_ok(d1) and _pivot_ok(d2)):
+            ok = False  # no return inside the loop (see _chain_setup)
+        A[jj], A[jj + N + 1], A[jj + 2 * N + 2] = i0, i1, i2
+        A[jj + N], A[jj + 2 * N], A[jj + 2 * N + 1] = l10, l20, l21
+        for bi in range(bj + 1, n):
+            # block (J, I) holds A_IJ^T; row c of W = L_IJ D_J solves L_JJ W[c]^T =
+            # A_IJ[c]^T: it replaces column c there (the update below reads it), and
+            # L_IJ = W D_J^-1 goes to block (I, J)
+            ji = o + 3 * bj * N + 3 * bi
+            ij = o + 3 * bi * N + 3 * bj
+            for c in range(3):
+                w0 = A[ji + c]
+                w1 = A[ji + N + c] - l10 * w0
+                w2 = A[ji + 2 * N + c] - l20 * w0 - l21 * w1
+                A[ji + N + c], A[ji + 2 * N + c] = w1, w2
+                A[ij + c * N], A[ij + c * N + 1], A[ij + c * N + 2] = w0 * i0, w1 * i1, w2 * i2
+        for bi in range(bj + 1, n):  # A_IK -= L_IJ W_KJ^T for K >= I (the upper blocks)
+            ij = o + 3 * bi * N + 3 * bj
+            L0, L1, L2 = A[ij], A[ij + 1], A[ij + 2]
+            L3, L4, L5 = A[ij + N], A[ij + N + 1], A[ij + N + 2]
+            L6, L7, L8 = A[ij + 2 * N], A[ij + 2 * N + 1], A[ij + 2 * N + 2]
+            for bk in range(bi, n):
+                jk = o + 3 * bj * N + 3 * bk  # W_KJ^T
+                ik = o + 3 * bi * N + 3 * bk
+                for c in range(3):  # (a diagonal block's lower part is written, never read)
+                    x0, x1, x2 = A[jk + c], A[jk + N + c], A[jk + 2 * N + c]
+                    A[ik + c] -= L0 * x0 + L1 * x1 + L2 * x2
+                    A[ik + N + c] -= L3 * x0 + L4 * x1 + L5 * x2
+                    A[ik + 2 * N + c] -= L6 * x0 + L7 * x1 + L8 * x2
+    return ok
 
 
 @_jit(inline=True)
 def _ldl_solve(A, o, N, b, bo):
-    """b[bo:bo+N] <- A^-1 b with A's L D L^T (_ldl_factor) at A[o:]."""
-    for i in range(N):
-        ri = o + i * N
-        s = b[bo + i]
-        for k in range(i):
-            s -= A[ri + k] * b[bo + k]
-        b[bo + i] = s
-    for i in range(N):
-        b[bo + i] /= A[o + i * N + i]
-    for i in range(N - 1, -1, -1):
-        s = b[bo + i]
-        for k in range(i + 1, N):
-            s -= A[o + k * N + i] * b[bo + k]
-        b[bo + i] = s
+    """b[bo:bo+N] <- A^-1 b with A's L D L^T (_ldl_factor) at A[o:], by 3 x 3 blocks."""
+    n = N // 3
+    for bi in range(n):  # y = L^-1 b
+        ii = o + 3 * bi * (N + 1)
+        i = bo + 3 * bi
+        y0, y1, y2 = b[i], b[i + 1], b[i + 2]
+        for bj in range(bi):
+            ij = o + 3 * bi * N + 3 * bj
+            j = bo + 3 * bj
+            x0, x1, x2 = b[j], b[j + 1], b[j + 2]
+            y0 -= A[ij] * x0 + A[ij + 1] * x1 + A[ij + 2] * x2
+            y1 -= A[ij + N] * x0 + A[ij + N + 1] * x1 + A[ij + N + 2] * x2
+            y2 -= A[ij + 2 * N] * x0 + A[ij + 2 * N + 1] * x1 + A[ij + 2 * N + 2] * x2
+        y1 -= A[ii + N] * y0
+        y2 -= A[ii + 2 * N] * y0 + A[ii + 2 * N + 1] * y1
+        b[i], b[i + 1], b[i + 2] = y0, y1, y2
+    for bi in range(n - 1, -1, -1):  # x = L^-T D^-1 y
+        ii = o + 3 * bi * (N + 1)
+        i = bo + 3 * bi
+        y0, y1, y2 = b[i] * A[ii], b[i + 1] * A[ii + N + 1], b[i + 2] * A[ii + 2 * N + 2]
+        for bj in range(bi + 1, n):
+            ji = o + 3 * bj * N + 3 * bi
+            j = bo + 3 * bj
+            x0, x1, x2 = b[j], b[j + 1], b[j + 2]
+            y0 -= A[ji] * x0 + A[ji + N] * x1 + A[ji + 2 * N] * x2
+            y1 -= A[ji + 1] * x0 + A[ji + N + 1] * x1 + A[ji + 2 * N + 1] * x2
+            y2 -= A[ji + 2] * x0 + A[ji + N + 2] * x1 + A[ji + 2 * N + 2] * x2
+        y1 -= A[ii + 2 * N + 1] * y2
+        y0 -= A[ii + N] * y1 + A[ii + 2 * N] * y2
+        b[i], b[i + 1], b[i + 2] = y0, y1, y2
+
+
+@_jit(inline=True)
+def _sym_times(A, o, N, x, xo, out, oo):
+    """out[oo:oo+N] = A x[xo:xo+N] for the N x N matrix at A[o:] (whole), by 3 x 3
+    blocks."""
+    n = N // 3
+    for bi in range(n):
+        y0 = y1 = y2 = 0.0
+        for bj in range(n):
+            ij = o + 3 * bi * N + 3 * bj
+            j = xo + 3 * bj
+            x0, x1, x2 = x[j], x[j + 1], x[j + 2]
+            y0 += A[ij] * x0 + A[ij + 1] * x1 + A[ij + 2] * x2
+            y1 += A[ij + N] * x0 + A[ij + N + 1] * x1 + A[ij + N + 2] * x2
+            y2 += A[ij + 2 * N] * x0 + A[ij + 2 * N + 1] * x1 + A[ij + 2 * N + 2] * x2
+        i = oo + 3 * bi
+        out[i], out[i + 1], out[i + 2] = y0, y1, y2
 
 
 @_jit(inline=True)
 def _to_actuators(cc, w, Mq, mo):
-    """Mq[mo:] = A^T M_s A (actuator coordinates, N x N row-major), M_s at w's matrix
-    offset, A = blockdiag(A_k) (kinematics.actuator_to_arc(r_k)): with A_k's columns
-    a_j = (1/3, d_j/(3r), e_j sqrt3/(3r)), d = (-2, 1, 1), e = (0, -1, 1)."""
+    """Mq[mo:] = A^T M_s A (actuator coordinates, N x N row-major, whole and exactly
+    symmetric), M_s's diagonal and upper blocks at w's matrix offset, A = blockdiag(A_k)
+    (kinematics.actuator_to_arc(r_k)): with A_k's columns a_j = (1/3, d_j/(3r),
+    e_j sqrt3/(3r)), d = (-2, 1, 1), e = (0, -1, 1)."""
     n = chain_sections(cc)
     N = 3 * n
     MS = _matrix_offset(n)
@@ -572,21 +675,32 @@ def _to_actuators(cc, w, Mq, mo):
         ri = 1.0 / (3.0 * cc[CH + NC * bi + R_])
         for bj in range(bi, n):
             rj = 1.0 / (3.0 * cc[CH + NC * bj + R_])
+            r = MS + 3 * bi * N + 3 * bj
+            # (M_s,ij A_j) row by row, then A_i^T (.) column by column
+            x0, x1, x2 = w[r] / 3.0, w[r + 1] * rj, w[r + 2] * SQRT3 * rj
+            b00, b01, b02 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = w[r + N] / 3.0, w[r + N + 1] * rj, w[r + N + 2] * SQRT3 * rj
+            b10, b11, b12 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = w[r + 2 * N] / 3.0, w[r + 2 * N + 1] * rj, \
+                w[r + 2 * N + 2] * SQRT3 * rj
+            b20, b21, b22 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = b00 / 3.0, b10 * ri, b20 * SQRT3 * ri
+            c00, c10, c20 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = b01 / 3.0, b11 * ri, b21 * SQRT3 * ri
+            c01, c11, c21 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
+            x0, x1, x2 = b02 / 3.0, b12 * ri, b22 * SQRT3 * ri
+            c02, c12, c22 = x0 - 2.0 * x1, x0 + x1 - x2, x0 + x1 + x2
             t = mo + 3 * bi * N + 3 * bj
-            for p in range(3):  # (M_s,ij A_j)[p, :] into Mq's block
-                r = MS + (3 * bi + p) * N + 3 * bj
-                x0, x1, x2 = w[r] / 3.0, w[r + 1] * rj, w[r + 2] * SQRT3 * rj
-                Mq[t + p * N] = x0 - 2.0 * x1
-                Mq[t + p * N + 1] = x0 + x1 - x2
-                Mq[t + p * N + 2] = x0 + x1 + x2
-            for c in range(3):  # then A_i^T (.) in place, column by column
-                x0, x1, x2 = Mq[t + c] / 3.0, Mq[t + N + c] * ri, Mq[t + 2 * N + c] * SQRT3 * ri
-                Mq[t + c] = x0 - 2.0 * x1
-                Mq[t + N + c] = x0 + x1 - x2
-                Mq[t + 2 * N + c] = x0 + x1 + x2
-    for i in range(N):
-        for j in range(i):
-            Mq[mo + i * N + j] = Mq[mo + j * N + i]
+            Mq[t], Mq[t + 1], Mq[t + 2] = c00, c01, c02
+            t = mo + 3 * bj * N + 3 * bi  # and the block's transpose below the diagonal
+            if bi == bj:  # (the diagonal block: its upper triangle mirrored)
+                c10, c20, c21 = c01, c02, c12
+            Mq[t], Mq[t + N], Mq[t + 2 * N] = c00, c01, c02
+            Mq[t + 1], Mq[t + N + 1], Mq[t + 2 * N + 1] = c10, c11, c12
+            Mq[t + 2], Mq[t + N + 2], Mq[t + 2 * N + 2] = c20, c21, c22
+            t = mo + 3 * bi * N + 3 * bj
+            Mq[t + N], Mq[t + N + 1], Mq[t + N + 2] = c10, c11, c12
+            Mq[t + 2 * N], Mq[t + 2 * N + 1], Mq[t + 2 * N + 2] = c20, c21, c22
 
 
 @_jit(inline=True)
@@ -597,19 +711,20 @@ def _arc_to_actuator_force(Q0, Q1, Q2, r):
 
 
 # ------------------------------------------------------------------- the dynamics
-@_jit()
-def _chain_forward(q, qd, f, cc, series, w, with_mass, mass, qdd, qo):
-    """qdd[qo:qo+3n] solving M qdd + C qd + G = f for the generalized force f (3n, N: tau
-    - D qd - K q - H); with_mass: M in actuator coordinates into mass[0:N*N] (row-major,
-    before M_s is factored). The status."""
+@_jit(refcounted=False)
+def _chain_forward(x, cc, series, w, with_mass, mass, out):
+    """The accelerations solving M qdd + C qd + G = f at q = x[0:N], qd = x[N:2N] (N =
+    3n) for the generalized force f (tau - D qd - K q - H) in out[0:N]: qdd into
+    out[N:2N]; with_mass: M in actuator coordinates into mass[0:N*N] (row-major, before
+    M_s is factored). The status."""
     n = chain_sections(cc)
     N = 3 * n
-    if not _chain_setup(q, cc, series, w):
+    if not _chain_setup(x, cc, series, w):
         return STATUS_FAILED
-    _chain_rates(qd, cc, w)
-    for i in range(N):  # qdd is the zero sddot of the bias C qd + G, then the result
-        qdd[qo + i] = 0.0
-    _chain_forces(cc, w, qdd[qo:qo + N], True, cc[G_])
+    _chain_rates(x, N, cc, w)
+    for i in range(N):  # out[N:2N] is the zero sddot of the bias C qd + G, then the result
+        out[N + i] = 0.0
+    _chain_forces(cc, w, out, N, True, cc[G_])
     _chain_mass(cc, w)
     MS = _matrix_offset(n)
     if with_mass:
@@ -619,20 +734,20 @@ def _chain_forward(q, qd, f, cc, series, w, with_mass, mass, qdd, qo):
         r = cc[CH + NC * k + R_]
         j = 3 * k
         ro = k * SEC_WIDTH
-        f1, f2, f3 = f[j], f[j + 1], f[j + 2]
-        qdd[qo + j] = f1 + f2 + f3 - w[ro + SQ_]
-        qdd[qo + j + 1] = r * (0.5 * (f2 + f3) - f1) - w[ro + SQ_ + 1]
-        qdd[qo + j + 2] = r * SQRT3 / 2 * (f3 - f2) - w[ro + SQ_ + 2]
+        f1, f2, f3 = out[j], out[j + 1], out[j + 2]
+        out[N + j] = f1 + f2 + f3 - w[ro + SQ_]
+        out[N + j + 1] = r * (0.5 * (f2 + f3) - f1) - w[ro + SQ_ + 1]
+        out[N + j + 2] = r * SQRT3 / 2 * (f3 - f2) - w[ro + SQ_ + 2]
     if not _ldl_factor(w, MS, N):
         return STATUS_FAILED
-    _ldl_solve(w, MS, N, qdd, qo)
+    _ldl_solve(w, MS, N, out, N)
     for k in range(n):  # qdd = A^-1 sdd: l_i = dL - r b . d_i
         r = cc[CH + NC * k + R_]
-        j = qo + 3 * k
-        Ldd, udd, wdd = qdd[j], qdd[j + 1], qdd[j + 2]
-        qdd[j] = Ldd - r * udd
-        qdd[j + 1] = Ldd + r * (0.5 * udd - SQRT3 / 2 * wdd)
-        qdd[j + 2] = Ldd + r * (0.5 * udd + SQRT3 / 2 * wdd)
+        j = N + 3 * k
+        Ldd, udd, wdd = out[j], out[j + 1], out[j + 2]
+        out[j] = Ldd - r * udd
+        out[j + 1] = Ldd + r * (0.5 * udd - SQRT3 / 2 * wdd)
+        out[j + 2] = Ldd + r * (0.5 * udd + SQRT3 / 2 * wdd)
     return STATUS_OK
 
 
@@ -641,7 +756,7 @@ def _chain_forward(q, qd, f, cc, series, w, with_mass, mass, qdd, qo):
 def _chain_plant_rhs(x, inp, c, series, work, with_mass, mass, out):
     """The plant's dx/dt, x = (q, qd, h) (9n), inp = tau (3n) (SoftArmModel._derivative for
     n sections): the status."""
-    N = inp.shape[0]
+    N = bounded_size(inp.shape[0])
     for k in range(N // 3):  # the generalized force tau - D qd - K q - H, in out[0:N]
         o = CH + NC * k
         hyst = c[o + HYST_] != 0.0
@@ -650,8 +765,7 @@ def _chain_plant_rhs(x, inp, c, series, work, with_mass, mass, out):
             out[a] = inp[a] - c[o + D_ + i] * x[N + a] - c[o + K_ + i] * x[a]
             if hyst:
                 out[a] -= x[2 * N + a]
-    status = _chain_forward(x[0:N], x[N:2 * N], out[0:N], c, series, work, with_mass, mass,
-                            out, N)
+    status = _chain_forward(x, c, series, work, with_mass, mass, out)
     for k in range(N // 3):
         o = CH + NC * k
         hyst = c[o + HYST_] != 0.0
@@ -667,7 +781,7 @@ def _chain_plant_rhs(x, inp, c, series, work, with_mass, mass, out):
 def _chain_plant_w(x, gh, c, wk):
     """The W-solver's set-up at x (M in wk[0:N*N] already): (M + gh D + gh^2 (K + s n))'s
     LDL^T, with the Bouc-Wen slopes as in kernel_code._plant_w; False when singular."""
-    N = x.shape[0] // 3
+    N = bounded_size(x.shape[0] // 3)
     W = N * N
     C = 2 * N * N  # gk, gn, gs, n per actuator
     gh2 = gh * gh
@@ -698,14 +812,12 @@ def _chain_plant_w(x, gh, c, wk):
 @_jit(inline=True)
 def _chain_plant_solve(wk, r, out):
     """(I - gh W)^-1 r for the chain's plant (kernel_code._plant_solve for 3n actuators)."""
-    N = r.shape[0] // 3
+    N = bounded_size(r.shape[0] // 3)
     C = 2 * N * N
     gh = wk[C + 4 * N]
-    for a in range(N):  # kv = W^-1 (M rv - gh K rq - gh n rh), into out[N:2N]
-        s = 0.0
-        for j in range(N):
-            s += wk[a * N + j] * r[N + j]
-        out[N + a] = s - wk[C + a] * r[a] - wk[C + N + a] * r[2 * N + a]
+    _sym_times(wk, 0, N, r, N, out, N)  # kv = W^-1 (M rv - gh K rq - gh n rh) in out[N:2N]
+    for a in range(N):
+        out[N + a] = out[N + a] - wk[C + a] * r[a] - wk[C + N + a] * r[2 * N + a]
     _ldl_solve(wk, N * N, N, out, N)
     for a in range(N):
         out[a] = r[a] + gh * out[N + a]
@@ -716,7 +828,7 @@ def _chain_plant_solve(wk, r, out):
 def _chain_observer_rhs(x, inp, c, series, work, with_mass, mass, out):
     """The observer's dx_hat/dt, x = (q_hat, qd_hat) (6n), inp = (y, tau, h, g1, g2,
     use_hysteresis) (9n + 3) (HighGainObserver._derivative for n sections)."""
-    N = x.shape[0] // 2
+    N = bounded_size(x.shape[0] // 2)
     g1, g2, use_h = inp[3 * N], inp[3 * N + 1], inp[3 * N + 2] != 0.0
     for k in range(N // 3):  # the generalized force, in out[0:N]
         o = CH + NC * k
@@ -725,8 +837,7 @@ def _chain_observer_rhs(x, inp, c, series, work, with_mass, mass, out):
             out[a] = inp[N + a] - c[o + D_ + i] * x[N + a] - c[o + K_ + i] * x[a]
             if use_h:
                 out[a] -= inp[2 * N + a]
-    status = _chain_forward(x[0:N], x[N:2 * N], out[0:N], c, series, work, with_mass, mass,
-                            out, N)
+    status = _chain_forward(x, c, series, work, with_mass, mass, out)
     for a in range(N):
         e = inp[a] - x[a]
         out[a] = x[N + a] + g1 * e
@@ -738,7 +849,7 @@ def _chain_observer_rhs(x, inp, c, series, work, with_mass, mass, out):
 def _chain_observer_w(inp, gh, c, wk):
     """kernel_code._observer_w for 3n actuators: ((1 + gh^2 c g2) M + gh D + gh^2 c K)'s
     LDL^T with c = 1 / (1 + gh g1)."""
-    N = (inp.shape[0] - 3) // 3
+    N = bounded_size((inp.shape[0] - 3) // 3)
     W = N * N
     C = 2 * N * N
     cc_ = 1.0 / (1.0 + gh * inp[3 * N])
@@ -760,14 +871,14 @@ def _chain_observer_w(inp, gh, c, wk):
 @_jit(inline=True)
 def _chain_observer_solve(wk, r, out):
     """kernel_code._observer_solve for 3n actuators."""
-    N = r.shape[0] // 2
+    N = bounded_size(r.shape[0] // 2)
     C = 2 * N * N
     gh, cc_, gcg2 = wk[C + 4 * N], wk[C + 4 * N + 1], wk[C + 4 * N + 2]
+    for a in range(N):  # out[0:N] as scratch until the end
+        out[a] = r[N + a] - gcg2 * r[a]
+    _sym_times(wk, 0, N, out, 0, out, N)
     for a in range(N):
-        s = 0.0
-        for j in range(N):
-            s += wk[a * N + j] * (r[N + j] - gcg2 * r[j])
-        out[N + a] = s - wk[C + a] * r[a]
+        out[N + a] = out[N + a] - wk[C + a] * r[a]
     _ldl_solve(wk, N * N, N, out, N)
     for a in range(N):
         out[a] = cc_ * (r[a] + gh * out[N + a])
@@ -786,23 +897,23 @@ def chain_inverse_dynamics(q, qd, v, a, with_v, cc, series, work, out):
         return STATUS_FAILED
     sdd = np.empty(N)
     for k in range(n):
-        sdd[3 * k], sdd[3 * k + 1], sdd[3 * k + 2] = _arc_rates(k, a, cc)
+        sdd[3 * k], sdd[3 * k + 1], sdd[3 * k + 2] = _arc_rates(k, a, 0, cc)
     if not with_v:  # M a + C(q, qd) qd + G in one pass
-        _chain_rates(qd, cc, work)
-        _chain_forces(cc, work, sdd, True, cc[G_])
+        _chain_rates(qd, 0, cc, work)
+        _chain_forces(cc, work, sdd, 0, True, cc[G_])
         _collect_forces(cc, work, 1.0, out, False)
         return STATUS_OK
     z = np.zeros(N)
-    _chain_rates(z, cc, work)
-    _chain_forces(cc, work, sdd, False, cc[G_])  # M a + G
+    _chain_rates(z, 0, cc, work)
+    _chain_forces(cc, work, sdd, 0, False, cc[G_])  # M a + G
     _collect_forces(cc, work, 1.0, out, False)
     for i in range(N):
         sdd[i] = 0.0
     for sign in (1.0, -1.0):
         for i in range(N):
             z[i] = qd[i] + sign * v[i]
-        _chain_rates(z, cc, work)
-        _chain_forces(cc, work, sdd, True, 0.0)
+        _chain_rates(z, 0, cc, work)
+        _chain_forces(cc, work, sdd, 0, True, 0.0)
         _collect_forces(cc, work, 0.25 * sign, out, True)
     return STATUS_OK
 
@@ -835,11 +946,11 @@ def chain_terms(q, qd, cc, series, work, mass, bias, gravity):
     if not _chain_setup(q, cc, series, work):
         return STATUS_FAILED
     z = np.zeros(N)
-    _chain_rates(z, cc, work)
-    _chain_forces(cc, work, z, False, cc[G_])
+    _chain_rates(z, 0, cc, work)
+    _chain_forces(cc, work, z, 0, False, cc[G_])
     _collect_forces(cc, work, 1.0, gravity, False)
-    _chain_rates(qd, cc, work)
-    _chain_forces(cc, work, z, True, 0.0)
+    _chain_rates(qd, 0, cc, work)
+    _chain_forces(cc, work, z, 0, True, 0.0)
     _collect_forces(cc, work, 1.0, bias, False)
     _chain_mass(cc, work)
     _to_actuators(cc, work, mass, 0)

@@ -33,7 +33,10 @@ g = -9.81 is the z component of gravity), as in recursive Newton-Euler.
 Layout. Everything per evaluation lives in one flat work array (no views: numba pays for
 each): per section a row of SEC_WIDTH values at ``k * SEC_WIDTH`` (offsets S*_ below), then
 per section its shape values (SHAPE_ROWS, offsets H_*) at ``shape_offset(n, k)``, then the
-dynamics' matrices (chain_dynamics_code).
+dynamics' matrices (chain_dynamics_code). The hot functions read a row's values into locals
+once and write their results once: between a store into the work array and a later load
+LLVM must assume they may alias, so values kept in registers are what makes the arithmetic
+fast.
 """
 
 import math
@@ -68,14 +71,33 @@ H_C1, H_C1P = 14, 15
 H_S2, H_CHI, H_NU3, H_S2P, H_CHIP, H_NU3P, H_C1PP, H_U0PP = 16, 17, 18, 19, 20, 21, 22, 23
 H_SINC1, H_COSC2, H_SINC3, H_SINC1P, H_COSC2P, H_SINC3P, H_SINC1PP, H_COSC2PP = (
     24, 25, 26, 27, 28, 29, 30, 31)
-SHAPE_ROWS = 32  # the 33rd row of the series bounds each column (_series_rows)
-ROW_BLOCK = 8  # rows evaluated together (independent Horner chains)
+SHAPE_ROWS = 32
+# The series (softarm.sections.chain_series) is stored by powers of S: series[k, i] is the
+# coefficient of S**k in row i, and series[k, SHAPE_ROWS] the largest magnitude of those
+# (the truncation bound). SERIES_TERMS powers; evaluated with the fewest of SERIES_COUNTS
+# whose tail is negligible at S (_series_rows).
+SERIES_TERMS = 26
+SERIES_COUNTS = (12, 18, SERIES_TERMS)
+
+
+#: more sections than any arm has (chain_sections)
+MAX_SECTIONS = 1024
 
 
 @_jit(inline=True)
 def chain_sections(cc):
-    """The number of sections n of a chain constants vector."""
-    return int(cc[0])
+    """The number of sections n of a chain constants vector, clamped to 1 .. MAX_SECTIONS
+    (a no-op for any arm): with n bounded LLVM proves the work array's offsets
+    non-negative, which drops numba's wraparound of negative indices (a compare and a
+    select in the address of every access, the bulk of the small loops' instructions)."""
+    return min(max(int(cc[0]), 1), MAX_SECTIONS)
+
+
+@_jit(inline=True)
+def bounded_size(N):
+    """An array's length N, clamped to 0 .. 9 MAX_SECTIONS (a no-op: the chain's vectors
+    are at most 9n long) for the same reason as chain_sections."""
+    return min(max(N, 0), 9 * MAX_SECTIONS)
 
 
 @_jit(inline=True)
@@ -86,34 +108,41 @@ def shape_offset(n, k):
 
 # --------------------------------------------------------------------------- series
 @_jit(inline=True)
-def _series_rows(S, series, first, count, out, o):
-    """Rows first .. first+count-1 (a multiple of ROW_BLOCK) of the chain's series at S
-    into out[o + first:o + first + count], by Horner's rule, eight independent chains at a
-    time. The terms from the first k where the bound row times S**k is below 1e-20 and
-    falls at least twofold per term are left out (as kernel_code._shape)."""
-    terms = series.shape[1]
-    n = terms
-    power = 1.0
-    for k in range(terms - 1):
-        if series[SHAPE_ROWS, k] * power < 1e-20 and \
-                S * series[SHAPE_ROWS, k + 1] < 0.5 * series[SHAPE_ROWS, k]:
-            n = k
-            break
-        power *= S
-    for i in range(first, first + count, ROW_BLOCK):
-        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
-        for k in range(n - 1, -1, -1):
-            a0 = a0 * S + series[i, k]
-            a1 = a1 * S + series[i + 1, k]
-            a2 = a2 * S + series[i + 2, k]
-            a3 = a3 * S + series[i + 3, k]
-            a4 = a4 * S + series[i + 4, k]
-            a5 = a5 * S + series[i + 5, k]
-            a6 = a6 * S + series[i + 6, k]
-            a7 = a7 * S + series[i + 7, k]
-        j = o + i
-        out[j], out[j + 1], out[j + 2], out[j + 3] = a0, a1, a2, a3
-        out[j + 4], out[j + 5], out[j + 6], out[j + 7] = a4, a5, a6, a7
+def _tail_negligible(series, k, Sk, S):
+    """Whether the series' terms from S**k on (Sk = S**k) may be left out: the bound of
+    term k times S**k is below 1e-20 and the bounds fall at least twofold per term from
+    there (kernel_code._shape's rule: their sum is below 2e-20, the smallest value at S = 0
+    is 3e-4). Terms the rule would drop before k stay in: they are below rounding."""
+    bound = series[k, SHAPE_ROWS]
+    return bound * Sk < 1e-20 and S * series[k + 1, SHAPE_ROWS] < 0.5 * bound
+
+
+@_jit(inline=True)
+def _horner_rows(S, series, terms, out, o):
+    """The SHAPE_ROWS rows of the series at S from its first ``terms`` powers, by Horner's
+    rule, into out[o:o + SHAPE_ROWS]. ``terms`` is a constant at each call: the loop over
+    the powers unrolls, and the one over the rows (contiguous in the series' layout) is a
+    loop of independent Horner chains that LLVM vectorizes."""
+    for i in range(SHAPE_ROWS):
+        a = series[terms - 1, i]
+        for k in range(terms - 2, -1, -1):
+            a = a * S + series[k, i]
+        out[o + i] = a
+
+
+@_jit(inline=True)
+def _series_rows(S, series, out, o):
+    """Every row of the series at S into out[o:o + SHAPE_ROWS] (the fewest of SERIES_COUNTS
+    terms whose tail is negligible: 12 up to S of about 1, the studies' bending)."""
+    S2 = S * S
+    S4 = S2 * S2
+    S12 = S4 * S4 * S4
+    if _tail_negligible(series, 12, S12, S):
+        _horner_rows(S, series, 12, out, o)
+    elif _tail_negligible(series, 18, S12 * S4 * S2, S):
+        _horner_rows(S, series, 18, out, o)
+    else:
+        _horner_rows(S, series, SERIES_TERMS, out, o)
 
 
 # --------------------------------------------------------------------------- 3-vectors
@@ -123,19 +152,31 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 @_jit(inline=True)
-def _rot_t(R, o, x0, x1, x2):
-    """R^T x for the row-major 3 x 3 matrix at R[o:o+9]."""
-    return (R[o] * x0 + R[o + 3] * x1 + R[o + 6] * x2,
-            R[o + 1] * x0 + R[o + 4] * x1 + R[o + 7] * x2,
-            R[o + 2] * x0 + R[o + 5] * x1 + R[o + 8] * x2)
-
-
-@_jit(inline=True)
 def _rot(R, o, x0, x1, x2):
     """R x for the row-major 3 x 3 matrix at R[o:o+9]."""
     return (R[o] * x0 + R[o + 1] * x1 + R[o + 2] * x2,
             R[o + 3] * x0 + R[o + 4] * x1 + R[o + 5] * x2,
             R[o + 6] * x0 + R[o + 7] * x1 + R[o + 8] * x2)
+
+
+@_jit(inline=True)
+def _load9(w, o):
+    """The nine values at w[o:o+9] (a row-major 3 x 3 matrix) as a tuple of locals."""
+    return w[o], w[o + 1], w[o + 2], w[o + 3], w[o + 4], w[o + 5], w[o + 6], w[o + 7], w[o + 8]
+
+
+@_jit(inline=True)
+def _mat_t(R, x0, x1, x2):
+    """R^T x for the row-major 3 x 3 matrix R (a tuple of nine)."""
+    return (R[0] * x0 + R[3] * x1 + R[6] * x2, R[1] * x0 + R[4] * x1 + R[7] * x2,
+            R[2] * x0 + R[5] * x1 + R[8] * x2)
+
+
+@_jit(inline=True)
+def _mat(R, x0, x1, x2):
+    """R x for the row-major 3 x 3 matrix R (a tuple of nine)."""
+    return (R[0] * x0 + R[1] * x1 + R[2] * x2, R[3] * x0 + R[4] * x1 + R[5] * x2,
+            R[6] * x0 + R[7] * x1 + R[8] * x2)
 
 
 # --------------------------------------------------------------------------- arc points
@@ -163,13 +204,11 @@ def _arc_point_curvature(L, u, w, Ld, ud, wd, f, f1, f2, g, g1, g2):
 
 
 @_jit(inline=True)
-def _arc_point_jacobian(L, u, w, f, f1, g, g1, out, o):
-    """dX/ds into out[o:o+9] (row-major: rows x y z, columns L u w)."""
-    out[o], out[o + 3], out[o + 6] = f * u, f * w, g
-    out[o + 1] = L * (f + 2.0 * f1 * u * u)
-    out[o + 2] = out[o + 4] = 2.0 * L * f1 * u * w
-    out[o + 5] = L * (f + 2.0 * f1 * w * w)
-    out[o + 7], out[o + 8] = 2.0 * L * g1 * u, 2.0 * L * g1 * w
+def _arc_point_jacobian(L, u, w, f, f1, g, g1):
+    """dX/ds (row-major: rows x y z, columns L u w) as a tuple of nine."""
+    uw = 2.0 * L * f1 * u * w
+    return (f * u, L * (f + 2.0 * f1 * u * u), uw, f * w, uw, L * (f + 2.0 * f1 * w * w),
+            g, 2.0 * L * g1 * u, 2.0 * L * g1 * w)
 
 
 # --------------------------------------------------------------------------- sections
@@ -190,10 +229,11 @@ def _section_arc(k, q, cc, w, ro):
 
 
 @_jit(inline=True)
-def _arc_rates(k, x, cc):
-    """(xL, xu, xw) = A_k x_k: the arc-coordinate image of an actuator-space vector."""
+def _arc_rates(k, x, xo, cc):
+    """(xL, xu, xw) = A_k x_k: the arc-coordinate image of an actuator-space vector (at
+    x[xo:])."""
     r = cc[CH + NC * k + R_]
-    j = 3 * k
+    j = xo + 3 * k
     v1, v2, v3 = x[j], x[j + 1], x[j + 2]
     return (v1 + v2 + v3) / 3.0, (v2 + v3 - 2.0 * v1) / (3.0 * r), SQRT3 * (v3 - v2) / (3.0 * r)
 
@@ -204,34 +244,39 @@ def _section_tip(w, ro, so):
     tip kernels' shape values at w[so:]."""
     L, u, v, S = w[ro + SL_], w[ro + SU_], w[ro + SW_], w[ro + SS_]
     s1, c2, s3 = w[so + H_SINC1], w[so + H_COSC2], w[so + H_SINC3]
-    R = ro + SR_
     # R = I + sinc1 [psi]x + cosc2 [psi]x^2, psi = (-w, u, 0) (kinematics.backbone at xi = 1)
-    w[R], w[R + 1], w[R + 2] = 1.0 - c2 * u * u, -c2 * u * v, s1 * u
-    w[R + 3], w[R + 4], w[R + 5] = -c2 * u * v, 1.0 - c2 * v * v, s1 * v
-    w[R + 6], w[R + 7], w[R + 8] = -s1 * u, -s1 * v, 1.0 - c2 * S
-    w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2] = L * c2 * u, L * c2 * v, L * s1
-    _arc_point_jacobian(L, u, v, c2, w[so + H_COSC2P], s1, w[so + H_SINC1P], w, ro + SJP_)
+    R = (1.0 - c2 * u * u, -c2 * u * v, s1 * u, -c2 * u * v, 1.0 - c2 * v * v, s1 * v,
+         -s1 * u, -s1 * v, 1.0 - c2 * S)
+    JP = _arc_point_jacobian(L, u, v, c2, w[so + H_COSC2P], s1, w[so + H_SINC1P])
     # tip angular velocity (base axes): w_h = sinc1 J bd + sinc3 (b . bd) J b,
     # w_z = cosc2 (b x bd), J the quarter turn (x, y) -> (-y, x)
-    J = ro + SJW_
-    w[J], w[J + 1] = -s3 * u * v, -s1 - s3 * v * v
-    w[J + 2], w[J + 3] = s1 + s3 * u * u, s3 * u * v
-    w[J + 4], w[J + 5] = -c2 * v, c2 * u
-    # St = [R^T JP; R^T Jw]
+    Jw = (-s3 * u * v, -s1 - s3 * v * v, s1 + s3 * u * u, s3 * u * v, -c2 * v, c2 * u)
+    o = ro + SR_
+    for i in range(9):
+        w[o + i] = R[i]
+    w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2] = L * c2 * u, L * c2 * v, L * s1
+    o = ro + SJP_
+    for i in range(9):
+        w[o + i] = JP[i]
+    o = ro + SJW_
+    for i in range(6):
+        w[o + i] = Jw[i]
+    # St = [R^T JP; R^T Jw] (Jw's L column is zero)
     T = ro + SST_
     for c in range(3):
-        a, b, d = _rot_t(w, R, w[ro + SJP_ + c], w[ro + SJP_ + 3 + c], w[ro + SJP_ + 6 + c])
+        a, b, d = _mat_t(R, JP[c], JP[3 + c], JP[6 + c])
         w[T + c], w[T + 3 + c], w[T + 6 + c] = a, b, d
     w[T + 9] = w[T + 12] = w[T + 15] = 0.0
     for c in range(2):
-        a, b, d = _rot_t(w, R, w[J + c], w[J + 2 + c], w[J + 4 + c])
+        a, b, d = _mat_t(R, Jw[c], Jw[2 + c], Jw[4 + c])
         w[T + 10 + c], w[T + 13 + c], w[T + 16 + c] = a, b, d
 
 
 @_jit(inline=True)
-def _section_rates(k, qd, cc, w, ro, so, tip):
-    """sdot_k of section k from qd, and (``tip``) its tip's velocity products cP, cw."""
-    Ld, ud, wd = _arc_rates(k, qd, cc)
+def _section_rates(k, qd, qo, cc, w, ro, so, tip):
+    """sdot_k of section k from qd (at qd[qo:]), and (``tip``) its tip's velocity products
+    cP, cw."""
+    Ld, ud, wd = _arc_rates(k, qd, qo, cc)
     w[ro + SLD_], w[ro + SUD_], w[ro + SWD_] = Ld, ud, wd
     if not tip:
         return
@@ -257,40 +302,41 @@ def _propagate(w, ro, no, sdd0, sdd1, sdd2):
     section's base and tip (row at w[ro:]) and its sddot (module doc)."""
     V0, V1, V2 = w[ro + SV_], w[ro + SV_ + 1], w[ro + SV_ + 2]
     W0, W1, W2 = w[ro + SOM_], w[ro + SOM_ + 1], w[ro + SOM_ + 2]
+    A0, A1, A2 = w[ro + SA_], w[ro + SA_ + 1], w[ro + SA_ + 2]
+    al0, al1, al2 = w[ro + SAL_], w[ro + SAL_ + 1], w[ro + SAL_ + 2]
     P0, P1, P2 = w[ro + SP_], w[ro + SP_ + 1], w[ro + SP_ + 2]
     Ld, ud, wd = w[ro + SLD_], w[ro + SUD_], w[ro + SWD_]
-    R = ro + SR_
-    j = ro + SJP_
-    # JP sdot and Jw sdot (the tip's velocity and angular velocity relative to the base)
-    pv0 = w[j] * Ld + w[j + 1] * ud + w[j + 2] * wd
-    pv1 = w[j + 3] * Ld + w[j + 4] * ud + w[j + 5] * wd
-    pv2 = w[j + 6] * Ld + w[j + 7] * ud + w[j + 8] * wd
-    pa0 = w[j] * sdd0 + w[j + 1] * sdd1 + w[j + 2] * sdd2 + w[ro + SCP_]
-    pa1 = w[j + 3] * sdd0 + w[j + 4] * sdd1 + w[j + 5] * sdd2 + w[ro + SCP_ + 1]
-    pa2 = w[j + 6] * sdd0 + w[j + 7] * sdd1 + w[j + 8] * sdd2 + w[ro + SCP_ + 2]
+    R = _load9(w, ro + SR_)
+    JP = _load9(w, ro + SJP_)
     j = ro + SJW_
-    wv0 = w[j] * ud + w[j + 1] * wd
-    wv1 = w[j + 2] * ud + w[j + 3] * wd
-    wv2 = w[j + 4] * ud + w[j + 5] * wd
-    wa0 = w[j] * sdd1 + w[j + 1] * sdd2 + w[ro + SCW_]
-    wa1 = w[j + 2] * sdd1 + w[j + 3] * sdd2 + w[ro + SCW_ + 1]
-    wa2 = w[j + 4] * sdd1 + w[j + 5] * sdd2 + w[ro + SCW_ + 2]
+    Jw = (w[j], w[j + 1], w[j + 2], w[j + 3], w[j + 4], w[j + 5])
+    # JP sdot and Jw sdot (the tip's velocity and angular velocity relative to the base)
+    pv0 = JP[0] * Ld + JP[1] * ud + JP[2] * wd
+    pv1 = JP[3] * Ld + JP[4] * ud + JP[5] * wd
+    pv2 = JP[6] * Ld + JP[7] * ud + JP[8] * wd
+    pa0 = JP[0] * sdd0 + JP[1] * sdd1 + JP[2] * sdd2 + w[ro + SCP_]
+    pa1 = JP[3] * sdd0 + JP[4] * sdd1 + JP[5] * sdd2 + w[ro + SCP_ + 1]
+    pa2 = JP[6] * sdd0 + JP[7] * sdd1 + JP[8] * sdd2 + w[ro + SCP_ + 2]
+    wv0 = Jw[0] * ud + Jw[1] * wd
+    wv1 = Jw[2] * ud + Jw[3] * wd
+    wv2 = Jw[4] * ud + Jw[5] * wd
+    wa0 = Jw[0] * sdd1 + Jw[1] * sdd2 + w[ro + SCW_]
+    wa1 = Jw[2] * sdd1 + Jw[3] * sdd2 + w[ro + SCW_ + 1]
+    wa2 = Jw[4] * sdd1 + Jw[5] * sdd2 + w[ro + SCW_ + 2]
     x0, x1, x2 = _cross(W0, W1, W2, P0, P1, P2)
-    a, b, c = _rot_t(w, R, V0 + x0 + pv0, V1 + x1 + pv1, V2 + x2 + pv2)
-    w[no + SV_], w[no + SV_ + 1], w[no + SV_ + 2] = a, b, c
-    a, b, c = _rot_t(w, R, W0 + wv0, W1 + wv1, W2 + wv2)
-    w[no + SOM_], w[no + SOM_ + 1], w[no + SOM_ + 2] = a, b, c
-    al0, al1, al2 = w[ro + SAL_], w[ro + SAL_ + 1], w[ro + SAL_ + 2]
+    nV = _mat_t(R, V0 + x0 + pv0, V1 + x1 + pv1, V2 + x2 + pv2)
+    nW = _mat_t(R, W0 + wv0, W1 + wv1, W2 + wv2)
     y0, y1, y2 = _cross(al0, al1, al2, P0, P1, P2)
     z0, z1, z2 = _cross(W0, W1, W2, x0, x1, x2)  # W x (W x P)
     c0, c1, c2 = _cross(W0, W1, W2, pv0, pv1, pv2)
-    a, b, c = _rot_t(w, R, w[ro + SA_] + y0 + z0 + 2.0 * c0 + pa0,
-                     w[ro + SA_ + 1] + y1 + z1 + 2.0 * c1 + pa1,
-                     w[ro + SA_ + 2] + y2 + z2 + 2.0 * c2 + pa2)
-    w[no + SA_], w[no + SA_ + 1], w[no + SA_ + 2] = a, b, c
+    nA = _mat_t(R, A0 + y0 + z0 + 2.0 * c0 + pa0, A1 + y1 + z1 + 2.0 * c1 + pa1,
+                A2 + y2 + z2 + 2.0 * c2 + pa2)
     d0, d1, d2 = _cross(W0, W1, W2, wv0, wv1, wv2)
-    a, b, c = _rot_t(w, R, al0 + d0 + wa0, al1 + d1 + wa1, al2 + d2 + wa2)
-    w[no + SAL_], w[no + SAL_ + 1], w[no + SAL_ + 2] = a, b, c
+    nal = _mat_t(R, al0 + d0 + wa0, al1 + d1 + wa1, al2 + d2 + wa2)
+    w[no + SV_], w[no + SV_ + 1], w[no + SV_ + 2] = nV
+    w[no + SOM_], w[no + SOM_ + 1], w[no + SOM_ + 2] = nW
+    w[no + SA_], w[no + SA_ + 1], w[no + SA_ + 2] = nA
+    w[no + SAL_], w[no + SAL_ + 1], w[no + SAL_ + 2] = nal
 
 
 @_jit(inline=True)

@@ -135,12 +135,19 @@ def load():
 
         typed, callbacks = [], []  # compiled once every source has run (see below)
 
-        def jit(signature=None, inline=False):
+        def jit(signature=None, inline=False, refcounted=True):
             # without a writable cache folder: compiled for this process only
             options = {"cache": bool(folder), "error_model": "numpy", "nogil": True}
             if inline:  # a leaf: inlined where it is called (numba's IR), so LLVM optimises
                 # across the call and drops the reference counting of its array arguments
                 options["inline"] = "always"
+            if not refcounted:  # a hot function that allocates nothing and keeps no array
+                # past its call: compiled without numba's runtime (NRT), whose atomic
+                # reference counts of every array argument and view (where numba's pruning
+                # of them fails: a return or break in a loop, several exits) cost more than
+                # the arithmetic of the chain's small functions; an allocation there is a
+                # compile error
+                options["_nrt"] = False
             if signature is None:
                 return numba.njit(**options)
 
@@ -296,8 +303,9 @@ def tableau() -> np.ndarray:
                      *_M, *_E, GAMMA, float(MAX_TRIES_PER_CALL)], dtype=float)
 
 
-#: the shape series' columns (terms), the one section's and the chain's alike: the step
-#: path's callbacks take a series field as rows of this many (step_path_code.SERIES_COLUMNS)
+#: the shape series' terms, the one section's and the chain's alike: the step path's
+#: callbacks take a series field as rows of this many, or for the chain (26 x 33,
+#: sections.chain_series) as this many rows (step_path_code.SERIES_COLUMNS)
 SERIES_COLUMNS = 26
 
 
