@@ -13,6 +13,7 @@ analysis for n sections, and sets the metrics beside those of the one-section ar
 from __future__ import annotations
 
 import csv
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -157,10 +158,11 @@ def sections_of(out: Path) -> int:
     return int(read_json(Path(out) / RUNS_FILE).get("sections", 1))
 
 
-def claims(out: Path) -> list[tuple[str, str, str | None, list[str]]]:
-    """(claim, verdict, over seeds, evidence lines) for every study present in metrics.csv;
-    "over seeds" (:func:`over_seeds_text`) says on how many of the seeds of metrics_seeds.csv
-    the claim holds (None: the study was not run over seeds)."""
+def claims(out: Path) -> list[tuple[str, str, str | None, list[str], list[str]]]:
+    """(claim, verdict, over seeds, evidence lines, notes) for every study present in
+    metrics.csv; "over seeds" (:func:`over_seeds_text`) says on how many of the seeds of
+    metrics_seeds.csv the claim holds (None: the study was not run over seeds); the notes
+    explain a measured failure (study 4's, :func:`_study4_notes`), empty where none applies."""
     rows = read_metrics(out / "metrics.csv")
     seed_rows = read_seed_metrics(out)
     found = []
@@ -170,12 +172,18 @@ def claims(out: Path) -> list[tuple[str, str, str | None, list[str]]]:
             continue
         checks, evidence = claim.evaluate(
             m, lambda c, n=claim.study: _overshoot(out, n, c))
+        notes: list[str] = []
+        sections = sections_of(out)
         if claim.study == 4:
-            evidence += _sampled_stability_line(sections=sections_of(out)) + \
-                _variant_lines(out, m)
+            stability, limit = _sampled_stability(sections=sections)
+            evidence += stability + _variant_lines(out, m)
+            notes = _study4_notes(checks, limit)
+        verdict = _verdict(list(checks.values()))
+        if sections > 1 and verdict != "**holds**":
+            evidence += _stability_beside(claim, sections)
         over = claim_over_seeds(claim, seed_rows)
-        found.append((claim.text, _verdict(list(checks.values())),
-                      None if over is None else over_seeds_text(over), evidence))
+        found.append((claim.text, verdict, None if over is None else over_seeds_text(over),
+                      evidence, notes))
     return found
 
 
@@ -252,21 +260,36 @@ def over_seeds_lines(entry: dict) -> list[str]:
             for over in entry["claims"]]
 
 
-def _sampled_stability_line(controller: str = "adaptive_sigma", study: int = 4,
-                            sections: int = 1) -> list[str]:
-    """The linear analysis' largest stable communication step of a study's loop."""
+def _sampled_stability(controller: str = "adaptive_sigma", study: int = 4,
+                       sections: int = 1) -> tuple[list[str], float | None]:
+    """The linear analysis' largest stable communication step of a study's loop: (the
+    report's line, the step in s, or None where the analysis found no operating point)."""
     arm = "" if sections == 1 else f" --sections {sections}"
     try:
         from cosim.analysis.stability import analyse
 
         limit = analyse(study, controller, sections=sections).max_stable_step()
     except Exception as exc:  # the report still stands without this line
-        return [f"(sampled-data analysis of {controller}{arm} unavailable: {exc})"]
-    return [f"linear sampled-data analysis (`softarm stability --study {study} --controller "
-            f"{controller}{arm}`): largest stable communication step {1e3 * limit:.2f} ms under "
+        return [f"(sampled-data analysis of {controller}{arm} unavailable: {exc})"], None
+    head = (f"linear sampled-data analysis (`softarm stability --study {study} --controller "
+            f"{controller}{arm}`): ")
+    if limit == 0.0:
+        return [head + "the continuous loop is unstable at its operating point"], limit
+    if math.isinf(limit):
+        return [head + "stable at every communication step up to 200 ms"], limit
+    beyond = ("beyond it: what chatters is a limit cycle bounded by the saturation"
+              if controller == "adaptive_sigma" else "beyond it")
+    return [head + f"largest stable communication step {1e3 * limit:.2f} ms under "
             "feedthrough ordering; the 1 ms run is "
-            + ("beyond it: what chatters is a limit cycle bounded by the saturation"
-               if limit < 1e-3 else "within it")]
+            + (beyond if limit < 1e-3 else "within it")], limit
+
+
+def _stability_beside(claim: Claim, sections: int) -> list[str]:
+    """For an arm of several sections, where a claim does not hold: each of its controllers'
+    largest stable communication step (issue #20.3: a setting of the paper that does not
+    carry over is reported with the analysis beside it, not tuned)."""
+    return [line for c in claim.controllers if not (claim.study == 4 and c == "adaptive_sigma")
+            for line in _sampled_stability(c, claim.study, sections)[0]]
 
 
 def _variant_lines(out: Path, m: dict) -> list[str]:
@@ -289,24 +312,34 @@ def _variant_lines(out: Path, m: dict) -> list[str]:
         f"{m['pdfl']['chattering_N'] > v['chattering_N']}"]
 
 
-NOTES = """## Notes on what does not hold
+NOTES_HEADER = "## Notes on what does not hold"
 
+#: Why study 4's "PD+FL chatters most" fails where it does (written when that check fails).
+NOTE_CHATTER = """\
 - *PD+FL chatters most* (study 4) does not hold here. Every controller is fed the same
   high-gain-observer estimates `q_hat`, `qd_hat`; PD+FL's gain from estimation noise to force
   (`M Kd + D_hat` on `qd_hat`) is below that of the adaptive laws, whose estimates are driven
   by `gamma Y^T r` with `gamma` = 1e3-1e6. Feeding the controllers the raw sensor `q` instead
   of `q_hat` was tried and does not change the ranking. We found no variant within the paper's
-  setup that makes it hold, and did not tune one.
+  setup that makes it hold, and did not tune one."""
+
+#: Why the sigma-modified law chatters (written when the analysis puts 1 ms beyond its limit).
+NOTE_SIGMA = """\
 - The paper's sigma modification (leak toward 0, `sigma` = 1e3 1/s with `gamma` = 1e6) pulls
   `theta_hat` toward `-(gamma/sigma) Y^T r`, a high-gain term. Sampled at 1 kHz with
-  zero-order hold this loop is beyond its largest stable step (line above), so its force
-  chatters in a limit cycle that the saturation bounds; at a communication step below that
-  limit (e.g. `softarm study 4 --step 2.5e-4 --controllers adaptive_sigma`) the limit cycle
-  is gone. The variant that leaks toward the initial estimates
+  zero-order hold this loop is beyond its largest stable step (study 4's analysis line), so
+  its force chatters in a limit cycle that the saturation bounds; at a communication step
+  below that limit (e.g. `softarm study 4 --step 2.5e-4 --controllers adaptive_sigma`) the
+  limit cycle is gone. The variant that leaks toward the initial estimates
   (`softarm study 4 --sigma-toward-initial`, run by `softarm study all` into
   `variant_sigma_toward_initial/`) keeps `theta_hat` near the model's values; its numbers are
-  in the study-4 section above.
-"""
+  in the study-4 section above."""
+
+
+def _study4_notes(checks: dict[str, bool], limit: float | None) -> list[str]:
+    """The notes that explain study 4's measured failures: each only where it applies."""
+    return ([NOTE_CHATTER] if not checks["PD+FL chatters most"] else []) + \
+        ([NOTE_SIGMA] if limit is not None and limit < 1e-3 else [])
 
 
 def seed_statement(out: Path) -> list[str]:
@@ -404,12 +437,13 @@ def write_report(out: Path) -> Path:
              "by more than 0.5 %). A claim *holds* when every check listed holds, *partly* "
              "when some do.", "", *seed_statement(out), ""]
     found = claims(out)
-    for claim, verdict, over, evidence in found:
+    for claim, verdict, over, evidence, _ in found:
         lines += [f"## {claim}", "", f"Verdict: {verdict}" + (
             f" (the single-seed runs)\n\n{over[0].upper()}{over[1:]}" if over else ""), ""]
         lines += [f"- {e}" for e in evidence] + [""]
-    if any(verdict != "**holds**" for _, verdict, _, _ in found):
-        lines += NOTES.splitlines() + [""]
+    notes = [note for *_, claim_notes in found for note in claim_notes]
+    if notes:
+        lines += [NOTES_HEADER, "", *"\n".join(notes).splitlines(), ""]
     for key, entry in seed_summary(out).items():
         lines += [f"## Spread over noise seeds: study {key[5:]}", "",
                   f"Each controller of study {key[5:]} run at {seeds_text(entry['seeds'])} "
