@@ -8,13 +8,13 @@ state outputs agree everywhere; Ecos reports direct-feedthrough outputs one step
 """
 
 import shutil
-import sys
 import sysconfig
 import zipfile
 from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
+from fmi_testing import forget_imported_fmu_code
 from fmpy.ssp.ssd import read_ssd
 
 from cosim.crosstool import hosts as crosstool
@@ -52,15 +52,8 @@ def run(tool, ssp, steps, h, variables=crosstool.DEFAULT_VARIABLES):
 
 @pytest.fixture(scope="module", autouse=True)
 def forget_fmu_modules():
-    """The FMUs run in this interpreter (fmpy, libcosim, Ecos) and import their bundled code
-    by module name from their resources folder: afterwards, drop what these runs imported and
-    put on sys.path, so that later tests load their FMUs' own copies."""
-    modules, path = set(sys.modules), list(sys.path)
-    yield
-    for name in set(sys.modules) - modules:
-        if "/resources/" in (getattr(sys.modules[name], "__file__", None) or ""):
-            del sys.modules[name]
-    sys.path[:] = [p for p in sys.path if p in path or not p.endswith("/resources")]
+    """What the FMUs run in this interpreter imported from their resources, dropped after."""
+    yield from forget_imported_fmu_code()
 
 
 @pytest.fixture(scope="module")

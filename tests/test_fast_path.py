@@ -5,15 +5,12 @@ restore on the other. Real FMUs through fmpy; the Python path is the same build 
 SOFTARM_NO_STEP_PATH=1 (the kernels run in both)."""
 
 import math
-import re
 
 import numpy as np
 import pytest
-from fmi_testing import ERROR, status_of
+from fmi_testing import ERROR, SERVED, Logged, run_on_path, status_of
 
-from cosim.runtime import master as master_module
 from cosim.runtime.fmu import FmuInstance
-from cosim.runtime.master import FEEDTHROUGH, Master
 from cosim.studies import scenarios
 from softarm import kernels
 from softarm.fastpath import DISABLE_ENV, Plan, StepPath, layout
@@ -65,32 +62,6 @@ def test_a_failed_pull_turns_the_path_off_for_good():
     assert path.context.armed == 0
 
 
-SERVED = re.compile(r"compiled step path: (\d+) calls served by the binary, (\d+) by Python")
-
-
-class _Logged(FmuInstance):
-    """The master's instances, keeping each one's log from its fmi2Terminate on."""
-
-    logs: dict[str, str] = {}
-
-    def close(self):
-        if not self._closed:
-            self.fmu.terminate()
-            _Logged.logs[self.name] = self.log_text()
-        super().close()
-
-
-def _run(system, fmus, monkeypatch, python: bool):
-    with monkeypatch.context() as m:
-        if python:
-            m.setenv(DISABLE_ENV, "1")
-        else:
-            m.delenv(DISABLE_ENV, raising=False)
-        m.setattr(master_module, "FmuInstance", _Logged)
-        _Logged.logs = {}
-        return Master(system, fmus, ordering=FEEDTHROUGH, progress=False, logging=True).run()
-
-
 def _cases():
     for study in (1, 2, 3, 4):
         for name in scenarios.study(study).controllers:
@@ -104,10 +75,10 @@ def test_every_study_loop_is_bit_identical_on_both_paths(built_fmus, monkeypatch
     # 1.5 s: past the sensor's first block of 1024 samples drawn ahead
     system = scenarios.system(study, controller)
     system.stop_time = 1.5
-    compiled = _run(system, built_fmus, monkeypatch, python=False)
-    served = {name: SERVED.findall(log) for name, log in _Logged.logs.items()}
-    python = _run(system, built_fmus, monkeypatch, python=True)
-    assert not any(SERVED.search(log) for log in _Logged.logs.values())
+    compiled = run_on_path(system, built_fmus, monkeypatch, python=False)
+    served = {name: SERVED.findall(log) for name, log in Logged.logs.items()}
+    python = run_on_path(system, built_fmus, monkeypatch, python=True)
+    assert not any(SERVED.search(log) for log in Logged.logs.values())
     # every block stepped in its binary
     assert {name for name, found in served.items() if found} == {
         c.name for c in system.components}

@@ -10,12 +10,12 @@ runs through the same tools too.
 from __future__ import annotations
 
 import shutil
-import sys
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fmi_testing import forget_imported_fmu_code
 from test_cross_tool import STEPS, TOLERANCE, TOOLS, H, run
 
 from cosim import cli
@@ -36,14 +36,8 @@ def plant_variables(sections: int) -> list[str]:
 
 @pytest.fixture(scope="module", autouse=True)
 def forget_fmu_modules():
-    """As in test_cross_tool: the FMUs run in this interpreter (libcosim, Ecos) import their
-    bundled code from their resources folders; drop what these runs imported afterwards."""
-    modules, path = set(sys.modules), list(sys.path)
-    yield
-    for name in set(sys.modules) - modules:
-        if "/resources/" in (getattr(sys.modules[name], "__file__", None) or ""):
-            del sys.modules[name]
-    sys.path[:] = [p for p in sys.path if p in path or not p.endswith("/resources")]
+    """What the FMUs run in this interpreter imported from their resources, dropped after."""
+    yield from forget_imported_fmu_code()
 
 
 @pytest.fixture(scope="module")

@@ -14,24 +14,21 @@ Real FMUs through fmpy (the master or one instance).
 
 from __future__ import annotations
 
-import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fmi_testing import SERVED, Logged, run_on_path
 
-from cosim.runtime import master as master_module
 from cosim.runtime import registry
 from cosim.runtime.build import build_all
 from cosim.runtime.fmu import FmuInstance
-from cosim.runtime.master import FEEDTHROUGH, Master
-from cosim.runtime.system import SystemSpec
+from cosim.runtime.master import Master
 from cosim.studies import scenarios
 from cosim.studies.paper import tip_error
 from softarm import kernels
-from softarm.fastpath import DISABLE_ENV
 from softarm.sections import ChainDynamics, SectionedArm
 from softarm.trajectory import TipPath
 
@@ -40,32 +37,6 @@ TUTORIAL_SCRIPT = ROOT / "docs" / "tutorial" / "GravityPDController.py"
 
 
 # ------------------------------------------------------------------ the compiled step path
-SERVED = re.compile(r"compiled step path: (\d+) calls served by the binary, (\d+) by Python")
-
-
-class _Logged(FmuInstance):
-    """The master's instances, keeping each one's log from its fmi2Terminate on."""
-
-    logs: dict[str, str] = {}
-
-    def close(self) -> None:
-        if not self._closed:
-            self.fmu.terminate()
-            _Logged.logs[self.name] = self.log_text()
-        super().close()
-
-
-def _run(system: SystemSpec, fmus: Path, monkeypatch, python: bool):
-    with monkeypatch.context() as m:
-        if python:
-            m.setenv(DISABLE_ENV, "1")
-        else:
-            m.delenv(DISABLE_ENV, raising=False)
-        m.setattr(master_module, "FmuInstance", _Logged)
-        _Logged.logs = {}
-        return Master(system, fmus, ordering=FEEDTHROUGH, progress=False, logging=True).run()
-
-
 def _step_path_cases():
     for study in (1, 2, 3, 4):
         for name in scenarios.study(study).controllers:
@@ -84,10 +55,10 @@ def test_the_section_loops_are_bit_identical_on_both_paths(family, monkeypatch, 
     trajectories of both paths are equal."""
     system = scenarios.system(study, controller, sections=sections)
     system.stop_time = 1.5
-    compiled = _run(system, family(sections), monkeypatch, python=False)
-    served = {name: SERVED.findall(log) for name, log in _Logged.logs.items()}
-    python = _run(system, family(sections), monkeypatch, python=True)
-    assert not any(SERVED.search(log) for log in _Logged.logs.values())
+    compiled = run_on_path(system, family(sections), monkeypatch, python=False)
+    served = {name: SERVED.findall(log) for name, log in Logged.logs.items()}
+    python = run_on_path(system, family(sections), monkeypatch, python=True)
+    assert not any(SERVED.search(log) for log in Logged.logs.values())
     assert {name for name, found in served.items() if found} == {
         c.name for c in system.components}
     for name, found in served.items():
