@@ -107,3 +107,12 @@ def family(request):
         return request.getfixturevalue(f"fmus_{sections}s")
 
     return get
+
+
+@pytest.fixture
+def closing():
+    """Instances made in a test (append them), closed after it."""
+    made = []
+    yield made
+    for inst in made:
+        inst.close()

@@ -31,14 +31,6 @@ SEQ = "calling sequence"
 FMI_SM = "(FMI 2.0 co-simulation state machine); nothing changed"
 
 
-@pytest.fixture
-def closing():
-    """Instances made in a test, closed after it."""
-    made = []
-    yield made
-    for inst in made:
-        inst.close()
-
 
 def _started(built_fmus, closing, model, values=None):
     inst = started(built_fmus, model, values)

@@ -43,14 +43,6 @@ from softarm.fastpath import DISABLE_ENV
 WRONG = "{00000000-0000-0000-0000-000000000000}"
 
 
-@pytest.fixture
-def closing():
-    """Instances made in a test, closed after it."""
-    made = []
-    yield made
-    for inst in made:
-        inst.close()
-
 
 def _guid(fmu) -> str:
     return load_description(fmu)[0].guid
