@@ -52,7 +52,7 @@ def site(built_fmus, study_out, tmp_path_factory):
 @pytest.mark.slow
 def test_the_site_builds_strict_with_every_page(site):
     nav = re.findall(r":\s*([\w/-]+)\.md$", (ROOT / "mkdocs.yml").read_text(), re.M)
-    assert len(nav) == 12
+    assert len(nav) == len(set(nav)) == 13 and "sections" in nav
     for page in nav:
         html = site / ("index.html" if page == "index" else f"{page}/index.html")
         assert html.is_file(), page

@@ -178,9 +178,15 @@ def wine(tmp_path_factory):
     exe = work / "host.exe"
     subprocess.run([mingw_compiler(), "-municode", "-O2", "-o", str(exe), str(source)],
                    check=True, capture_output=True, text=True)
-    env = dict(os.environ, WINEPREFIX=str(work / "prefix"), WINEDEBUG="-all")
+    # Wine's own temporary files in the test's folder, not the run's TMPDIR (which must be
+    # empty at the end), and its server stopped after the module
+    (work / "tmp").mkdir()
+    env = dict(os.environ, WINEPREFIX=str(work / "prefix"), WINEDEBUG="-all",
+               TMPDIR=str(work / "tmp"))
     subprocess.run([WINE, "wineboot", "--init"], env=env, capture_output=True, timeout=300)
-    return WINE, env, exe
+    yield WINE, env, exe
+    server = shutil.which("wineserver") or str(Path(WINE).with_name("wineserver"))
+    subprocess.run([server, "-k"], env=env, capture_output=True, timeout=60)
 
 
 def _run_wine(wine, dll: Path, guid: str, location: str) -> list[str]:
@@ -198,14 +204,23 @@ def test_the_win64_dll_accepts_a_literal_percent_under_wine(wine, built_fmus, tm
         guid = z.read("modelDescription.xml").decode().split('guid="', 1)[1].split('"', 1)[0]
     dll = folder / "binaries" / "win64" / "SoftArmPlant.dll"
     resources = f"Z:{folder}/resources"
+    # past the location the shim looks for Python; under a folder that is not ASCII (a
+    # TMPDIR such as the README's 'aw k+é' check) it refuses the path first, for pythonfmu's
+    # Windows library, quoting the decoded folder ('%' doubled for the host's printf)
+    if str(folder).isascii():
+        past_location = ("log 3 fmi2Instantiate: no usable Python for this FMU, which needs "
+                         "CPython 3.")
+    else:
+        past_location = (f"log 3 fmi2Instantiate: pythonfmu's Windows library cannot load an "
+                         f"FMU from 'Z:{folder.as_posix()}/resources'".replace("%", "%%"))
     for location in (f"file:///{resources}", f"file:///{resources}".replace("100%", "100%25")):
         lines = _run_wine(wine, dll, guid, location)
         assert lines[-1] == "instance NULL", lines
-        # past the location: the next thing the shim does is to look for Python
-        assert len(lines) == 2 and lines[0].startswith(
-            "log 3 fmi2Instantiate: no usable Python for this FMU, which needs CPython 3."), lines
-    # the GUID is checked before Python too
+        assert len(lines) == 2 and lines[0].startswith(past_location), lines
+    # the GUID is checked before Python too (after the folder's ASCII check)
     lines = _run_wine(wine, dll, "{wrong}", f"file:///{resources}")
-    assert lines == [f"log 3 fmi2Instantiate: wrong GUID: the host passed fmuGUID '{{wrong}}', "
-                     f"this FMU's GUID is '{guid}' (modelDescription.xml); nothing "
-                     "instantiated", "instance NULL"]
+    wrong_guid = (f"log 3 fmi2Instantiate: wrong GUID: the host passed fmuGUID '{{wrong}}', "
+                  f"this FMU's GUID is '{guid}' (modelDescription.xml); nothing instantiated")
+    assert len(lines) == 2 and lines[1] == "instance NULL", lines
+    assert lines[0] == wrong_guid if str(folder).isascii() else lines[0].startswith(
+        past_location), lines

@@ -204,8 +204,12 @@ def run_campaign(spec: CampaignSpec, loop: Loop, fmu_dir: str | Path, out: str |
             client.close()
         if cluster is not None:
             cluster.close()
-        if own is not None:
+        if own is not None and not interrupt.requested():
             scratch.remove(own)
+        # after a Ctrl-C, workers of a cluster stopped while starting may still be coming up
+        # and purging each other's folders in it (Dask logs "Failed to remove" as an ERROR
+        # when the folder went first): the exit clean-up removes it, after multiprocessing
+        # has ended them (scratch.make_dir)
         if out.is_dir():  # also on an interrupt: every finished run in runs.parquet
             store.combine()
     return Outcome(store, len(todo), len(everything) - len(todo),

@@ -261,6 +261,9 @@ def test_campaign_interrupted_at_start_up_cluster_start_and_runs(moment, built_f
     assert_interrupted(code, err, re.compile(
         rf"interrupted(: the finished runs are kept in {re.escape(str(out))}; run again with "
         r"--resume| \(softarm campaign\))"))
+    # nothing of the local cluster's is left in the TMPDIR, and Dask logged nothing after
+    # the last line (above: its workers' folders go at exit, after the workers)
+    assert sorted(p.name for p in tmpdir.iterdir()) == []
     if (out / "runs.parquet").exists():
         import pyarrow.parquet as pq
 
