@@ -323,12 +323,25 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+#: the optional extras (pyproject's optional-dependencies) by the modules they bring
+EXTRA_OF_MODULE = {"distributed": "campaign", "dask": "campaign", "SALib": "campaign",
+                   "pandas": "campaign", "pyarrow": "campaign", "libcosimpy": "crosstool",
+                   "ecospy": "crosstool", "mkdocs": "docs"}
+
+
 def _dispatch(args) -> int:
     """The command's function, with the errors every command shares as one line."""
     from cosim.runtime import build, fmudir
 
     try:
         return args.func(args)
+    except ModuleNotFoundError as exc:
+        extra = EXTRA_OF_MODULE.get((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        return _user_error(f"softarm {args.command} needs the module '{exc.name}', which comes "
+                           f"with the '{extra}' extra: python3 -m pip install "
+                           f"'softarm-cosim[{extra}]' (or -e \".[{extra}]\" in a checkout)")
     except fmudir.FmuFolderError as exc:  # a command that does not catch it itself
         return _user_error(str(exc))
     except build.UnknownFmu as exc:

@@ -310,3 +310,20 @@ def test_argparse_mistakes_are_one_line(argv, message, capsys):
 def test_run_of_a_missing_system_file(tmp_path, capsys):
     assert _refusal(["run", tmp_path / "nope.ssp"], capsys) == (
         f"error: system file not found: {tmp_path / 'nope.ssp'}")
+
+
+def test_a_command_whose_extra_is_not_installed_names_the_extra(monkeypatch, tmp_path, capsys):
+    """Without Dask (the campaign extra), softarm campaign said ModuleNotFoundError in a
+    traceback; now one line, exit 2, nothing written."""
+    import sys
+
+    for name in ("distributed", "cosim.campaign.driver", "cosim.campaign.runner"):
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed fails
+    out = tmp_path / "out"
+    spec = Path(__file__).resolve().parents[2] / "campaigns" / "study2_two_sections.toml"
+    assert _refusal(["campaign", spec, "--out", out], capsys) == (
+        "error: softarm campaign needs the module 'distributed', which comes with the "
+        "'campaign' extra: python3 -m pip install 'softarm-cosim[campaign]' (or -e "
+        "\".[campaign]\" in a checkout)")
+    assert not out.exists()
