@@ -78,6 +78,7 @@ def _fmu(folder: Path, block: str, sections: int) -> Path:
 
 # ------------------------------------------------------------------ validation
 @pytest.mark.parametrize("sections", SECTIONS)
+@pytest.mark.slow  # the quick subset stays under 2 minutes
 def test_each_family_builds_every_block_and_validates_with_fmpy(family, sections):
     folder = family(sections)
     assert sorted(p.name for p in folder.glob("*.fmu")) == sorted(
@@ -233,6 +234,7 @@ def _sections_constant(inst: FmuInstance) -> int:
     return inst.fmu.getInteger([inst.vr["sections"]])[0]
 
 
+@pytest.mark.slow  # the quick subset stays under 2 minutes
 def test_one_two_and_three_section_fmus_run_side_by_side(built_fmus, family):
     """Every block of the 1-, 2- and 3-section families and of the general ``_1s`` family
     instantiated in one process: each reads its own section count and sizes, the plants

@@ -97,6 +97,7 @@ def tutorial_fmus(fmus_2s, tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow  # the quick subset stays under 2 minutes
 def test_the_tutorial_controller_builds_for_two_sections_and_tracks(tutorial_fmus,
                                                                     monkeypatch):
     monkeypatch.setenv(registry.FMU_PATH_ENV, str(TUTORIAL_SCRIPT))

@@ -207,6 +207,7 @@ def test_seed_list_refuses_what_the_sensor_cannot_take():
         assert str(info.value) == message
 
 
+@pytest.mark.slow  # the quick subset stays under 2 minutes
 def test_study_4_seeds_prints_the_spread_table(built_fmus, tmp_path):
     """``softarm study 4 --seeds 2``: the spread table on stdout, its numbers those of
     metrics_seeds.csv; the claims report quotes the same."""

@@ -196,6 +196,7 @@ def _run_wine(wine, dll: Path, guid: str, location: str) -> list[str]:
     return [line for line in result.stdout.splitlines() if line]
 
 
+@pytest.mark.slow  # the quick subset stays under 2 minutes
 def test_the_win64_dll_accepts_a_literal_percent_under_wine(wine, built_fmus, tmp_path):
     fmu = built_fmus / "SoftArmPlant.fmu"
     folder = tmp_path / "data" / "100%" / "SoftArmPlant"

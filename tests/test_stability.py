@@ -518,6 +518,7 @@ def test_two_section_step_limit_against_the_real_cosimulation(built_fmus_2s):
         assert run.converged == should_converge, (h, rho, run)
 
 
+@pytest.mark.slow  # the quick subset stays under 2 minutes
 def test_cli_two_sections(capsys, tmp_path):
     """The issue's "done when": poles, margins and the largest stable step printed."""
     assert main(["stability", "--study", "2", "--controller", "adaptive", "--sections", "2",
