@@ -28,6 +28,7 @@ def test_the_chattering_note_only_where_pdfl_does_not_chatter_most():
 def test_the_limit_cycle_note_only_where_1_ms_is_beyond_the_stable_step():
     assert _study4_notes(HOLDS, 0.38e-3) == [NOTE_SIGMA]
     assert _study4_notes(HOLDS, 1.2e-3) == []
+    assert _study4_notes(HOLDS, 0.0) == []  # the continuous loop unstable: no sampling limit
     assert _study4_notes(dict(HOLDS, **{"PD+FL chatters most": False}), 0.38e-3) == [
         NOTE_CHATTER, NOTE_SIGMA]
 

@@ -165,6 +165,7 @@ def claims(out: Path) -> list[tuple[str, str, str | None, list[str], list[str]]]
     explain a measured failure (study 4's, :func:`_study4_notes`), empty where none applies."""
     rows = read_metrics(out / "metrics.csv")
     seed_rows = read_seed_metrics(out)
+    sections = sections_of(out)
     found = []
     for claim in CLAIMS:
         m = _by(rows, claim.study)
@@ -173,7 +174,6 @@ def claims(out: Path) -> list[tuple[str, str, str | None, list[str], list[str]]]
         checks, evidence = claim.evaluate(
             m, lambda c, n=claim.study: _overshoot(out, n, c))
         notes: list[str] = []
-        sections = sections_of(out)
         if claim.study == 4:
             stability, limit = _sampled_stability(sections=sections)
             evidence += stability + _variant_lines(out, m)
@@ -339,7 +339,7 @@ NOTE_SIGMA = """\
 def _study4_notes(checks: dict[str, bool], limit: float | None) -> list[str]:
     """The notes that explain study 4's measured failures: each only where it applies."""
     return ([NOTE_CHATTER] if not checks["PD+FL chatters most"] else []) + \
-        ([NOTE_SIGMA] if limit is not None and limit < 1e-3 else [])
+        ([NOTE_SIGMA] if limit is not None and 0.0 < limit < 1e-3 else [])
 
 
 def seed_statement(out: Path) -> list[str]:
