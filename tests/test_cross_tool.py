@@ -119,14 +119,21 @@ def test_the_ssd_is_what_every_tool_accepts(ssp_files, name):
 def test_the_plant_trajectory_agrees_with_the_master(ssp_files, master_runs, name, tool):
     other = run(tool, ssp_files[name], STEPS, H)
     reference = master_runs(name)
-    result = crosstool.compare(reference, other)
+    result = assert_agrees(reference, other, tool)
     print(result)
+    assert np.ptp(reference.signal("plant.q[3]")) > 1e-3  # the arm does move
+
+
+def assert_agrees(reference, other, tool: str):
+    """Another tool's trace against the master's (STEPS steps of H): every sample, finite,
+    within TOLERANCE over the whole trajectory, labelled t_k = k h; for the ecos CLI its CSV
+    holds exactly the values it read. Returns the comparison."""
+    result = crosstool.compare(reference, other)
     assert result.samples == STEPS + 1  # every sample, t_0 .. t_N
     assert np.all(np.isfinite(other.values))
     assert result.max_abs <= TOLERANCE, str(result)
     # sample k is labelled t_k = k h in every tool (Ecos accumulates: last bits may differ)
     np.testing.assert_allclose(other.time, np.arange(STEPS + 1) * H, rtol=0, atol=1e-12)
-    assert np.ptp(reference.signal("plant.q[3]")) > 1e-3  # the arm does move
     if tool == "ecos_cli":
         # the trace is what ecos read; its CSV holds exactly those values, printed "%f"
         csv = other.host_output
@@ -134,6 +141,7 @@ def test_the_plant_trajectory_agrees_with_the_master(ssp_files, master_runs, nam
         printed = np.vectorize(lambda x: float(f"{x:f}"))(other.values)
         np.testing.assert_array_equal(csv.values, printed)
         assert crosstool.compare(reference, csv).max_abs <= 5e-7 + 1e-12
+    return result
 
 
 def test_the_check_tells_the_orderings_apart(ssp_files, master_runs):

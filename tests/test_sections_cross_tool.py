@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fmi_testing import forget_imported_fmu_code
-from test_cross_tool import STEPS, TOLERANCE, TOOLS, H, run
+from test_cross_tool import STEPS, TOOLS, H, assert_agrees, run
 
 from cosim import cli
 from cosim.crosstool import hosts as crosstool
@@ -107,17 +107,8 @@ def test_the_plant_trajectory_agrees_with_the_master(ssp_files, master_runs, sec
     variables = plant_variables(sections)
     other = run(tool, ssp_files[sections, controller], STEPS, H, variables)
     reference = master_runs((sections, controller))
-    result = crosstool.compare(reference, other)
+    assert other.columns == variables
+    result = assert_agrees(reference, other, tool)
     print(f"{sections} sections, study 2 {controller}: {result}")
-    assert result.samples == STEPS + 1
-    assert other.columns == variables and np.all(np.isfinite(other.values))
-    assert result.max_abs <= TOLERANCE, str(result)
-    np.testing.assert_allclose(other.time, np.arange(STEPS + 1) * H, rtol=0, atol=1e-12)
     # the arm moves, section 2's actuators too
     assert np.ptp(reference.signal(f"plant.q[{3 * sections}]")) > 1e-4
-    if tool == "ecos_cli":
-        csv = other.host_output
-        assert csv is not None and np.array_equal(csv.steps, other.steps)
-        printed = np.vectorize(lambda x: float(f"{x:f}"))(other.values)
-        np.testing.assert_array_equal(csv.values, printed)
-        assert crosstool.compare(reference, csv).max_abs <= 5e-7 + 1e-12
