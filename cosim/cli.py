@@ -8,7 +8,7 @@
                         [--quiet]
     softarm export-ssp --study N --controller C --out FILE.ssp [--sections N]
                        [--embed-parameters]
-    softarm export-fmu --study N --controller C --out FILE.fmu
+    softarm export-fmu --study N --controller C --out FILE.fmu [--sections N]
     softarm openloop [--out DIR]
     softarm bench [--json]
     softarm stability --study N --controller C [--step H] [--out DIR] [--json]
@@ -286,6 +286,7 @@ def _parser():
     # issue 12: the loop as one FMU (after bench: the order of the older commands is kept)
     p = sub.add_parser("export-fmu", help="write a study's loop as one co-simulation FMU")
     _loop_arguments(p)
+    cliargs.add_sections(p)
     p.add_argument("--out", required=True, help="FILE.fmu")
     p.set_defaults(func=_export_fmu)
     p = sub.add_parser("cache", help="show or clear the FMUs' compiled-kernel cache")

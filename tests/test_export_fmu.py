@@ -272,3 +272,26 @@ def test_a_start_value_the_fmu_cannot_take_is_an_invalid_parameter(tmp_path, bui
     assert status_of(s.fmu.exitInitializationMode) == ERROR
     assert f"fmi2ExitInitializationMode: invalid parameters: {message}" in s.log_text(ERROR)
     s.close()
+
+
+def test_a_two_section_loop_as_one_fmu_reproduces_softarm_run(tmp_path, fmus_2s):
+    """export-fmu --sections 2 (issue #20.1): the study-2 passivity loop of the 2-section
+    family as one FMU, in fmpy's simulate_fmu, against softarm run of the same loop's SSP:
+    every plant position (6 q's and the tip) over the whole 0.5 s."""
+    loop = ["--study", "2", "--controller", "passivity", "--sections", "2", "--fmus",
+            str(fmus_2s)]
+    ssp, fmu, out = tmp_path / "loop2.ssp", tmp_path / "loop2.fmu", tmp_path / "run2"
+    assert main(["export-ssp", *loop, "--out", str(ssp)]) == 0
+    assert main(["export-fmu", *loop, "--out", str(fmu)]) == 0
+    assert main(["run", str(ssp), "--stop", "0.5", "--out", str(out)]) == 0
+    with open(out / "results.csv") as f:
+        rows = list(csv.reader(f))
+    data = np.array(rows[1:], dtype=float)
+    ref = {name: data[:, i] for i, name in enumerate(rows[0])}
+    positions = [f"plant.{v}" for v in vector("q", 6) + vector("tip")]
+    res = simulate_fmu(str(fmu), stop_time=0.5, step_size=1e-3, output_interval=1e-3,
+                       output=positions)
+    assert len(res) == len(ref["time"]) == 501
+    worst, where = _worst(ref, res, positions)
+    assert worst <= 1e-9, where
+    assert np.ptp(ref["plant.q[6]"]) > 1e-4  # section 2 moves
