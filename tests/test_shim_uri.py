@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -179,21 +180,47 @@ def wine(tmp_path_factory):
     subprocess.run([mingw_compiler(), "-municode", "-O2", "-o", str(exe), str(source)],
                    check=True, capture_output=True, text=True)
     # Wine's own temporary files in the test's folder, not the run's TMPDIR (which must be
-    # empty at the end), and its server stopped after the module
+    # empty at the end), and its server stopped after the module. WINEDEBUG=-all silences
+    # the debug channels only: the loader's own failures still reach stderr.
     (work / "tmp").mkdir()
-    env = dict(os.environ, WINEPREFIX=str(work / "prefix"), WINEDEBUG="-all",
-               TMPDIR=str(work / "tmp"))
-    subprocess.run([WINE, "wineboot", "--init"], env=env, capture_output=True, timeout=300)
-    yield WINE, env, exe
+    env = dict(os.environ, WINEDEBUG="-all", TMPDIR=str(work / "tmp"))
     server = shutil.which("wineserver") or str(Path(WINE).with_name("wineserver"))
+    # wineboot marks a new prefix up to date before wine.inf's install fills system32, so a
+    # boot whose install did not run leaves a prefix no program starts in, for good ("could
+    # not load kernel32.dll", nothing on stdout: seen once in a full run, under 'fin al+ñ',
+    # never in 200 boots since). Then a second prefix is booted, with a warning; two such
+    # boots fail the module with Wine's words.
+    failed = []
+    for prefix in (work / "prefix", work / "prefix2"):
+        env["WINEPREFIX"] = str(prefix)
+        boot = subprocess.run([WINE, "wineboot", "--init"], env=env, capture_output=True,
+                              text=True, timeout=300)
+        if (prefix / "drive_c" / "windows" / "system32" / "kernel32.dll").is_file():
+            break
+        subprocess.run([server, "-k"], env=env, capture_output=True, timeout=60)
+        failed.append(f"wineboot --init in '{prefix}' left no kernel32.dll in system32 "
+                      f"(exit {boot.returncode}); its stderr:\n{boot.stderr}")
+    else:
+        pytest.fail("\n".join(failed))
+    if failed:
+        warnings.warn(failed[0], stacklevel=1)
+    yield WINE, env, exe
     subprocess.run([server, "-k"], env=env, capture_output=True, timeout=60)
 
 
-def _run_wine(wine, dll: Path, guid: str, location: str) -> list[str]:
+def _run_wine(wine, dll: Path, guid: str, location: str) -> tuple[list[str], str]:
+    """The host's lines, and Wine's exit code and stderr for the assertions' messages."""
     program, env, exe = wine
     result = subprocess.run([program, str(exe), "Z:" + str(dll), guid, location], env=env,
                             capture_output=True, text=True, timeout=120)
-    return [line for line in result.stdout.splitlines() if line]
+    said = f"wine exit {result.returncode}; its stderr:\n{result.stderr}"
+    return [line for line in result.stdout.splitlines() if line], said
+
+
+def _charset(env: dict) -> str:
+    """The character set of the locale that env selects: Wine's for unix paths and argv."""
+    return subprocess.run(["locale", "charmap"], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip()
 
 
 @pytest.mark.slow  # the quick subset stays under 2 minutes
@@ -205,6 +232,12 @@ def test_the_win64_dll_accepts_a_literal_percent_under_wine(wine, built_fmus, tm
         guid = z.read("modelDescription.xml").decode().split('guid="', 1)[1].split('"', 1)[0]
     dll = folder / "binaries" / "win64" / "SoftArmPlant.dll"
     resources = f"Z:{folder}/resources"
+    # Wine reads unix paths and argv in the locale's character set: outside UTF-8 it cannot
+    # name a non-ASCII folder (under C each byte keeps its low seven bits, 'ñ' becomes "C1")
+    charset = _charset(wine[1])
+    if not str(folder).isascii() and charset != "UTF-8":
+        pytest.skip(f"Wine reads unix paths in the locale's character set, {charset}, which "
+                    f"cannot hold the non-ASCII '{folder}': run under a UTF-8 locale")
     # past the location the shim looks for Python; under a folder that is not ASCII (a
     # TMPDIR such as the README's 'aw k+é' check) it refuses the path first, for pythonfmu's
     # Windows library, quoting the decoded folder ('%' doubled for the host's printf)
@@ -215,13 +248,13 @@ def test_the_win64_dll_accepts_a_literal_percent_under_wine(wine, built_fmus, tm
         past_location = (f"log 3 fmi2Instantiate: pythonfmu's Windows library cannot load an "
                          f"FMU from 'Z:{folder.as_posix()}/resources'".replace("%", "%%"))
     for location in (f"file:///{resources}", f"file:///{resources}".replace("100%", "100%25")):
-        lines = _run_wine(wine, dll, guid, location)
-        assert lines[-1] == "instance NULL", lines
-        assert len(lines) == 2 and lines[0].startswith(past_location), lines
+        lines, said = _run_wine(wine, dll, guid, location)
+        assert lines and lines[-1] == "instance NULL", f"{lines}\n{said}"
+        assert len(lines) == 2 and lines[0].startswith(past_location), f"{lines}\n{said}"
     # the GUID is checked before Python too (after the folder's ASCII check)
-    lines = _run_wine(wine, dll, "{wrong}", f"file:///{resources}")
+    lines, said = _run_wine(wine, dll, "{wrong}", f"file:///{resources}")
     wrong_guid = (f"log 3 fmi2Instantiate: wrong GUID: the host passed fmuGUID '{{wrong}}', "
                   f"this FMU's GUID is '{guid}' (modelDescription.xml); nothing instantiated")
-    assert len(lines) == 2 and lines[1] == "instance NULL", lines
+    assert len(lines) == 2 and lines[1] == "instance NULL", f"{lines}\n{said}"
     assert lines[0] == wrong_guid if str(folder).isascii() else lines[0].startswith(
-        past_location), lines
+        past_location), f"{lines}\n{said}"
