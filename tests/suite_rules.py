@@ -74,12 +74,19 @@ def _leftovers(folder: Path) -> list[str]:
 
 @pytest.hookimpl(trylast=True)
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
-    """The run's TMPDIR must be empty at the end: list what is left, fail the run."""
-    run = session.config.stash.get(_RUN_KEY, None)
-    if run is None:
-        return
+    """The run's TMPDIR must be empty at the end: list what is left, fail the run.
+
+    A worker removes its own scratch folders (the FMUs it extracted, kept for its life) here,
+    at its session's end, rather than at its exit: xdist gives an exiting worker 10 s before
+    it kills it, and a worker killed runs no exit handler, so a slow exit on a loaded
+    machine used to leave its folders behind (10 FMU extractions, once in a full run)."""
     from cosim.runtime import scratch
 
+    run = session.config.stash.get(_RUN_KEY, None)
+    if run is None:
+        if worker():
+            scratch.remove_all()
+        return
     scratch.remove_all()  # this process's own scratch folders, removed at its exit anyway
     left = _leftovers(run / "tmp")
     shutil.rmtree(run, ignore_errors=True)
