@@ -78,8 +78,8 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
 
     A worker removes its own scratch folders (the FMUs it extracted, kept for its life) here,
     at its session's end, rather than at its exit: xdist gives an exiting worker 10 s before
-    it kills it, and a worker killed runs no exit handler, so a slow exit on a loaded
-    machine used to leave its folders behind (10 FMU extractions, once in a full run)."""
+    it kills it, and a worker killed runs no exit handler: the likely way 10 FMU extractions
+    were left once in a full run on a loaded machine (not reproduced)."""
     from cosim.runtime import scratch
 
     run = session.config.stash.get(_RUN_KEY, None)
