@@ -82,12 +82,10 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     were left once in a full run on a loaded machine (not reproduced)."""
     from cosim.runtime import scratch
 
+    scratch.remove_all()  # this process's own, before the controller looks (its exit would)
     run = session.config.stash.get(_RUN_KEY, None)
     if run is None:
-        if worker():
-            scratch.remove_all()
         return
-    scratch.remove_all()  # this process's own scratch folders, removed at its exit anyway
     left = _leftovers(run / "tmp")
     shutil.rmtree(run, ignore_errors=True)
     if left:

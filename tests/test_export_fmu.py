@@ -35,19 +35,25 @@ CONTRACT = [f"plant.{v}" for n in ("q", "qd", "h", "tip") for v in vector(n)] + 
 POSITIONS = [c for c in CONTRACT if c.startswith(("plant.q[", "plant.tip["))]
 
 
-def _export(tmp_path, built_fmus, study, controller, name="loop.fmu"):
+def _loop(study, controller, fmus, sections=1) -> list[str]:
+    """The export commands' loop arguments."""
+    return ["--study", str(study), "--controller", controller, "--sections", str(sections),
+            "--fmus", str(fmus)]
+
+
+def _export(tmp_path, built_fmus, study, controller, name="loop.fmu", sections=1):
     out = tmp_path / name
-    code = main(["export-fmu", "--study", str(study), "--controller", controller, "--out",
-                 str(out), "--fmus", str(built_fmus)])
+    code = main(["export-fmu", *_loop(study, controller, built_fmus, sections), "--out",
+                 str(out)])
     assert code == 0
     return out
 
 
-def _softarm_run(tmp_path, built_fmus, study, controller, stop):
+def _softarm_run(tmp_path, built_fmus, study, controller, stop, sections=1):
     """``softarm run`` of the loop's SSP: results.csv as {column: array}."""
     ssp = tmp_path / f"s{study}{controller}.ssp"
-    assert main(["export-ssp", "--study", str(study), "--controller", controller, "--out",
-                 str(ssp), "--fmus", str(built_fmus)]) == 0
+    assert main(["export-ssp", *_loop(study, controller, built_fmus, sections), "--out",
+                 str(ssp)]) == 0
     out = tmp_path / f"run{study}{controller}"
     assert main(["run", str(ssp), "--stop", str(stop), "--out", str(out)]) == 0
     with open(out / "results.csv") as f:
@@ -278,16 +284,8 @@ def test_a_two_section_loop_as_one_fmu_reproduces_softarm_run(tmp_path, fmus_2s)
     """export-fmu --sections 2 (issue #20.1): the study-2 passivity loop of the 2-section
     family as one FMU, in fmpy's simulate_fmu, against softarm run of the same loop's SSP:
     every plant position (6 q's and the tip) over the whole 0.5 s."""
-    loop = ["--study", "2", "--controller", "passivity", "--sections", "2", "--fmus",
-            str(fmus_2s)]
-    ssp, fmu, out = tmp_path / "loop2.ssp", tmp_path / "loop2.fmu", tmp_path / "run2"
-    assert main(["export-ssp", *loop, "--out", str(ssp)]) == 0
-    assert main(["export-fmu", *loop, "--out", str(fmu)]) == 0
-    assert main(["run", str(ssp), "--stop", "0.5", "--out", str(out)]) == 0
-    with open(out / "results.csv") as f:
-        rows = list(csv.reader(f))
-    data = np.array(rows[1:], dtype=float)
-    ref = {name: data[:, i] for i, name in enumerate(rows[0])}
+    ref = _softarm_run(tmp_path, fmus_2s, 2, "passivity", 0.5, sections=2)
+    fmu = _export(tmp_path, fmus_2s, 2, "passivity", "loop2.fmu", sections=2)
     positions = [f"plant.{v}" for v in vector("q", 6) + vector("tip")]
     res = simulate_fmu(str(fmu), stop_time=0.5, step_size=1e-3, output_interval=1e-3,
                        output=positions)
