@@ -4,6 +4,7 @@
     softarm build [NAME ...] [--out DIR] [--sections N] [--quiet] [--no-cache-fill]
     softarm cache info|clear
     softarm run SYSTEM.ssp [--ordering feedthrough|jacobi] [--step H] [--stop T] [--out DIR]
+                [--threads N]
     softarm study N|all [--out DIR] [--step H] [--controllers a,b] [--seed S] [--seeds K]
                         [--quiet]
     softarm export-ssp --study N --controller C --out FILE.ssp [--sections N]
@@ -42,7 +43,7 @@ def _run_system(args) -> int:
     """``softarm run``: checks everything (system file, times, FMUs, ``--out``) before the
     first step, then streams the rows to ``results.csv`` and writes ``run.json`` last.
     Exit codes: 0 completed, 1 an FMU failed, 2 a mistake in the input, 130 interrupted."""
-    from cosim.runtime import fmudir
+    from cosim.runtime import fmudir, lanes
     from cosim.runtime.master import (
         AlgebraicLoopError,
         CoSimulationError,
@@ -61,12 +62,15 @@ def _run_system(args) -> int:
         fmu_dir = (fmudir.fmu_folder(args.fmus, needed, quiet=args.quiet)
                    if needed or args.fmus is not None else None)
         master = Master(system, fmu_dir or fmudir.DEFAULT, ordering=args.ordering, step=args.step,
-                        rollback=args.rollback, output_interval=args.output_interval)
+                        rollback=args.rollback, output_interval=args.output_interval,
+                        threads=args.threads)
         stop = system.stop_time if args.stop is None else args.stop
         check_times(system.start_time, stop, master.step)
         warnings = master.check()
+        if args.threads > 1 and not args.rollback:
+            lanes.library_path()
         out = check_folder(args.out)
-    except (SSPError, OutputError, fmudir.FmuFolderError) as exc:
+    except (SSPError, OutputError, fmudir.FmuFolderError, lanes.LanesUnavailable) as exc:
         return _user_error(str(exc))
     except AlgebraicLoopError as exc:
         return _user_error(f"{args.system}: {exc}; --ordering jacobi breaks it (each block "
@@ -77,7 +81,8 @@ def _run_system(args) -> int:
     for warning in warnings:
         print(f"warning: {args.system}: {warning}", file=sys.stderr)
     manifest = {"system": str(args.system), "status": "running", "stop_time": stop,
-                "step": master.step, "ordering": args.ordering, "results": "results.csv"}
+                "step": master.step, "ordering": args.ordering, "threads": args.threads,
+                "results": "results.csv"}
     _write_manifest(out / "run.json", manifest)
     stream = CsvStream(out / "results.csv")
     error, code = None, 0
@@ -90,6 +95,8 @@ def _run_system(args) -> int:
         result, status, code, error = exc.result, "refused", 2, str(exc)
     except CoSimulationError as exc:
         result, status, code, error = exc.result, "failed", 1, str(exc)
+    for warning in result.warnings[len(warnings):]:  # those of the run itself
+        print(f"warning: {args.system}: {warning}", file=sys.stderr)
     if status == "refused" or not result.count:  # nothing computed: the last file stays
         stream.discard()
         path = None
@@ -97,7 +104,7 @@ def _run_system(args) -> int:
         path = stream.commit()
     manifest |= {"status": status, "rows": result.count, "results": path and path.name,
                  "t_end": result.last_time if result.count else None, "error": error,
-                 "wall_s": result.wall_time}
+                 "wall_s": result.wall_time, "lanes": result.lanes}
     if stream.fallback_reason:
         print(f"warning: {stream.fallback_reason}; the {result.count} rows were saved in "
               f"{path} instead", file=sys.stderr)
@@ -254,6 +261,10 @@ def _parser():
     p.add_argument("--output-interval", type=cliargs.count, default=1, metavar="K",
                    help="record every K-th communication step (and the last); the rows are "
                         "those of K = 1 (default 1)")
+    p.add_argument("--threads", type=cliargs.count, default=1, metavar="N",
+                   help="step the FMUs of a communication point on N threads at once, the "
+                        "work balanced from their measured step costs; the rows are those of "
+                        "N = 1 (default 1; needs a C compiler once; not with --rollback)")
     p.set_defaults(func=_run_system)
 
     p = sub.add_parser("study", help="run one of the paper's studies (1-4) or all")

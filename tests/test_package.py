@@ -185,6 +185,11 @@ def test_the_installed_package_works_from_an_empty_folder(venv, tmp_path, built_
     assert ran.shape == (501, 4)
     np.testing.assert_allclose(ran, installed[:501], rtol=0, atol=1e-12)
     assert run.stdout.startswith("study1_pdfl: 501 rows")
+    # on two threads (the lanes' C source is part of the package): the same rows
+    _check(user("run", "loop.ssp", "--stop", "0.5", "--out", "run2", "--threads", "2"))
+    assert json.loads((work / "run2" / "run.json").read_text())["threads"] == 2
+    assert ((work / "run2" / "results.csv").read_text()
+            == (work / "run" / "results.csv").read_text())
 
     # without --fmus: ./fmus of the working directory, built on demand (quietly here)
     fresh = work / "fresh"

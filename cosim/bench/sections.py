@@ -13,7 +13,12 @@
                                  study4_rtf); with its CPU figures and, from a replay of the
                                  plant and the observer alone on the loop's recorded inputs,
                                  where a step goes: each block's CPU us per 1 ms step and its
-                                 integrator tries per step
+                                 integrator tries per step (N = 1: today's FMUs, without
+                                 the replay, which is of the chain model)
+    study4_rtf_<N>s_threads2     the same loop with the master's steps on two threads
+                                 (``Master(threads=2)``, bit-identical rows, checked), runs
+                                 interleaved with the serial ones; its CPU figures count
+                                 both threads; study4_lanes_<N>s_threads2 the lanes formed
 
 The kernel figures are CPU time (``time.thread_time``) of compiled loops, medians over
 ``repeats``; quote ratios from one run.
@@ -35,6 +40,7 @@ from softarm.plant import SectionedArmModel, SoftArmModel
 from softarm.sections import SectionedArm
 
 HEAVIEST = (4, "adaptive_sigma")
+THREADS = 2  # the threaded runs' (``Master(threads=...)``): the machine's two cores
 KERNEL_SECTIONS = (1, 2, 3, 4)
 
 
@@ -102,23 +108,31 @@ def kernel_figures(repeats: int = 5, reps: int = 20000, steps: int = 400) -> dic
 
 
 def study4_figures(fmu_dir: Path, sections: int, stop: float = 10.0, repeats: int = 3,
-                   replay_stop: float = 2.0) -> dict:
-    """study4_rtf_<N>s and its CPU and per-block figures (module doc)."""
+                   replay_stop: float = 2.0, profile: bool = True) -> dict:
+    """study4_rtf_<N>s, serial and on two threads, their CPU figures and (``profile``) the
+    per-block figures (module doc)."""
     system = scenarios.system(*HEAVIEST, sections=sections)
     system.stop_time = stop
     steps = int(round(stop / system.step))
-    walls, cpus = [], []
-    for _ in range(repeats):
-        result = Master(system, fmu_dir, ordering=FEEDTHROUGH, progress=False,
-                        logging=False).run()
-        walls.append(result.wall_time)
-        cpus.append(result.loop_cpu_time)
-    wall, cpu = statistics.median(walls), statistics.median(cpus)
+    runs: dict[int, list] = {1: [], THREADS: []}
+    for _ in range(repeats):  # interleaved, so that a noisy moment hits both alike
+        for threads, done in runs.items():
+            done.append(Master(system, fmu_dir, ordering=FEEDTHROUGH, progress=False,
+                               logging=False, threads=threads).run())
+    if not np.array_equal(runs[1][0].data, runs[THREADS][0].data):
+        raise RuntimeError(f"threads = {THREADS} departs from the serial run: a bug")
     label = f"{sections}s"
-    return {f"study4_rtf_{label}": stop / wall, f"study4_wall_s_{label}": wall,
-            f"study4_cpu_us_per_step_{label}": cpu / steps * 1e6,
-            f"study4_cpu_rtf_{label}": stop / cpu,
-            **block_profile(fmu_dir, sections, replay_stop)}
+    figures = {}
+    for threads, done in runs.items():
+        wall = statistics.median(r.wall_time for r in done)
+        cpu = statistics.median(r.loop_cpu_time for r in done)
+        key = label if threads == 1 else f"{label}_threads{threads}"
+        figures |= {f"study4_rtf_{key}": stop / wall, f"study4_wall_s_{key}": wall,
+                    f"study4_cpu_us_per_step_{key}": cpu / steps * 1e6,
+                    f"study4_cpu_rtf_{key}": stop / cpu}
+    figures[f"study4_lanes_{label}_threads{THREADS}"] = " | ".join(
+        ",".join(lane) for lane in runs[THREADS][-1].lanes)
+    return figures | (block_profile(fmu_dir, sections, replay_stop) if profile else {})
 
 
 def block_profile(fmu_dir: Path, sections: int, stop: float) -> dict:

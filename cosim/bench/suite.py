@@ -191,6 +191,10 @@ def run(args) -> int:
         from cosim.bench.sections import kernel_figures, study4_figures
 
         figures |= kernel_figures(repeats=1 if args.quick else 5)
+        # one section through today's FMUs: serial and threaded, beside study4_rtf (its
+        # profile replays the chain model, which is not those FMUs' code)
+        figures |= study4_figures(fmu_dir, 1, stop=stop, repeats=1 if args.quick else 3,
+                                  profile=False)
         for n in families:
             figures |= study4_figures(fmu_dir, n, stop=stop, repeats=1 if args.quick else 3,
                                       replay_stop=0.5 if args.quick else 2.0)

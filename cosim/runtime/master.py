@@ -67,7 +67,7 @@ from fmpy import platform, sharedLibraryExtension
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
-from cosim.runtime import interrupt
+from cosim.runtime import interrupt, lanes
 from cosim.runtime.fmu import DISCARD, STATUS_NAMES, FmuInstance, load_description
 from cosim.runtime.system import (
     ComponentSpec,
@@ -122,7 +122,9 @@ class Result:
     error: str | None = None
     wall_time: float = 0.0  # s, the whole run: instantiation, initialization, stepping
     loop_time: float = 0.0  # s, the stepping loop alone (exchange, record, doStep)
-    loop_cpu_time: float = 0.0  # s, the calling thread's CPU time in the stepping loop
+    loop_cpu_time: float = 0.0  # s, CPU time of the stepping loop: the calling thread's and
+    # the lanes' workers' (threads > 1)
+    lanes: list[list[str]] = field(default_factory=list)  # threads > 1: instances per lane
     count: int = 0  # rows recorded
     last_time: float = math.nan  # s, time of the last recorded row
     warnings: list[str] = field(default_factory=list)
@@ -265,6 +267,68 @@ class _Block:
             return fn(*args)
         except FMICallException as exc:
             raise _CallFailed(exc.status, name, self.instance) from None
+
+
+class _ThreadedSteps:
+    """The steps of a communication point on ``threads`` lanes (:mod:`cosim.runtime.lanes`).
+
+    The first ``lanes.CALIBRATION_STEPS`` steps run serially, timing each block's step; the
+    lanes are then formed from those costs. A failed step is reported for the first failing
+    block in the system's order, as the serial loop would; the blocks of the other lanes
+    have stepped by then. If the worker threads cannot be started the run goes on serially,
+    with a warning."""
+
+    def __init__(self, blocks: list[_Block], threads: int, warnings: list[str]) -> None:
+        self.blocks, self.threads, self.warnings = blocks, threads, warnings
+        self.costs = [0.0] * len(blocks)
+        self.timed = 0
+        self.lanes: lanes.Lanes | None = None
+        self.order: list[int] = []  # the lanes' blocks, flattened, as indices into blocks
+        self.groups: list[list[int]] = []
+
+    def advance(self, t: float, h: float) -> None:
+        if self.lanes is not None:
+            worst, statuses = self.lanes.step(t, h)
+            if worst > _WARNING:
+                failed = {self.order[j]: statuses[j] for j in range(len(self.order))
+                          if statuses[j] > _WARNING}
+                first = min(failed)
+                raise _CallFailed(failed[first], "fmi2DoStep", self.blocks[first].instance)
+            return
+        if self.timed >= lanes.CALIBRATION_STEPS:  # no lanes to be had: serial
+            for block in self.blocks:
+                block.step(t, h)
+            return
+        clock = time.perf_counter
+        for i, block in enumerate(self.blocks):
+            start = clock()
+            block.step(t, h)
+            self.costs[i] += clock() - start
+        self.timed += 1
+        if self.timed == lanes.CALIBRATION_STEPS:
+            self._form_lanes()
+
+    def _form_lanes(self) -> None:
+        groups = lanes.partition(self.costs, self.threads)
+        try:
+            self.lanes = lanes.Lanes([[(self.blocks[i]._do_step, self.blocks[i].component)
+                                       for i in group] for group in groups])
+        except lanes.LanesUnavailable as exc:
+            self.warnings.append(f"{exc}: the blocks step one after the other")
+            return
+        self.groups, self.order = groups, [i for group in groups for i in group]
+
+    def names(self) -> list[list[str]]:
+        """The instances of each lane (lane 0: the calling thread's); none before the lanes
+        are formed."""
+        return [[self.blocks[i].instance.name for i in group] for group in self.groups]
+
+    def worker_cpu_time(self) -> float:
+        return self.lanes.worker_cpu_time() if self.lanes is not None else 0.0
+
+    def close(self) -> None:
+        if self.lanes is not None:
+            self.lanes.close()
 
 
 def feedthrough_order(system: SystemSpec, depends: dict[str, dict[str, set[str]]]) -> list[str]:
@@ -469,13 +533,18 @@ class Master:
             recorded points only the outputs that feed connections are read. The FMUs see
             the same calls with the same values, so the recorded rows are those of
             ``output_interval=1`` (bit for bit).
+        threads: run the steps of a communication point on this many threads
+            (:mod:`cosim.runtime.lanes`; 1, the default, steps the blocks one after the
+            other). The results are the serial loop's, bit for bit; the lanes are formed from
+            each block's step cost over the first steps. Needs a C compiler on first use; not
+            used with ``rollback`` (its substeps stay serial).
     """
 
     def __init__(self, system: SystemSpec, fmu_dir: str | Path = "fmus",
                  ordering: str = FEEDTHROUGH, step: float | None = None,
                  rollback: bool = False, max_halvings: int = 4,
                  progress: bool | None = None, logging: bool = True,
-                 output_interval: int = 1) -> None:
+                 output_interval: int = 1, threads: int = 1) -> None:
         if ordering not in (FEEDTHROUGH, JACOBI):
             raise ValueError(f"ordering = {ordering!r} must be 'feedthrough' or 'jacobi'")
         self.system = system
@@ -491,6 +560,11 @@ class Master:
             raise ValueError(f"output interval = {output_interval!r} must be an integer >= 1 "
                              "(record every k-th step)")
         self.output_interval = output_interval
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads = {threads!r} must be an integer >= 1 (1: the blocks "
+                             "step one after the other)")
+        self.threads = threads
+        self._threaded: _ThreadedSteps | None = None
         self.rollback = rollback
         self.max_halvings = max_halvings
         self.progress = sys.stderr.isatty() if progress is None else progress
@@ -574,6 +648,8 @@ class Master:
         stop = self.system.stop_time if stop_time is None else stop_time
         check_times(t0, stop, self.step)
         warnings = self.check()
+        if self.threads > 1 and not self.rollback:
+            lanes.library_path()  # LanesUnavailable now, before anything is instantiated
 
         wall = time.perf_counter()
         names = [c.name for c in self.system.components]
@@ -592,6 +668,8 @@ class Master:
                 if sink is not None:
                     sink.header(result.columns)
                 blocks, visit = self._wire(instances, depends, outputs)
+                if self.threads > 1 and not self.rollback and len(blocks) > 1:
+                    self._threaded = _ThreadedSteps(blocks, self.threads, result.warnings)
                 self._initialize(blocks, visit, t0, stop, stop_now)
                 loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
                 self._stepping = True
@@ -599,6 +677,9 @@ class Master:
                            sink, keep_rows, stop_now)
                 result.loop_time = time.perf_counter() - loop_start
                 result.loop_cpu_time = time.thread_time() - loop_cpu_start
+                if self._threaded is not None:
+                    result.loop_cpu_time += self._threaded.worker_cpu_time()
+                    result.lanes = self._threaded.names()
             except (_CallFailed, SetupError, KeyboardInterrupt) as exc:
                 if not (isinstance(exc, KeyboardInterrupt) or stop_now()):
                     if isinstance(exc, SetupError):
@@ -613,6 +694,9 @@ class Master:
                                 else "interrupted before the first step")
                 raise Interrupted(result.error, result) from None
             finally:
+                if self._threaded is not None:  # its workers stop before the FMUs are freed
+                    self._threaded.close()
+                    self._threaded = None
                 result.wall_time = time.perf_counter() - wall
                 for inst in instances.values():
                     try:
@@ -737,6 +821,9 @@ class Master:
             bar.close()
 
     def _advance(self, blocks, visit, t, h):
+        if self._threaded is not None:
+            self._threaded.advance(t, h)
+            return
         if not self.rollback:
             for block in blocks:
                 block.step(t, h)
