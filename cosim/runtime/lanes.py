@@ -136,6 +136,8 @@ class Lanes:
         if not self._handle:
             raise LanesUnavailable(f"threads > 1: {len(groups) - 1} worker thread(s) could "
                                    "not be started")
+        self._pairs = pairs  # the functions must outlive the lanes (ctypes callbacks do not
+        # keep themselves alive)
         self._statuses = (ctypes.c_int * len(pairs))()
         self._step = self._lib.lanes_step
         self.size = len(pairs)
