@@ -36,6 +36,7 @@ def test_partition_puts_the_longest_first_on_the_least_loaded_lane():
     assert partition([1.0, 1.0, 1.0, 1.0], 2) == [[0, 2], [1, 3]]
     assert partition([5.0, 1.0, 4.0, 2.0], 3) == [[0], [2], [1, 3]]
     assert partition([3.0, 1.0], 4) == [[0], [1]]  # no empty lanes
+    assert partition([3.0, 1.0], 10**15) == [[0], [1]]  # and no room made for them
     assert partition([3.0, 1.0], 1) == [[0, 1]]
     with pytest.raises(ValueError, match=r"^lanes = 0 must be >= 1$"):
         partition([1.0], 0)

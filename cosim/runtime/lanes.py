@@ -48,6 +48,7 @@ def partition(costs: Sequence[float], lanes: int) -> list[list[int]]:
     (the caller's thread: it has no wake-up to wait for). Empty lanes are dropped."""
     if lanes < 1:
         raise ValueError(f"lanes = {lanes} must be >= 1")
+    lanes = min(lanes, max(1, len(costs)))  # more lanes than blocks would stay empty
     loads = [0.0] * lanes
     members: list[list[int]] = [[] for _ in range(lanes)]
     for i in sorted(range(len(costs)), key=lambda i: (-costs[i], i)):
