@@ -68,7 +68,7 @@ def _run_system(args) -> int:
         check_times(system.start_time, stop, master.step)
         warnings = master.check()
         if args.threads > 1 and not args.rollback:
-            lanes.library_path()
+            lanes.load()
         out = check_folder(args.out)
     except (SSPError, OutputError, fmudir.FmuFolderError, lanes.LanesUnavailable) as exc:
         return _user_error(str(exc))

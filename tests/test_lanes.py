@@ -173,6 +173,20 @@ def test_without_a_compiler_threads_are_refused_before_anything_runs(built_fmus,
     assert result.lanes == [] and len(result.rows) == 11
 
 
+def test_a_library_that_does_not_load_is_refused_by_name(built_fmus, tmp_path, monkeypatch):
+    """A broken file where the library should be (say, another machine's in a shared home)."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    target = lanes.library_path()
+    target.write_bytes(b"not a shared object")
+    with pytest.raises(LanesUnavailable) as info:
+        Master(_study4(1, 0.01), built_fmus, threads=2).run()
+    message = str(info.value)
+    assert message.startswith(f"threads > 1: {target} cannot be loaded (")
+    assert message.endswith("); remove it to have it compiled again")
+    target.unlink()
+    assert Master(_study4(1, 0.03), built_fmus, threads=2).run().lanes  # compiled again
+
+
 def test_the_library_is_compiled_once_into_the_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     first = lanes.library_path()

@@ -24,6 +24,8 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
+import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -60,9 +62,11 @@ def partition(costs: Sequence[float], lanes: int) -> list[list[int]]:
 
 
 def _cache_folder() -> Path:
+    """The cache folder of this source on this platform (a home shared by machines of two
+    architectures keeps one library for each)."""
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
-    return Path(base) / "softarm-cosim" / "lanes" / digest
+    key = SOURCE.read_bytes() + f"\0{sys.platform} {platform.machine()}".encode()
+    return Path(base) / "softarm-cosim" / "lanes" / hashlib.sha256(key).hexdigest()[:16]
 
 
 def library_path() -> Path:
@@ -103,8 +107,15 @@ _DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctyp
                             ctypes.c_int)
 
 
-def _library():
-    lib = ctypes.CDLL(str(library_path()))  # CDLL: the GIL is released during each call
+def load() -> ctypes.CDLL:
+    """The lanes library, compiled first if needed (:func:`library_path`) and loaded;
+    LanesUnavailable when it cannot be."""
+    path = library_path()
+    try:
+        lib = ctypes.CDLL(str(path))  # CDLL: the GIL is released during each call
+    except OSError as exc:  # e.g. a library of another machine in a shared cache
+        raise LanesUnavailable(f"threads > 1: {path} cannot be loaded ({exc}); remove it to "
+                               "have it compiled again") from None
     lib.lanes_new.restype = ctypes.c_void_p
     lib.lanes_new.argtypes = [ctypes.c_int, ctypes.POINTER(ctypes.c_int),
                               ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_void_p)]
@@ -126,7 +137,7 @@ class Lanes:
     workers."""
 
     def __init__(self, groups: Sequence[Sequence[tuple]]) -> None:
-        self._lib = _library()
+        self._lib = load()
         pairs = [pair for group in groups for pair in group]
         sizes = (ctypes.c_int * len(groups))(*(len(g) for g in groups))
         fns = (ctypes.c_void_p * len(pairs))(
@@ -164,4 +175,5 @@ class Lanes:
         self.close()
 
 
-__all__ = ["Lanes", "LanesUnavailable", "partition", "library_path", "CALIBRATION_STEPS"]
+__all__ = ["Lanes", "LanesUnavailable", "partition", "library_path", "load",
+           "CALIBRATION_STEPS"]

@@ -649,7 +649,7 @@ class Master:
         check_times(t0, stop, self.step)
         warnings = self.check()
         if self.threads > 1 and not self.rollback:
-            lanes.library_path()  # LanesUnavailable now, before anything is instantiated
+            lanes.load()  # LanesUnavailable now, before anything is instantiated
 
         wall = time.perf_counter()
         names = [c.name for c in self.system.components]
