@@ -67,8 +67,6 @@ def _run_system(args) -> int:
         stop = system.stop_time if args.stop is None else args.stop
         check_times(system.start_time, stop, master.step)
         warnings = master.check()
-        if args.threads > 1 and not args.rollback:
-            lanes.load()
         out = check_folder(args.out)
     except (SSPError, OutputError, fmudir.FmuFolderError, lanes.LanesUnavailable) as exc:
         return _user_error(str(exc))

@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.runtime import scratch
-from cosim.runtime.build import BuildError, c_compiler, compile_library
+from cosim.runtime.build import BuildError, c_compiler, compile_cached, user_cache
 from cosim.runtime.ssp import PARAMETER_SET
 from cosim.runtime.system import vector
 
@@ -364,8 +364,7 @@ def ecos_binary() -> Path:
     if os.access(binary, os.X_OK):
         return binary
     name = f"ecos-{binary.stat().st_size}-{int(binary.stat().st_mtime)}"
-    caches = [Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "softarm-cosim",
-              Path(tempfile.gettempdir()) / f"softarm-cosim-{os.getuid()}"]
+    caches = [user_cache(), Path(tempfile.gettempdir()) / f"softarm-cosim-{os.getuid()}"]
     for cache in caches:
         copy = cache / name
         if copy.is_file() and os.access(copy, os.X_OK):
@@ -439,21 +438,14 @@ def _trace_library(out_dir: Path) -> Path:
     cc = c_compiler()
     if cc is None:
         raise CrossToolError("no C compiler (cc) to build the FMI call tracer")
-    folders = [out_dir, Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-               / "softarm-cosim", Path("/tmp") / f"softarm-cosim-{os.getuid()}"]
+    folders = [out_dir, user_cache(), Path("/tmp") / f"softarm-cosim-{os.getuid()}"]
     folder = next((f for f in folders if not any(c in str(f) for c in " \t\n:")), None)
     if folder is None:
         raise CrossToolError(f"no folder for the FMI call tracer without a space or colon in "
                              f"its path (LD_PRELOAD cannot carry one): {folders}")
     digest = hashlib.sha256(TRACE_SOURCE.read_bytes()).hexdigest()[:12]
-    target = folder / f"fmi_trace-{digest}.so"
-    if target.is_file():
-        return target
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        tmp = compile_library(TRACE_SOURCE, folder / f"fmi_trace-{digest}.{os.getpid()}.so", cc)
-        tmp.replace(target)  # atomic: concurrent first builds are safe
-        return target
+        return compile_cached(TRACE_SOURCE, folder / f"fmi_trace-{digest}.so", cc)
     except (BuildError, OSError) as exc:
         raise CrossToolError(str(exc)) from None
 

@@ -171,6 +171,30 @@ def compile_library(source: Path, target: Path, cc: str, flags: Iterable[str] = 
     return target
 
 
+def user_cache() -> Path:
+    """The project's per-user cache folder (``$XDG_CACHE_HOME/softarm-cosim``, else
+    ``~/.cache/softarm-cosim``); softarm.kernels keeps its numba cache in ``numba/`` under
+    the same folder (it computes it itself: the FMUs' code cannot import this package)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "softarm-cosim"
+
+
+def compile_cached(source: Path, target: Path, cc: str, flags: Iterable[str] = ()) -> Path:
+    """``target``, :func:`compile_library` of ``source``, compiled only when it is not there
+    yet: under a name of this process's, then renamed, so that processes compiling at once
+    never load a half-written library. BuildError or OSError when it cannot be."""
+    if target.is_file():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = target.with_name(f".{target.stem}-{os.getpid()}{target.suffix}")
+    try:
+        compile_library(source, partial, cc, flags)
+        os.replace(partial, target)
+    finally:
+        partial.unlink(missing_ok=True)
+    return target
+
+
 def compile_shim(out_dir: Path) -> dict[str, Path]:
     """Compile the status shim for every FMU platform there is a compiler for: ``{"linux64":
     shim.so, "win64": shim.dll}`` or part of it (nothing on a platform that is not linux64).

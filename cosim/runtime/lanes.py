@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import os
 import platform
 import sys
 import tempfile
@@ -31,7 +30,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from cosim.runtime import scratch
-from cosim.runtime.build import BuildError, c_compiler, compile_library
+from cosim.runtime.build import BuildError, c_compiler, compile_cached, user_cache
 
 SOURCE = Path(__file__).with_name("lanes.c")
 #: The serial steps over which each block's step cost is measured before lanes are formed.
@@ -64,9 +63,8 @@ def partition(costs: Sequence[float], lanes: int) -> list[list[int]]:
 def _cache_folder() -> Path:
     """The cache folder of this source on this platform (a home shared by machines of two
     architectures keeps one library for each)."""
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     key = SOURCE.read_bytes() + f"\0{sys.platform} {platform.machine()}".encode()
-    return Path(base) / "softarm-cosim" / "lanes" / hashlib.sha256(key).hexdigest()[:16]
+    return user_cache() / "lanes" / hashlib.sha256(key).hexdigest()[:16]
 
 
 def library_path() -> Path:
@@ -81,26 +79,16 @@ def library_path() -> Path:
                                "($CC, cc or gcc): none found")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        folder = target.parent
-        probe = tempfile.NamedTemporaryFile(dir=folder, prefix=".probe-", delete=True)
-        probe.close()
-    except OSError:
-        folder = scratch.make_dir("softarm_lanes_")
-        target = folder / "liblanes.so"
-    # compiled under a private name, then renamed: processes compiling at once never load a
-    # half-written library
-    partial = folder / f".liblanes-{os.getpid()}.so"
+        tempfile.NamedTemporaryFile(dir=target.parent, prefix=".probe-").close()
+    except OSError:  # the cache is not writable: a library for this process alone
+        target = scratch.make_dir("softarm_lanes_") / "liblanes.so"
     try:
-        compile_library(SOURCE, partial, cc, ["-fvisibility=hidden"])
-        os.replace(partial, target)
+        return compile_cached(SOURCE, target, cc, ["-fvisibility=hidden"])
     except BuildError as exc:
         raise LanesUnavailable(f"threads > 1: {exc}") from None
     except OSError as exc:  # $CC names no program, or the folder went away
         raise LanesUnavailable(f"threads > 1: compiling {SOURCE.name} with {cc!r} failed: "
                                f"{exc}") from None
-    finally:
-        partial.unlink(missing_ok=True)
-    return target
 
 
 _DO_STEP = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
@@ -119,9 +107,6 @@ def load() -> ctypes.CDLL:
     lib.lanes_new.restype = ctypes.c_void_p
     lib.lanes_new.argtypes = [ctypes.c_int, ctypes.POINTER(ctypes.c_int),
                               ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_void_p)]
-    lib.lanes_step.restype = ctypes.c_int
-    lib.lanes_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
-                               ctypes.POINTER(ctypes.c_int)]
     lib.lanes_worker_cpu_s.restype = ctypes.c_double
     lib.lanes_worker_cpu_s.argtypes = [ctypes.c_void_p]
     lib.lanes_free.restype = None
@@ -151,12 +136,16 @@ class Lanes:
         self._pairs = pairs  # the functions must outlive the lanes (ctypes callbacks do not
         # keep themselves alive)
         self._statuses = (ctypes.c_int * len(pairs))()
-        self._step = self._lib.lanes_step
-        self.size = len(pairs)
+        # called once per communication step: without argtypes, on arguments that are
+        # ctypes objects already, as the master calls the FMUs (cosim.runtime.master._Block)
+        self._step = self._lib["lanes_step"]
+        self._step.restype = ctypes.c_int
+        self._handle_arg = ctypes.c_void_p(self._handle)
 
-    def step(self, t: ctypes.c_double | float, h: ctypes.c_double | float):
+    def step(self, t: float, h: float):
         """One fmi2DoStep(t, h, fmi2True) of every block: (highest status, statuses)."""
-        worst = self._step(self._handle, t, h, self._statuses)
+        worst = self._step(self._handle_arg, ctypes.c_double(t), ctypes.c_double(h),
+                           self._statuses)
         return worst, self._statuses
 
     def worker_cpu_time(self) -> float:

@@ -570,15 +570,22 @@ class Master:
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.logging = logging
 
+    def _threads_used(self) -> bool:
+        """Whether the steps go on lanes (``threads > 1``; rollback's substeps stay serial)."""
+        return self.threads > 1 and not self.rollback
+
     # -- set-up ------------------------------------------------------------------------
     def check(self) -> list[str]:
         """Refuse a system that would run silently wrong, before anything is instantiated.
 
         Raises InvalidSystem (a ValueError) naming the component, connection or parameter
         (AlgebraicLoopError for a cycle of direct feedthrough under the feedthrough
-        ordering, from the model descriptions), FileNotFoundError for a missing FMU; returns
-        the warnings (undriven inputs)."""
+        ordering, from the model descriptions), FileNotFoundError for a missing FMU,
+        LanesUnavailable when ``threads > 1`` cannot be had; returns the warnings (undriven
+        inputs)."""
         check_structure(self.system)
+        if self._threads_used():
+            lanes.load()
         descriptions = {}
         for comp in self.system.components:
             path = self.system.fmu_path(comp, self.fmu_dir)
@@ -648,8 +655,6 @@ class Master:
         stop = self.system.stop_time if stop_time is None else stop_time
         check_times(t0, stop, self.step)
         warnings = self.check()
-        if self.threads > 1 and not self.rollback:
-            lanes.load()  # LanesUnavailable now, before anything is instantiated
 
         wall = time.perf_counter()
         names = [c.name for c in self.system.components]
@@ -668,7 +673,7 @@ class Master:
                 if sink is not None:
                     sink.header(result.columns)
                 blocks, visit = self._wire(instances, depends, outputs)
-                if self.threads > 1 and not self.rollback and len(blocks) > 1:
+                if self._threads_used() and len(blocks) > 1:
                     self._threaded = _ThreadedSteps(blocks, self.threads, result.warnings)
                 self._initialize(blocks, visit, t0, stop, stop_now)
                 loop_start, loop_cpu_start = time.perf_counter(), time.thread_time()
