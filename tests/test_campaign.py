@@ -81,15 +81,28 @@ def campaign_cli(*args):
 @contextlib.contextmanager
 def local_cluster(folder):
     """A LocalCluster of 2 worker processes and its client, every file of Dask's (the
-    scheduler's workspace too) in ``folder``."""
+    scheduler's workspace too) in ``folder``, and the workers' TMPDIR too: a worker that is
+    killed (by a test, or by Dask when it is slow to close) cannot remove the FMUs it
+    extracted, which must not count against the run's TMPDIR (suspected cause of 10
+    ``softarm_fmu_*`` folders left twice in full runs on a slow machine)."""
     import dask
     from distributed import Client, LocalCluster
 
-    with dask.config.set({"temporary-directory": str(folder)}), \
-            LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                         dashboard_address=":0", local_directory=str(folder)) as cluster, \
-            Client(cluster) as client:
-        yield cluster, client
+    worker_tmp = Path(folder) / "tmp"
+    worker_tmp.mkdir(parents=True, exist_ok=True)
+    saved = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(worker_tmp)  # read by the spawned workers, also a restarted one
+    try:
+        with dask.config.set({"temporary-directory": str(folder)}), \
+                LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                             dashboard_address=":0", local_directory=str(folder)) as cluster, \
+                Client(cluster) as client:
+            yield cluster, client
+    finally:
+        if saved is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved
 
 
 def rows(out):
