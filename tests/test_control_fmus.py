@@ -137,6 +137,37 @@ def test_non_finite_inputs_are_errors_naming_the_variable(built_fmus, name, vari
     s.close()
 
 
+@pytest.mark.parametrize("name", ["PDFLController", "PassivityController",
+                                  "AdaptivePassivityController"])
+def test_a_measured_q_without_arc_length_is_an_error_naming_q(built_fmus, name):
+    """q = -0.3 m on each actuator: L = L0 - 0.3 = -0.1 m, an arm the model cannot represent.
+    A law that evaluates M, C and G there gives fmi2Error naming q and L, at the read of tau
+    in initialization mode and after a step (the compiled path declines, the reference
+    refuses), never a force (before: 0 N from PD+FL, 500 N from the passivity laws). As the
+    n-section FMUs do (tests/test_sections_fmus.py); the kinematic law uses no model."""
+    crushed = [-0.3, -0.3, -0.3]
+    L = P.L0 + sum(crushed) / 3.0
+    assert L < 0
+    line = f"q = {crushed}: arc length L = {L} m must be > 0 ("
+    s = Slave(built_fmus / f"{name}.fmu", name="crushed")
+    try:
+        ref, q, qd = inputs_for()
+        set_controller_inputs(s, ref, np.array(crushed), qd)
+        assert status_of(s.fmu.getReal, [s.vr["tau[1]"]]) == ERROR
+        assert line in s.log_text(ERROR)
+        set_controller_inputs(s, ref, q, qd)
+        s.fmu.exitInitializationMode()
+        s.fmu.doStep(0.0, 1e-3)
+        good = s.get(vector("tau"))
+        assert np.all(np.isfinite(good))
+        set_controller_inputs(s, ref, np.array(crushed), qd)
+        before = s.log_text(ERROR).count(line)
+        assert status_of(s.fmu.getReal, [s.vr["tau[1]"]]) == ERROR
+        assert s.log_text(ERROR).count(line) == before + 1
+    finally:
+        s.close()
+
+
 @pytest.mark.parametrize("name, values, message", [
     ("PDFLController", {"Kp[1]": -1.0}, "Kp[1] = -1.0 must be a finite number > 0"),
     ("PDFLController", {"tau_min[2]": 10.0, "tau_max[2]": 5.0},

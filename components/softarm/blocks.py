@@ -228,10 +228,13 @@ class ControllerBlock(BlockSlave):
             raise self._named(exc) from None
 
     def _named(self, exc: ValueError) -> ValueError:
-        """``exc`` naming the input q when q is outside the n-section model (the chain's
-        refusal names the section only: "section 2: arc length L = -0.05 m must be > 0")."""
+        """``exc`` naming the input q when q is outside the law's model (the chain's refusal
+        names the section only: "section 2: arc length L = -0.05 m must be > 0"; the
+        one-section model's the arc length only)."""
         arm = getattr(self.controller.model, "arm", None)
-        why = outside_model(arm, self.q, strict=True) if isinstance(arm, SectionedArm) else ""
+        if not isinstance(arm, SectionedArm):  # one section: the model's only refusal is L
+            return ValueError(f"q = {self.q.tolist()}: {exc}")
+        why = outside_model(arm, self.q, strict=True)
         return ValueError(f"q = {self.q.tolist()}: {why}") if why else exc
 
     def internal_state(self):

@@ -292,12 +292,16 @@ class ArmDynamics:
         Christoffel symbols are symmetric in their first two indices, so C(q, x) y is a
         symmetric bilinear form and C(q, x) y = (n(x + y) - n(x - y)) / 4 with
         n(z) = C(q, z) z (``_coriolis_arc``). The actuator forces are A^T of the sum.
+        Raises ValueError when L <= 0 (as the forward dynamics): a law must not compute a
+        force from an arm that the model cannot represent.
         """
         q1, q2, q3 = q
         r = self._r
         L = self._L0 + (q1 + q2 + q3) / 3.0
         u = (q2 + q3 - 2.0 * q1) / (3.0 * r)
         w = SQRT3 * (q3 - q2) / (3.0 * r)
+        if not L > 0:
+            raise ValueError(f"arc length L = {L} m must be > 0")
         shape = self._shape_values(u * u + w * w)
         e0, d0, av, cv, aw, cw, u0, _, _, _, _, _, _, u0_p = shape
         m, mg = self._m, self._mg

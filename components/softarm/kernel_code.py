@@ -336,6 +336,8 @@ def _inverse_dynamics(q, qd, v, a, with_v, c, series, sh, out):
     L = c[L0_] + (q1 + q2 + q3) / 3.0
     u = (q2 + q3 - 2.0 * q1) / (3.0 * r)
     w = SQRT3 * (q3 - q2) / (3.0 * r)
+    if not L > 0:
+        return STATUS_FAILED
     S = u * u + w * w
     if not S <= c[SMAX_]:
         return STATUS_REFERENCE

@@ -8,6 +8,7 @@ serialized FMU state, or the continuation compared with an untouched instance).
 from __future__ import annotations
 
 import math
+import re
 import shutil
 import sys
 
@@ -203,9 +204,14 @@ def test_huge_inputs_never_give_ok_with_a_nan_force(built_fmus, closing, model, 
     status, lines = call(inst, inst.get, ["tau[1]"])
     big = f"[{v:.6g}, {v:.6g}, {v:.6g}]"
     assert status == ERROR
-    assert lines == [f"fmi2GetReal: tau[1] = nan is not finite (largest of what it depends on: "
-                     f"q_d = {big}, qd_d = {big}, qdd_d = {big}, q = {big}); outputs kept at "
-                     "their previous values"]
+    if sign < 0:  # q = -1e308 leaves no arc length: the model refuses q before any force
+        assert len(lines) == 1 and re.fullmatch(
+            re.escape(f"fmi2GetReal: ValueError: q = {[v] * 3}: arc length L = -inf m must "
+                      "be > 0 (") + r"blocks\.py:\d+ in compute_outputs\)", lines[0]), lines
+    else:
+        assert lines == [f"fmi2GetReal: tau[1] = nan is not finite (largest of what it depends "
+                         f"on: q_d = {big}, qd_d = {big}, qdd_d = {big}, q = {big}); outputs "
+                         "kept at their previous values"]
     assert state_bytes(inst) == before
 
 
