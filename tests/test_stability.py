@@ -5,12 +5,14 @@ of two and three sections (MODEL.md's measurements of the open-loop plant, the i
 
 import json
 import math
+import re
 
 import control
 import numpy as np
 import pytest
 import scipy.linalg
 
+from cosim.analysis import stability
 from cosim.analysis.linear_blocks import (
     FROZEN,
     LOADING,
@@ -32,9 +34,10 @@ from cosim.analysis.stability import (
     plant_at_rest,
     zoh,
 )
-from cosim.analysis.stability_checks import fmu_check, run_check
+from cosim.analysis.stability_checks import fmu_check, hold_run_system, run_check
 from cosim.analysis.stability_report import margin_row
 from cosim.cli import main
+from cosim.runtime.master import Master
 from cosim.runtime.ssp import write_ssp
 from cosim.studies import scenarios
 from softarm.controllers import KinematicController, Reference
@@ -536,3 +539,48 @@ def test_cli_two_sections(capsys, tmp_path):
     assert main(["stability", "--study", "2", "--controller", "adaptive", "--sections", "2",
                  "--h-star", "1,2,3", "--out", str(tmp_path)]) == 2
     assert "give path, zero or 6 forces" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_three_section_operating_point_is_where_the_real_loop_rests(fmus_3s):
+    """Study 2's PD+FL at three sections: Levenberg-Marquardt from the first guess stalls at
+    a residual of 8.94; the loop followed for MARCH_S from that guess comes near its
+    equilibrium, and the search converges there. That point is the real co-simulation's:
+    the FMU loop started 1e-5 m away from it, at 1 ms (a tenth of the predicted limit), comes
+    back to it to rounding (measured 2.6e-14 m after 0.8 s), at the rate of the slowest
+    pole (-21.4 1/s; measured 22.4 between 0.3 and 0.5 s)."""
+    a = analyse(2, "pdfl", sections=3)
+    assert a.is_stable() and 5e-3 < a.max_stable_step("feedthrough") < 20e-3
+    result = Master(hold_run_system(a, 1e-5), fmus_3s, progress=False).run(stop_time=0.8)
+    away = np.abs(result.signal("plant", "q", 9) - a.q_star).max(axis=1)
+    assert away[0] > 5e-6 and away[-1] < 1e-13  # it started away, and came back
+    slowest = -max(p.real for p in a.poles())
+    rate = math.log(away[300] / away[500]) / 0.2
+    assert abs(rate / slowest - 1) < 0.1, (rate, slowest)
+
+
+@pytest.mark.slow
+def test_cli_goes_on_past_a_loop_without_operating_point(capsys, tmp_path, monkeypatch):
+    """Without the march (MARCH_S ~ 0) study 2's PD+FL at three sections has no operating
+    point: that loop's error is one line naming it, its JSON file says why, the study's other
+    two loops are analysed and written, and the exit code is 1 (before: a traceback, and the
+    loops after it lost)."""
+    monkeypatch.setattr(stability, "MARCH_S", 1e-12)
+    code = main(["stability", "--study", "2", "--controller", "all", "--sections", "3",
+                 "--no-plots", "--out", str(tmp_path)])
+    captured = capsys.readouterr()
+    assert code == 1
+    err = captured.err.splitlines()
+    assert len(err) == 2, err
+    assert re.fullmatch(r"error: study 2, pdfl: study2_pdfl_3s: no operating point found \(from "
+                        r"the guess: largest residual 8\.94; .+; from the loop after 1e-12 s: "
+                        r"largest residual 8\.94; .+\)", err[0]), err[0]
+    assert err[1] == ("error: 1 of 3 loops not analysed (study2_pdfl_3s); their JSON files "
+                      "hold the reason")
+    failed = json.loads((tmp_path / "study2_pdfl_3s.json").read_text())
+    assert failed == {"study": 2, "controller": "pdfl", "sections": 3,
+                      "error": err[0].removeprefix("error: study 2, pdfl: ")}
+    for c in ("passivity", "adaptive"):
+        out = json.loads((tmp_path / f"study2_{c}_3s.json").read_text())
+        assert out["stable"] and len(out["operating_point_q"]) == 9
+        assert f"Study 2, controller {c}, 3 sections" in captured.out

@@ -112,6 +112,20 @@ UNSTABLE_RHO = 1e-9
 OMEGA = np.geomspace(1e-2, 1e6, 800)  # rad/s, for disk margin, sensitivity and plots
 
 
+class AnalysisError(RuntimeError):
+    """This loop cannot be analysed (the message says why); other loops can."""
+
+
+class NoOperatingPoint(AnalysisError):
+    """The closed loop has no equilibrium that the search finds: nothing to linearise."""
+
+
+#: how long the closed loop is followed from the first guess when the root search from that
+#: guess fails (s): a stable loop is then near its equilibrium, where the search converges
+#: (study 2's PD+FL at three sections: residual 8.94 from the guess, 2.2e-13 after 0.3 s)
+MARCH_S = 0.3
+
+
 # ---------------------------------------------------------------------------- system set-up
 def analysis_system(study: int, controller: str, tip=None, step: float = 1e-3,
                     sections: int = 1) -> SystemSpec:
@@ -256,7 +270,7 @@ def advance_at_cap(model, y, tau, step: float) -> np.ndarray:
     x = np.array(y, float)
     _, _, rejected = model.advance_array(x, np.asarray(tau, float), step, model.max_step)
     if rejected:
-        raise RuntimeError(f"the plant's step of {step} s near the operating point rejected "
+        raise AnalysisError(f"the plant's step of {step} s near the operating point rejected "
                            f"{rejected} internal steps: not the map at the cap")
     return x
 
@@ -774,6 +788,60 @@ def _nearest_estimates(closed, blocks, system, xs, slices, residual, scale):
     return xs
 
 
+def _operating_point(closed, x_guess: np.ndarray, fixed: list[int], name: str):
+    """(operating point, largest residual, residual scale) of ``closed`` near ``x_guess``,
+    the states ``fixed`` (indices) held at their guessed values: Levenberg-Marquardt from the
+    guess, else from where the loop's own dynamics (those states frozen) carry the guess in
+    ``MARCH_S`` s (stiff BDF). Raises NoOperatingPoint naming ``name`` and both tries."""
+    from scipy.integrate import solve_ivp
+
+    n = x_guess.size
+    kwargs = {}
+    if fixed:
+        kwargs = {"state_indices": fixed, "deriv_indices": [i for i in range(n)
+                                                            if i not in set(fixed)]}
+    none = np.zeros(0)
+    scale = np.abs(closed._rhs(0.0, x_guess, none)).max() + 1.0
+
+    def search(start: np.ndarray):
+        op = control.find_operating_point(
+            closed, start, [], return_result=True, root_method="lm",
+            root_kwargs={"options": {"xtol": 1e-14, "ftol": 1e-14}}, **kwargs)
+        xs = np.asarray(op.states, float)
+        residual = np.abs(closed._rhs(0.0, xs, none)).max() if np.all(np.isfinite(xs)) \
+            else math.inf
+        return op, residual
+
+    def loop_rate(t, x):
+        rate = np.asarray(closed._rhs(t, x, none), float)
+        rate[fixed] = 0.0
+        return rate
+
+    tries = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for start in ("the guess", f"the loop after {MARCH_S:g} s"):
+            try:
+                if start == "the guess":
+                    x0 = x_guess
+                else:
+                    march = solve_ivp(loop_rate, (0.0, MARCH_S), x_guess, method="BDF",
+                                      rtol=1e-6, atol=1e-9)
+                    if march.status != 0:
+                        tries.append(f"from {start}: the march stopped ({march.message})")
+                        continue
+                    x0 = march.y[:, -1]
+                op, residual = search(x0)
+            except (ValueError, PlantStateError) as exc:  # a trial state the model refuses
+                tries.append(f"from {start}: the search left the model's domain ({exc})")
+                continue
+            if residual <= 1e-6 * scale:
+                return op, residual, scale
+            tries.append(f"from {start}: largest residual {residual:.3g}; "
+                         f"{op.result.message}")
+    raise NoOperatingPoint(f"{name}: no operating point found ({'; '.join(tries)})")
+
+
 def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
                    study: int | None = None, controller: str | None = None
                    ) -> StabilityAnalysis:
@@ -834,31 +902,12 @@ def analyse_system(system: SystemSpec, hysteresis: str = LOADING, h_star="path",
     for b in blocks:
         if b.kind == "HighGainObserver":
             x_guess[slices[b.name]] = plant_x[:2 * N]
-    n = x_guess.size
     ix = sorted(fixed)
     for i, v in fixed.items():
         x_guess[i] = v
-    kwargs = {}
-    if ix:
-        kwargs = {"state_indices": ix, "deriv_indices": [i for i in range(n) if i not in fixed]}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            op = control.find_operating_point(closed, x_guess, [], return_result=True,
-                                              root_method="lm",
-                                              root_kwargs={"options": {"xtol": 1e-14,
-                                                                       "ftol": 1e-14}},
-                                              **kwargs)
-        except (ValueError, PlantStateError) as exc:  # a trial state the model refuses
-            raise RuntimeError(f"{system.name}: no operating point found (the search left "
-                               f"the model's domain: {exc})") from None
+    op, residual, scale = _operating_point(closed, x_guess, ix, system.name)
     xs = np.asarray(op.states, float)
-    residual = np.abs(closed._rhs(0.0, xs, np.zeros(0)))
-    scale = np.abs(closed._rhs(0.0, x_guess, np.zeros(0))).max() + 1.0
-    if not np.all(np.isfinite(xs)) or residual.max() > 1e-6 * scale:
-        raise RuntimeError(f"{system.name}: no operating point found (largest residual "
-                           f"{residual.max():.3g}; {op.result.message})")
-    xs = _nearest_estimates(closed, blocks, system, xs, slices, residual.max(), scale)
+    xs = _nearest_estimates(closed, blocks, system, xs, slices, residual, scale)
     op.states[:] = xs
     states = {b.name: xs[slices[b.name]] for b in blocks}
     inputs = _signals(blocks, system, states)
@@ -965,4 +1014,4 @@ __all__ = ["analyse", "analyse_ssp", "analyse_system", "analysis_system", "hold_
            "pole_table", "finite", "pc_connections", "plant_component", "plant_input_connections",
            "ORDERINGS", "PLANT_MAPS", "ZOH", "INTEGRATOR", "DEFAULT_TIP", "FROZEN", "LOADING",
            "UNLOADING", "PLANT_MODEL", "advance_at_cap", "default_tip", "plant_actuators",
-           "RestPoint", "plant_at_rest"]
+           "RestPoint", "plant_at_rest", "AnalysisError", "NoOperatingPoint", "MARCH_S"]

@@ -33,6 +33,7 @@ from cosim.analysis.stability import (
     OMEGA,
     ORDERINGS,
     UNLOADING,
+    AnalysisError,
     StabilityAnalysis,
     analyse,
     analyse_system,
@@ -296,10 +297,20 @@ def run(args) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    results = []
+    results, failed = [], []
     for n, c in pairs:
-        a = analyse(n, c, tip=args.tip, step=args.step, hysteresis=args.hysteresis,
-                    h_star=h_star, sections=sections)
+        prefix = f"study{n}_{c}" + ("" if sections == 1 else f"_{sections}s")
+        try:
+            a = analyse(n, c, tip=args.tip, step=args.step, hysteresis=args.hysteresis,
+                        h_star=h_star, sections=sections)
+        except AnalysisError as exc:  # this loop has no analysis; the others go on
+            print(f"error: study {n}, {c}: {exc}", file=sys.stderr)
+            summary = {"study": n, "controller": c, "sections": sections, "error": str(exc)}
+            out.mkdir(parents=True, exist_ok=True)
+            (out / f"{prefix}.json").write_text(json.dumps(summary, indent=1))
+            results.append(summary)
+            failed.append(prefix)
+            continue
         summary = a.summary(args.step)
         rows = None
         if a.h_star is not None:
@@ -326,7 +337,6 @@ def run(args) -> int:
                     continue
                 observed[o] = finite(observed_max_step(a, o, fmu_dir, 0.7 * hp, 1.4 * hp))
             summary["observed_max_step_s"] = observed
-        prefix = f"study{n}_{c}" + ("" if sections == 1 else f"_{sections}s")
         if not args.no_plots:
             summary["plots"] = [str(p) for p in plots(a, out, args.step, prefix)]
         out.mkdir(parents=True, exist_ok=True)
@@ -343,6 +353,10 @@ def run(args) -> int:
             print()
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else {"results": results}))
+    if failed:
+        print(f"error: {len(failed)} of {len(pairs)} loops not analysed ({', '.join(failed)}); "
+              f"their JSON files hold the reason", file=sys.stderr)
+        return 1
     return 0
 
 
