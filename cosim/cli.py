@@ -341,7 +341,7 @@ EXTRA_OF_MODULE = {"distributed": "campaign", "dask": "campaign", "SALib": "camp
 
 def _dispatch(args) -> int:
     """The command's function, with the errors every command shares as one line."""
-    from cosim.runtime import build, fmudir
+    from cosim.runtime import build, fmudir, scratch
 
     try:
         return args.func(args)
@@ -352,8 +352,8 @@ def _dispatch(args) -> int:
         return _user_error(f"softarm {args.command} needs the module '{exc.name}', which comes "
                            f"with the '{extra}' extra: python3 -m pip install "
                            f"'softarm-cosim[{extra}]' (or -e \".[{extra}]\" in a checkout)")
-    except fmudir.FmuFolderError as exc:  # a command that does not catch it itself
-        return _user_error(str(exc))
+    except (fmudir.FmuFolderError, scratch.ArchiveError) as exc:  # a command that does not
+        return _user_error(str(exc))  # catch it itself (a file in --fmus that is not an FMU)
     except build.UnknownFmu as exc:
         return _user_error(str(exc))
     except build.BuildError as exc:  # building the default ./fmus on demand failed

@@ -49,6 +49,15 @@ def _dispatch(env, instance, status, category, message):
 _LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
 
 
+def read_description(fmu_path: str | Path):
+    """The modelDescription of an FMU file (fmpy's reader); ValueError
+    (scratch.ArchiveError) naming the file when it is not an FMU."""
+    try:
+        return read_model_description(str(fmu_path))
+    except Exception as exc:  # fmpy raises bare Exceptions, zipfile and lxml errors
+        raise scratch.ArchiveError(f"{fmu_path}: not a valid FMU ({exc})") from None
+
+
 def load_description(fmu_path: str | Path):
     """(modelDescription, unzip directory) of an FMU, extracted once per process into a
     scratch folder (bounded, removed at exit: :mod:`cosim.runtime.scratch`); an FMU already
@@ -61,10 +70,7 @@ def load_description(fmu_path: str | Path):
     if key not in _UNZIPPED:
         if not Path(key).is_file():
             raise FileNotFoundError(f"FMU not found: {key} (build the FMUs with 'softarm build')")
-        try:
-            md = read_model_description(key)
-        except Exception as exc:  # fmpy raises bare Exceptions, zipfile and lxml errors
-            raise scratch.ArchiveError(f"{key}: not a valid FMU ({exc})") from None
+        md = read_description(key)
         folder = scratch.make_dir("softarm_fmu_")
         try:
             scratch.extract(key, folder, _members_for_this_platform(key))
@@ -189,5 +195,5 @@ class FmuInstance:
         self.fmu.freeInstance()
 
 
-__all__ = ["FmuInstance", "FMICallException", "load_description", "STATUS_NAMES",
-           "OK", "WARNING", "DISCARD", "ERROR", "FATAL"]
+__all__ = ["FmuInstance", "FMICallException", "load_description", "read_description",
+           "STATUS_NAMES", "OK", "WARNING", "DISCARD", "ERROR", "FATAL"]

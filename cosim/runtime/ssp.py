@@ -35,9 +35,8 @@ import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from fmpy import read_model_description
-
 from cosim.runtime import scratch
+from cosim.runtime.fmu import read_description
 from cosim.runtime.system import (
     ComponentSpec,
     Connection,
@@ -79,7 +78,7 @@ def _format(value) -> tuple[str, str]:
 def _connector_types(system: SystemSpec, fmu_dir: Path) -> dict[tuple[str, str], str]:
     types = {}
     for comp in system.components:
-        md = read_model_description(str(system.fmu_path(comp, fmu_dir)))
+        md = read_description(system.fmu_path(comp, fmu_dir))
         for v in md.modelVariables:
             types[(comp.name, v.name)] = (v.causality, v.type)
     return types

@@ -327,3 +327,28 @@ def test_a_command_whose_extra_is_not_installed_names_the_extra(monkeypatch, tmp
         "'campaign' extra: python3 -m pip install 'softarm-cosim[campaign]' (or -e "
         "\".[campaign]\" in a checkout)")
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def corrupt_plant(built_fmus, tmp_path_factory) -> Path:
+    """A copy of the FMU folder whose SoftArmPlant.fmu is seven bytes of text."""
+    folder = tmp_path_factory.mktemp("corrupt").resolve() / "fmus"
+    shutil.copytree(built_fmus, folder)
+    (folder / "SoftArmPlant.fmu").write_bytes(b"garbage")
+    return folder
+
+
+@pytest.mark.parametrize("argv", [
+    ["openloop", "--stop", "0.01", "--out", "{tmp}/o"],
+    ["export-ssp", "--study", "4", "--controller", "pdfl", "--out", "{tmp}/loop.ssp"],
+    ["export-fmu", "--study", "4", "--controller", "pdfl", "--out", "{tmp}/loop.fmu"],
+    ["stability", "--study", "1", "--controller", "pdfl", "--fmu-check", "--no-plots",
+     "--out", "{tmp}/s"],
+    ["bench", "--quick", "--quiet"],
+], ids=lambda argv: argv[0])
+def test_a_file_in_fmus_that_is_not_an_fmu_is_one_line(corrupt_plant, argv, tmp_path, capsys):
+    """Every command that reads --fmus names the file and fmpy's reason, exit code 2 (before:
+    openloop, export-ssp, stability --fmu-check and bench ended in a traceback)."""
+    argv = [str(a).format(tmp=tmp_path) for a in argv] + ["--fmus", corrupt_plant]
+    assert _refusal(argv, capsys) == (f"error: {corrupt_plant / 'SoftArmPlant.fmu'}: not a "
+                                      "valid FMU (File is not a zip file)")
