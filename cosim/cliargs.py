@@ -16,6 +16,7 @@ import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+from cosim.runtime.build import sections_argument
 from cosim.runtime.master import INTEGER_MAX
 
 #: What argparse should read as a negative number, not an option: its own pattern misses
@@ -67,12 +68,13 @@ positive = number(float, above=0.0)
 finite = number(float)
 count = number(int, minimum=1)
 seed = number(int, minimum=0, maximum=INTEGER_MAX)
+sections = sections_argument  # 1 .. MAX_SECTIONS (cosim.runtime.build)
 
 
 def add_sections(parser: argparse.ArgumentParser) -> None:
     """``--sections N``: the arm's number of sections (default 1, the paper's arm), whose
     FMU family (``SoftArmPlant_<N>s``, ...) the command builds or uses."""
-    parser.add_argument("--sections", type=count, default=1, metavar="N",
+    parser.add_argument("--sections", type=sections, default=1, metavar="N",
                         help="sections of the arm (default 1: the paper's one-section arm; "
                              "N > 1 uses the FMU family <Name>_<N>s, signals 3N wide)")
 
@@ -105,5 +107,5 @@ def fmus_or_exit(args: argparse.Namespace, needed: Iterable[str], sections: int 
         raise SystemExit(1) from None
 
 
-__all__ = ["Parser", "number", "positive", "finite", "count", "seed", "add_fmus",
+__all__ = ["Parser", "number", "positive", "finite", "count", "seed", "sections", "add_fmus",
            "add_sections", "fmus_or_exit"]

@@ -682,7 +682,8 @@ def test_sections_in_the_spec(tmp_path):
     assert load_spec(write_spec(tmp_path, STATUS_SPEC)).sections == 1  # the default
     for value, message in (("0", "sections = 0 must be a finite number > 0"),
                            ("1.5", "sections = 1.5 must be an integer"),
-                           ('"two"', "sections = 'two' must be a number")):
+                           ('"two"', "sections = 'two' must be a number"),
+                           ("99999999999", "sections = 99999999999 must be <= 100")):
         path = write_spec(tmp_path, f"sections = {value}\n" + STATUS_SPEC, f"s{value}.toml")
         with pytest.raises(SpecError, match=re.escape(message)):
             load_spec(path)

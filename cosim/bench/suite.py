@@ -236,7 +236,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scaling", action="store_true",
                         help="also time the loop against simulated time and the step")
     parser.add_argument("--out", default="out", help="folder for the scaling PNG")
-    parser.add_argument("--sections", type=cliargs.count, nargs="+", metavar="N",
+    parser.add_argument("--sections", type=cliargs.sections, nargs="+", metavar="N",
                         help="also the figures of arms of N sections (cosim.bench.sections): "
                              "study 4's loop for each N > 1 and the n-section kernels' costs "
                              "for n = 1 .. 4")

@@ -53,6 +53,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from cosim.runtime.build import MAX_SECTIONS
 from cosim.runtime.master import INTEGER_MAX, INTEGER_MIN
 
 if sys.version_info >= (3, 11):
@@ -249,6 +250,8 @@ def parse_spec(data: dict, source: str = "<spec>") -> CampaignSpec:
     stop = None if stop is None else _number(where, "stop", stop, float, positive=True)
     step = _number(where, "step", data.get("step", 1e-3), float, positive=True)
     sections = _number(where, "sections", data.get("sections", 1), int, positive=True)
+    if sections > MAX_SECTIONS:
+        raise SpecError(f"{where}: sections = {sections} must be <= {MAX_SECTIONS}")
     table = data["parameters"]
     if not isinstance(table, dict):
         raise SpecError(f"{where}: [parameters] must be a table of instance.variable entries")

@@ -448,10 +448,19 @@ def family_class(cls: type, sections: int, general: bool = False) -> type:
                 {"sections": sections, "general_model": True, "__module__": cls.__module__})
 
 
+#: The most sections a family is built for (300 actuators, 900 plant states; measured: the
+#: 100-section plant builds in 8 s and steps): more than any soft arm model in the
+#: literature, and a bound that refuses a mistyped count by name before anything allocates
+#: (1e11 sections asked for terabytes).
+MAX_SECTIONS = 100
+
+
 def check_sections(sections) -> int:
-    """``sections`` as an int >= 1, else ValueError naming it."""
-    if isinstance(sections, bool) or not isinstance(sections, int) or sections < 1:
-        raise ValueError(f"sections = {sections!r} must be an integer >= 1")
+    """``sections`` as an int from 1 to MAX_SECTIONS, else ValueError naming it."""
+    if isinstance(sections, bool) or not isinstance(sections, int) or \
+            not 1 <= sections <= MAX_SECTIONS:
+        raise ValueError(f"sections = {sections!r} must be an integer from 1 to "
+                         f"{MAX_SECTIONS}")
     return sections
 
 
@@ -696,7 +705,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", "-o", "--out-dir", dest="out_dir", default="fmus",
                         help="output folder, created if needed (default: ./fmus, the folder "
                              "every other command uses when given no --fmus)")
-    parser.add_argument("--sections", type=_sections_argument, default=1, metavar="N",
+    parser.add_argument("--sections", type=sections_argument, default=1, metavar="N",
                         help="build the family for an arm of N sections: <Name>_<N>s, "
                              "signals 3N wide (default 1: today's FMUs)")
     parser.add_argument("--no-validate", action="store_true", help="skip fmpy.validate_fmu")
@@ -706,9 +715,10 @@ def add_arguments(parser) -> None:
                              "now (the first FMU to need them compiles them instead)")
 
 
-def _sections_argument(text: str) -> int:
-    """argparse type of ``--sections`` (cosim.cliargs.count's message; the runtime does not
-    depend on the CLI's modules)."""
+def sections_argument(text: str) -> int:
+    """argparse type of every command's ``--sections``: an integer from 1 to MAX_SECTIONS
+    (cosim.cliargs' messages; here because the runtime does not depend on the CLI's
+    modules, and cliargs uses this one)."""
     import argparse
 
     try:
@@ -717,6 +727,8 @@ def _sections_argument(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    if value > MAX_SECTIONS:
+        raise argparse.ArgumentTypeError(f"{text!r} must be <= {MAX_SECTIONS}")
     return value
 
 

@@ -352,3 +352,35 @@ def test_a_file_in_fmus_that_is_not_an_fmu_is_one_line(corrupt_plant, argv, tmp_
     argv = [str(a).format(tmp=tmp_path) for a in argv] + ["--fmus", corrupt_plant]
     assert _refusal(argv, capsys) == (f"error: {corrupt_plant / 'SoftArmPlant.fmu'}: not a "
                                       "valid FMU (File is not a zip file)")
+
+
+HUGE = "99999999999"  # a mistyped section count
+
+
+@pytest.mark.parametrize("argv", [
+    ["build", "--sections", HUGE, "--out", "{tmp}/f"],
+    ["study", "2", "--sections", HUGE, "--out", "{tmp}/s"],
+    ["stability", "--study", "1", "--controller", "pdfl", "--sections", HUGE, "--out", "{tmp}/s"],
+    ["openloop", "--sections", HUGE, "--out", "{tmp}/o"],
+    ["export-ssp", "--study", "1", "--controller", "pdfl", "--sections", HUGE,
+     "--out", "{tmp}/l.ssp"],
+    ["export-fmu", "--study", "1", "--controller", "pdfl", "--sections", HUGE,
+     "--out", "{tmp}/l.fmu"],
+    ["bench", "--quick", "--sections", "2", HUGE],
+], ids=lambda argv: argv[0])
+def test_a_section_count_beyond_the_bound_is_refused_by_every_command(argv, tmp_path, capsys):
+    """A section count beyond MAX_SECTIONS = 100 (the 100-section family builds and steps) is
+    refused by name before anything allocates (before: terabytes asked for, and a traceback
+    from build, openloop and bench)."""
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    assert _refusal(argv, capsys) == _arg(argv[0], "--sections", f"'{HUGE}' must be <= 100")
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_the_section_bound_is_checked_by_the_python_api_too():
+    from cosim.runtime.build import MAX_SECTIONS
+    from cosim.studies import scenarios
+
+    assert MAX_SECTIONS == 100
+    with pytest.raises(ValueError, match=r"^sections = 101 must be an integer from 1 to 100$"):
+        scenarios.system(1, "pdfl", sections=101)
