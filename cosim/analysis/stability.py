@@ -795,25 +795,25 @@ def _operating_point(closed, x_guess: np.ndarray, fixed: list[int], name: str):
     ``MARCH_S`` s (stiff BDF). Raises NoOperatingPoint naming ``name`` and both tries."""
     from scipy.integrate import solve_ivp
 
-    n = x_guess.size
     kwargs = {}
     if fixed:
-        kwargs = {"state_indices": fixed, "deriv_indices": [i for i in range(n)
-                                                            if i not in set(fixed)]}
-    none = np.zeros(0)
-    scale = np.abs(closed._rhs(0.0, x_guess, none)).max() + 1.0
+        held = set(fixed)
+        kwargs = {"state_indices": fixed,
+                  "deriv_indices": [i for i in range(x_guess.size) if i not in held]}
+    no_inputs = np.zeros(0)
+    scale = np.abs(closed._rhs(0.0, x_guess, no_inputs)).max() + 1.0
 
     def search(start: np.ndarray):
         op = control.find_operating_point(
             closed, start, [], return_result=True, root_method="lm",
             root_kwargs={"options": {"xtol": 1e-14, "ftol": 1e-14}}, **kwargs)
         xs = np.asarray(op.states, float)
-        residual = np.abs(closed._rhs(0.0, xs, none)).max() if np.all(np.isfinite(xs)) \
-            else math.inf
+        residual = np.abs(closed._rhs(0.0, xs, no_inputs)).max() \
+            if np.all(np.isfinite(xs)) else math.inf
         return op, residual
 
     def loop_rate(t, x):
-        rate = np.asarray(closed._rhs(t, x, none), float)
+        rate = np.asarray(closed._rhs(t, x, no_inputs), float)
         rate[fixed] = 0.0
         return rate
 
@@ -833,7 +833,8 @@ def _operating_point(closed, x_guess: np.ndarray, fixed: list[int], name: str):
                     x0 = march.y[:, -1]
                 op, residual = search(x0)
             except (ValueError, PlantStateError) as exc:  # a trial state the model refuses
-                tries.append(f"from {start}: the search left the model's domain ({exc})")
+                tries.append(f"from {start}: a trial state outside the model's domain "
+                             f"({exc})")
                 continue
             if residual <= 1e-6 * scale:
                 return op, residual, scale
