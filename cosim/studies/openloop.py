@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +35,7 @@ def signals(sections: int = 1) -> tuple[list[str], list[str]]:
 
 SIGNALS = signals()[1]
 TAU = signals()[0]
+STEP = 1e-3  # s, the communication step
 
 
 def force_profile(t: float) -> list[float]:
@@ -47,8 +50,21 @@ def force_profile(t: float) -> list[float]:
     return base
 
 
-def simulate(fmu_dir: Path, stop: float = 2.0, step: float = 1e-3,
-             sections: int = 1) -> tuple[list[str], np.ndarray]:
+#: the most rows the figure draws (a long run is thinned to every k-th row for it; the CSV
+#: keeps every row)
+PLOT_ROWS = 20_000
+
+
+def columns(sections: int = 1) -> list[str]:
+    """The CSV's columns: time, then ``plant.<signal>`` for the forces and the outputs."""
+    tau_names, outputs = signals(sections)
+    return ["time", *[f"plant.{n}" for n in tau_names + outputs]]
+
+
+def rows(fmu_dir: Path, stop: float = 2.0, step: float = STEP,
+         sections: int = 1) -> Iterator[list[float]]:
+    """One row (``columns``) per communication point from 0 to ``stop`` s, the plant FMU
+    stepped as the rows are read: a run of any length holds one row at a time."""
     tau_names, outputs = signals(sections)
     plant = FmuInstance(fmu_dir / f"{family_name('SoftArmPlant', sections)}.fmu", "plant")
     try:
@@ -56,18 +72,22 @@ def simulate(fmu_dir: Path, stop: float = 2.0, step: float = 1e-3,
         plant.fmu.enterInitializationMode()
         plant.fmu.exitInitializationMode()
         tau_refs, out_refs = plant.refs(tau_names), plant.refs(outputs)
-        rows = []
         n = int(round(stop / step))
         for k in range(n + 1):
             t = k * step
             tau = force_profile(t) * sections
             plant.fmu.setReal(tau_refs, tau)
-            rows.append([t, *tau, *plant.fmu.getReal(out_refs)])
+            yield [t, *tau, *plant.fmu.getReal(out_refs)]
             if k < n:
                 plant.fmu.doStep(t, step)
     finally:
         plant.close()
-    return ["time", *[f"plant.{n}" for n in tau_names + outputs]], np.array(rows)
+
+
+def simulate(fmu_dir: Path, stop: float = 2.0, step: float = STEP,
+             sections: int = 1) -> tuple[list[str], np.ndarray]:
+    """(columns, every row as an array): ``rows`` collected, for a run that fits in memory."""
+    return columns(sections), np.array(list(rows(fmu_dir, stop, step, sections)))
 
 
 def plot(columns: list[str], data: np.ndarray, path: Path) -> None:
@@ -106,15 +126,21 @@ def run(args) -> int:
         return 2
     model = family_name("SoftArmPlant", args.sections)
     fmu_dir = fmu_folder(args.fmus, [model], quiet=args.quiet, sections=(args.sections,))
-    columns, data = simulate(fmu_dir, stop=args.stop, sections=args.sections)
+    names = columns(args.sections)
+    every = max(1, math.ceil((round(args.stop / STEP) + 1) / PLOT_ROWS))
+    drawn = []
 
-    def write(f):
+    def write(f):  # streamed: the CSV holds every row, memory the figure's thinned ones
         writer = csv.writer(f)
-        writer.writerow(columns)
-        writer.writerows(data.tolist())
+        writer.writerow(names)
+        for k, row in enumerate(rows(fmu_dir, stop=args.stop, step=STEP,
+                                     sections=args.sections)):
+            writer.writerow(row)
+            if k % every == 0:
+                drawn.append(row)
 
     write_atomic(out / "openloop.csv", write)
-    plot(columns, data, out / "openloop.png")
+    plot(names, np.array(drawn), out / "openloop.png")
     print(f"wrote {out / 'openloop.csv'} and {out / 'openloop.png'}")
     return 0
 
