@@ -6,6 +6,10 @@ each steady RMS tracking error moves by less than 0.5 %. The full 10 s table is
 ``python -m cosim.studies.convergence`` (closing note of #11).
 """
 
+import math
+import shutil
+import tempfile
+
 import pytest
 
 from cosim.studies import convergence
@@ -51,3 +55,26 @@ def test_two_section_steady_rms_is_converged_at_the_default_tolerances(
     default = two_section_cells[number, controller, "default"]
     tight = two_section_cells[number, controller, "tight"]
     assert abs(default / tight - 1) < convergence.TOLERANCE_CHANGE, (default, tight)
+
+
+def test_the_pool_workers_remove_their_fmu_extractions(built_fmus, tmp_path, monkeypatch):
+    """The convergence tool's worker processes extract the FMUs they run (a copy of the
+    folder here, so that none is extracted in this process yet, whose extractions the forked
+    workers would reuse) and leave through os._exit, which skips the exit hook: they remove
+    them at their exit. (Before, 2 workers left one folder per FMU they had run: the
+    suite's TMPDIR rule failed full runs now and then, 10 and 16 folders, depending on
+    whether a test in the same worker process had extracted those FMUs before the pool
+    forked.)"""
+    fmus = tmp_path / "fmus"
+    fmus.mkdir()
+    for name in ("SoftArmPlant", "TrajectoryGenerator", "KinematicController",
+                 "PDFLController", "PassivityController"):
+        shutil.copy2(built_fmus / f"{name}.fmu", fmus)
+    scratch_dir = tmp_path / "tmp"
+    scratch_dir.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch_dir))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # gettempdir() caches its first answer
+    results = convergence.run(str(fmus), [1], 2.05, ["default"], workers=2)
+    assert [r.controller for r in results] == ["kinematic", "pdfl", "passivity"]
+    assert all(math.isfinite(r.rms_steady_m) for r in results)
+    assert sorted(p.name for p in scratch_dir.iterdir()) == []

@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from cosim import cliargs
+from cosim.runtime import scratch
 from cosim.runtime.fmudir import project_models
 from cosim.runtime.master import Master
 from cosim.studies import scenarios
@@ -93,7 +94,9 @@ def cells(studies: Iterable[int]) -> list[tuple[int, str]]:
 def run(fmu_dir: str, studies: Iterable[int], stop: float | None, settings: Iterable[str],
         workers: int = 2, sections: int = 1) -> list[Cell]:
     jobs = [(n, c, s, fmu_dir, stop, sections) for n, c in cells(studies) for s in settings]
-    with ProcessPoolExecutor(workers) as pool:
+    # the workers leave through os._exit, which skips the exit hook that removes their FMU
+    # extractions: they remove them at their exit instead, as softarm study's do
+    with ProcessPoolExecutor(workers, initializer=scratch.remove_at_worker_exit) as pool:
         return list(pool.map(_cell, jobs))
 
 
