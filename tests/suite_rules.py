@@ -78,8 +78,9 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
 
     A worker removes its own scratch folders (the FMUs it extracted, kept for its life) here,
     at its session's end, rather than at its exit: xdist gives an exiting worker 10 s before
-    it kills it, and a worker killed runs no exit handler: the likely way 10 FMU extractions
-    were left once in a full run on a loaded machine (not reproduced)."""
+    it kills it, and a worker killed runs no exit handler. (The 10 and 16 FMU extractions
+    that failed some full runs came from elsewhere: the convergence tool's pool workers,
+    which left through os._exit without removing theirs; tests/test_study_convergence.py.)"""
     from cosim.runtime import scratch
 
     scratch.remove_all()  # this process's own, before the controller looks (its exit would)
