@@ -273,6 +273,13 @@ def _pairs(study: str, controller: str) -> list[tuple[int, str]]:
     return pairs
 
 
+def _write_summary(out: Path, prefix: str, summary: dict) -> dict:
+    """``summary`` as ``out/<prefix>.json`` (a loop's analysis, or why it has none)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{prefix}.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
 def run(args) -> int:
     try:
         pairs = _pairs(args.study, args.controller)
@@ -305,10 +312,8 @@ def run(args) -> int:
                         h_star=h_star, sections=sections)
         except AnalysisError as exc:  # this loop has no analysis; the others go on
             print(f"error: study {n}, {c}: {exc}", file=sys.stderr)
-            summary = {"study": n, "controller": c, "sections": sections, "error": str(exc)}
-            out.mkdir(parents=True, exist_ok=True)
-            (out / f"{prefix}.json").write_text(json.dumps(summary, indent=1))
-            results.append(summary)
+            results.append(_write_summary(out, prefix, {
+                "study": n, "controller": c, "sections": sections, "error": str(exc)}))
             failed.append(prefix)
             continue
         summary = a.summary(args.step)
@@ -339,9 +344,7 @@ def run(args) -> int:
             summary["observed_max_step_s"] = observed
         if not args.no_plots:
             summary["plots"] = [str(p) for p in plots(a, out, args.step, prefix)]
-        out.mkdir(parents=True, exist_ok=True)
-        (out / f"{prefix}.json").write_text(json.dumps(summary, indent=1))
-        results.append(summary)
+        results.append(_write_summary(out, prefix, summary))
         if not args.json:
             print(text_report(a, summary, rows))
             if "fmu_check" in summary:

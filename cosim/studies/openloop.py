@@ -61,6 +61,11 @@ def columns(sections: int = 1) -> list[str]:
     return ["time", *[f"plant.{n}" for n in tau_names + outputs]]
 
 
+def steps(stop: float, step: float = STEP) -> int:
+    """The communication steps of a run to ``stop`` s (it has one row more)."""
+    return int(round(stop / step))
+
+
 def rows(fmu_dir: Path, stop: float = 2.0, step: float = STEP,
          sections: int = 1) -> Iterator[list[float]]:
     """One row (``columns``) per communication point from 0 to ``stop`` s, the plant FMU
@@ -72,7 +77,7 @@ def rows(fmu_dir: Path, stop: float = 2.0, step: float = STEP,
         plant.fmu.enterInitializationMode()
         plant.fmu.exitInitializationMode()
         tau_refs, out_refs = plant.refs(tau_names), plant.refs(outputs)
-        n = int(round(stop / step))
+        n = steps(stop, step)
         for k in range(n + 1):
             t = k * step
             tau = force_profile(t) * sections
@@ -127,7 +132,7 @@ def run(args) -> int:
     model = family_name("SoftArmPlant", args.sections)
     fmu_dir = fmu_folder(args.fmus, [model], quiet=args.quiet, sections=(args.sections,))
     names = columns(args.sections)
-    every = max(1, math.ceil((round(args.stop / STEP) + 1) / PLOT_ROWS))
+    every = max(1, math.ceil((steps(args.stop) + 1) / PLOT_ROWS))
     drawn = []
 
     def write(f):  # streamed: the CSV holds every row, memory the figure's thinned ones
